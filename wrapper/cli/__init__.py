@@ -1,0 +1,53 @@
+"""The ``lgh`` command line: one module per subcommand behind ``main(argv=None)``.
+
+Library code raises typed errors and never prints; here each error becomes one
+clear line on stderr and a non-zero exit status.  Commands that write results
+print the path of what they wrote as their last line.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from ..errors import LghError
+from . import check, doctor, render, run, run_deck
+
+COMMANDS = {
+    "check": check,
+    "render": render,
+    "run": run,
+    "run-deck": run_deck,
+    "doctor": doctor,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lgh", description="LIGGGHTS workflow wrapper and validation harness")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, mod in COMMANDS.items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.main)
+    return parser
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None):
+    print(f"lgh: warning: {message}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    warnings.showwarning = _warning_line
+    try:
+        return int(args.func(args) or 0)
+    except LghError as err:
+        print(f"lgh: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lgh: interrupted; the run is recorded as failed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+import os
+import platform
+import shutil
+import subprocess
+
+from ..errors import EngineNotFound
+from ..launch import find_liggghts, liggghts_version
+
+HELP = "report what this machine can run: LIGGGHTS, MPI, OpenMP styles, numba threading"
+
+
+def add_arguments(p):
+    pass
+
+
+def liggghts_styles(exe: str) -> str:
+    return subprocess.run([exe, "-log", "none", "-h"], capture_output=True, text=True, timeout=60).stdout
+
+
+def main(args) -> int:
+    ok = True
+    print(f"machine          {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}")
+    try:
+        exe = find_liggghts()
+        print(f"liggghts         {exe}: {liggghts_version()}")
+        styles = liggghts_styles(exe)
+        omp = "gran/omp" in styles or "/omp" in styles.split("* Pair styles:")[-1].split("*")[0]
+        print("openmp styles    " + ("present" if omp else
+              "none: this LIGGGHTS build has no OpenMP granular styles (only LIGGGHTS-PFM has them); "
+              "scale LIGGGHTS with MPI ranks"))
+    except EngineNotFound as err:
+        ok = False
+        print(f"liggghts         MISSING: {err}")
+    mpirun = shutil.which("mpirun")
+    if mpirun:
+        v = subprocess.run([mpirun, "--version"], capture_output=True, text=True).stdout.splitlines()
+        print(f"mpirun           {mpirun}: {v[0] if v else '?'}")
+    else:
+        ok = False
+        print("mpirun           MISSING: apt-get install -y openmpi-bin")
+    try:
+        import numba
+
+        layers = []
+        for layer, mod in (("omp", "numba.np.ufunc.omppool"), ("tbb", "numba.np.ufunc.tbbpool"),
+                           ("workqueue", "numba.np.ufunc.workqueue")):
+            try:
+                __import__(mod)
+                layers.append(layer)
+            except Exception:
+                pass
+        print(f"numba            {numba.__version__}, threading layers available: {', '.join(layers) or 'none'}")
+    except ImportError:
+        ok = False
+        print("numba            MISSING")
+    print("status           " + ("ok" if ok else "incomplete"))
+    return 0 if ok else 1

@@ -1,0 +1,42 @@
+from pathlib import Path
+
+from ..errors import RunFailed
+from ..runs import run_scene
+from ..scene import load_scene
+
+HELP = "run a case file on an engine and write its run directory"
+
+
+def add_arguments(p):
+    p.add_argument("case", help="scene file (TOML)")
+    p.add_argument("--engine", choices=["liggghts", "reference"], default="liggghts")
+    p.add_argument("--np", type=int, default=1, help="MPI ranks for LIGGGHTS (default 1)")
+    p.add_argument("--threads", type=int, default=1, help="threads for the reference solver")
+    p.add_argument("--strategy", choices=["owner", "pair"], default="owner",
+                   help="reference solver force strategy")
+    p.add_argument("--out", default="runs", help="parent directory of run directories (default runs/)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit in seconds")
+    p.add_argument("--force", action="store_true", help="rerun even if an identical run finished ok")
+
+
+def main(args) -> int:
+    scene = load_scene(args.case)
+    res = run_scene(scene, args.engine, out=Path(args.out), np=args.np, threads=args.threads,
+                    strategy=args.strategy, force=args.force, timeout=args.timeout)
+    report(res)
+    return 0
+
+
+def report(res) -> None:
+    m = res.meta
+    if m.get("skipped"):
+        print(f"already finished ok (use --force to rerun): {m['run_dir']}")
+    if not res.ok:
+        raise RunFailed(f"{m.get('engine')} run failed: {m.get('error')} (see {m['run_dir']})")
+    d = res.discharge
+    if len(d):
+        print(f"discharged {d['mass_out'].iloc[-1]:.4g} kg ({int(d['count_out'].iloc[-1])} particles) "
+              f"by t = {d['time'].iloc[-1]:.4g} s")
+    print(f"{m.get('engine')} {m.get('engine_version', '')}: wall {m.get('wall_s', 0):.1f} s, "
+          f"loop {m.get('loop_s', 0):.1f} s")
+    print(m["run_dir"])

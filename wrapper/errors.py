@@ -1,0 +1,17 @@
+"""Typed errors of the library.  The CLI turns each into one clear line on stderr."""
+
+
+class LghError(Exception):
+    """Base of all errors the CLI reports without a traceback."""
+
+
+class SceneError(LghError):
+    """A case file is invalid: the message names the file, the field and the reason."""
+
+
+class EngineNotFound(LghError):
+    """The LIGGGHTS binary (or mpirun) is not installed or not runnable."""
+
+
+class RunFailed(LghError):
+    """An engine run failed; the message carries the engine's own error line."""

@@ -1,0 +1,89 @@
+"""Triangle meshes of the scene's walls, written to and read from STL with meshio.
+
+The same STL files feed LIGGGHTS (``fix mesh/surface``) and the reference
+solver, so both engines see identical triangles.  Lengths in metres.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import meshio
+import numpy as np
+
+from .scene import HopperWall, Scene, StlWall
+
+UNIT_SCALE = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
+
+
+def hopper_triangles(w: HopperWall) -> np.ndarray:
+    """(m, 3, 3) triangles of a hopper: cone frustum (or flat annulus) plus barrel.
+
+    Triangles are wound so that normals point into the hopper (towards the
+    particles); LIGGGHTS does not need that, but it keeps the mesh tidy.
+    """
+    n = w.segments
+    cx, cy = w.center
+    r0, r1 = w.orifice_diameter / 2, w.barrel_diameter / 2
+    z0 = w.z_orifice
+    z1 = z0 + w.cone_height
+    z2 = z1 + w.barrel_height
+    ang = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    ring = lambda r, z: np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang), np.full(n, z)], axis=1)
+    rings = [ring(r0, z0), ring(r1, z1), ring(r1, z2)]
+    tris = []
+    for lower, upper in zip(rings[:-1], rings[1:]):
+        for k in range(n):
+            k1 = (k + 1) % n
+            tris.append([lower[k], upper[k], lower[k1]])
+            tris.append([lower[k1], upper[k], upper[k1]])
+    return np.asarray(tris, dtype=float)
+
+
+def square_triangles(center: tuple[float, float], half: float, z: float) -> np.ndarray:
+    """Two triangles forming a horizontal square of half-width ``half`` at height ``z``."""
+    cx, cy = center
+    a = (cx - half, cy - half, z)
+    b = (cx + half, cy - half, z)
+    c = (cx + half, cy + half, z)
+    d = (cx - half, cy + half, z)
+    return np.asarray([[a, b, c], [a, c, d]], dtype=float)
+
+
+def outlet_triangles(scene: Scene) -> np.ndarray:
+    """Counting plane covering the whole domain cross-section at measure.outlet.z."""
+    lo, hi = scene.domain.lo, scene.domain.hi
+    center = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
+    # Just inside the box: LIGGGHTS deletes mesh elements whose nodes lie outside it.
+    half = 0.499 * min(hi[0] - lo[0], hi[1] - lo[1])
+    return square_triangles(center, half, scene.measure.outlet.z)
+
+
+def read_stl(path: Path, scale: float = 1.0) -> np.ndarray:
+    # meshio first tries the binary layout; on an ASCII file that probe
+    # overflows harmlessly, so silence numpy's warning for the read.
+    with np.errstate(over="ignore"):
+        mesh = meshio.read(str(path), file_format="stl")
+    cells = np.concatenate([c.data for c in mesh.cells if c.type == "triangle"])
+    return mesh.points[cells].astype(float) * scale
+
+
+def write_stl(triangles: np.ndarray, path: Path) -> None:
+    """Write (m, 3, 3) triangles as an ASCII STL (LIGGGHTS reads ASCII STL)."""
+    pts = triangles.reshape(-1, 3)
+    cells = np.arange(len(pts)).reshape(-1, 3)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meshio.write_points_cells(str(path), pts, [("triangle", cells)], file_format="stl", binary=False)
+
+
+def wall_triangles(scene: Scene, wall) -> np.ndarray:
+    """Triangles (m) of a mesh wall (hopper or user STL, scaled to metres)."""
+    if isinstance(wall, HopperWall):
+        return hopper_triangles(wall)
+    if isinstance(wall, StlWall):
+        return read_stl(scene.stl_path(wall), UNIT_SCALE[wall.units] * wall.scale)
+    raise TypeError(f"wall {wall.name} is not a mesh")
+
+
+def is_mesh(wall) -> bool:
+    return isinstance(wall, (HopperWall, StlWall))

@@ -1,0 +1,685 @@
+"""Scene files: load a TOML case, validate it once, return an immutable Scene.
+
+A scene holds physics and process only (materials, particles, geometry,
+ordered stages, measurements, numerics); how to launch it is never part of it.
+All quantities are SI: m, kg, s, Pa, J.
+
+Validation happens here and nowhere else.  Every problem is reported as
+``FILE: field.path: reason (got VALUE)``, unknown keys are rejected, and
+names that could end up in a LIGGGHTS deck are restricted to plain
+identifiers, because LIGGGHTS executes whatever a deck line says (``shell``).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+import warnings
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from .errors import SceneError
+
+# Words LIGGGHTS reads as commands or that our decks generate themselves; a
+# user name equal to one of them is refused so that no generated line can be
+# confused with a command even in a diagnostic.
+RESERVED_NAMES = {
+    "shell", "include", "jump", "label", "next", "print", "run", "variable",
+    "fix", "unfix", "clear", "quit", "if", "python", "log", "echo", "write_restart",
+    "write_data", "read_data", "read_restart", "region", "group", "all", "none",
+    "dump", "undump", "thermo", "units", "atom_style", "partition", "processors",
+}
+NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_]{0,31}$"
+
+Name = Annotated[str, Field(pattern=NAME_PATTERN)]
+Vec3 = tuple[float, float, float]
+Vec2 = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+# LIGGGHTS-PUBLIC refuses Young's moduli at or below this value in SI units.
+LIGGGHTS_MIN_YOUNGS = 5e6
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+def _check_name(value: str) -> str:
+    if value.lower() in RESERVED_NAMES:
+        raise ValueError(f"'{value}' is a LIGGGHTS command word; choose another name")
+    return value
+
+
+class Material(Strict):
+    density: PositiveFloat  # kg/m^3
+    youngs_modulus: PositiveFloat  # Pa
+    poisson_ratio: float
+
+    @field_validator("poisson_ratio")
+    @classmethod
+    def _poisson(cls, v: float) -> float:
+        if not (0.0 < v < 0.5):
+            raise ValueError(f"must be in (0, 0.5), got {v}")
+        return v
+
+    @field_validator("youngs_modulus")
+    @classmethod
+    def _youngs(cls, v: float) -> float:
+        if v <= LIGGGHTS_MIN_YOUNGS:
+            raise ValueError(f"must be > {LIGGGHTS_MIN_YOUNGS:g} Pa (LIGGGHTS' lower limit in SI units), got {v:g}")
+        return v
+
+    @property
+    def shear_modulus(self) -> float:
+        return self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
+
+
+class Contact(Strict):
+    """Properties of one material pair (order does not matter)."""
+
+    materials: tuple[Name, Name]
+    restitution: float
+    friction: NonNegFloat
+    rolling_friction: NonNegFloat | None = None
+
+    @field_validator("restitution")
+    @classmethod
+    def _e(cls, v: float) -> float:
+        if not (0.0 < v <= 1.0):
+            raise ValueError(f"must be in (0, 1], got {v}")
+        return v
+
+
+class ConstantSize(Strict):
+    kind: Literal["constant"]
+    radius: PositiveFloat
+
+
+class DiscreteSize(Strict):
+    kind: Literal["discrete"]
+    radii: tuple[PositiveFloat, ...]
+    fractions: tuple[PositiveFloat, ...]
+    basis: Literal["mass", "number"] = "mass"
+
+    @model_validator(mode="after")
+    def _lengths(self):
+        if len(self.radii) != len(self.fractions) or not self.radii:
+            raise ValueError("radii and fractions must be non-empty and of equal length")
+        if len(set(self.radii)) != len(self.radii):
+            raise ValueError("radii must be distinct")
+        if abs(sum(self.fractions) - 1.0) > 1e-6:
+            raise ValueError(f"fractions must sum to 1, got {sum(self.fractions):.6g}")
+        return self
+
+
+class LognormalSize(Strict):
+    """Lognormal in radius, truncated to [min_radius, max_radius].
+
+    Both engines use the same discretisation into ``bins`` classes of equal
+    width in ln(r), each weighted by the truncated distribution's probability
+    of that bin (by number or by mass, per ``basis``), represented by the
+    bin's geometric-mean radius.  LIGGGHTS only has constant-radius particle
+    templates, so this is how it is rendered there too.
+    """
+
+    kind: Literal["lognormal"]
+    median_radius: PositiveFloat
+    sigma: PositiveFloat  # standard deviation of ln(r)
+    min_radius: PositiveFloat
+    max_radius: PositiveFloat
+    bins: Annotated[int, Field(ge=1, le=20)] = 6
+    basis: Literal["mass", "number"] = "number"
+
+    @model_validator(mode="after")
+    def _range(self):
+        if not self.min_radius < self.max_radius:
+            raise ValueError("min_radius must be < max_radius")
+        return self
+
+
+SizeDistribution = Annotated[
+    Union[ConstantSize, DiscreteSize, LognormalSize], Field(discriminator="kind")
+]
+
+
+class Particles(Strict):
+    material: Name
+    size: SizeDistribution
+
+    def classes(self) -> tuple[tuple[float, ...], tuple[float, ...], str]:
+        """(radii m, fractions, basis) of the discrete classes both engines insert."""
+        s = self.size
+        if isinstance(s, ConstantSize):
+            return (s.radius,), (1.0,), "number"
+        if isinstance(s, DiscreteSize):
+            return tuple(s.radii), tuple(s.fractions), s.basis
+        lo, hi = math.log(s.min_radius), math.log(s.max_radius)
+        edges = [lo + (hi - lo) * k / s.bins for k in range(s.bins + 1)]
+        mu = math.log(s.median_radius)
+
+        def cdf(x: float) -> float:
+            return 0.5 * (1.0 + math.erf((x - mu) / (s.sigma * math.sqrt(2.0))))
+
+        radii = [math.exp(0.5 * (a + b)) for a, b in zip(edges[:-1], edges[1:])]
+        number = [cdf(b) - cdf(a) for a, b in zip(edges[:-1], edges[1:])]
+        if s.basis == "mass":
+            weights = [n * r**3 for n, r in zip(number, radii)]
+        else:
+            weights = number
+        total = sum(weights)
+        if total <= 0:
+            raise ValueError("truncation range holds no probability")
+        return tuple(radii), tuple(w / total for w in weights), s.basis
+
+    @property
+    def min_radius(self) -> float:
+        return min(self.classes()[0])
+
+    @property
+    def max_radius(self) -> float:
+        return max(self.classes()[0])
+
+    def number_fractions(self) -> tuple[float, ...]:
+        radii, fr, basis = self.classes()
+        if basis == "number":
+            return fr
+        n = [f / r**3 for f, r in zip(fr, radii)]
+        return tuple(x / sum(n) for x in n)
+
+    def mean_volume(self) -> float:
+        radii, _, _ = self.classes()
+        return sum(f * 4.0 / 3.0 * math.pi * r**3 for f, r in zip(self.number_fractions(), radii))
+
+
+# ---------------------------------------------------------------- geometry
+class PlaneWall(Strict):
+    kind: Literal["plane"]
+    name: Name
+    material: Name
+    axis: Literal["x", "y", "z"]
+    position: float  # m
+
+
+class CylinderWall(Strict):
+    kind: Literal["cylinder"]
+    name: Name
+    material: Name
+    axis: Literal["x", "y", "z"]
+    radius: PositiveFloat  # m
+    center: Vec2  # m, the two coordinates other than the axis
+
+
+class HopperWall(Strict):
+    """A conical hopper (or flat-bottomed silo when cone_height = 0) on the z axis.
+
+    Built as a triangle mesh: a flat annulus (flat silo) or a cone frustum from
+    the orifice (z = z_orifice, diameter orifice_diameter) up to the barrel
+    (diameter barrel_diameter), then a cylindrical barrel of barrel_height.
+    """
+
+    kind: Literal["hopper"]
+    name: Name
+    material: Name
+    center: Vec2 = (0.0, 0.0)
+    z_orifice: float
+    orifice_diameter: PositiveFloat
+    barrel_diameter: PositiveFloat
+    cone_height: NonNegFloat
+    barrel_height: PositiveFloat
+    segments: Annotated[int, Field(ge=8, le=720)] = 48
+
+    @model_validator(mode="after")
+    def _sizes(self):
+        if self.orifice_diameter >= self.barrel_diameter:
+            raise ValueError("orifice_diameter must be smaller than barrel_diameter")
+        return self
+
+
+class StlWall(Strict):
+    kind: Literal["stl"]
+    name: Name
+    material: Name
+    file: str  # relative to the case file
+    units: Literal["m", "mm", "cm"]
+    scale: PositiveFloat = 1.0
+
+
+Wall = Annotated[Union[PlaneWall, CylinderWall, HopperWall, StlWall], Field(discriminator="kind")]
+
+
+class BoxRegion(Strict):
+    kind: Literal["box"]
+    lo: Vec3
+    hi: Vec3
+
+    @model_validator(mode="after")
+    def _order(self):
+        if any(a >= b for a, b in zip(self.lo, self.hi)):
+            raise ValueError("lo must be below hi in every coordinate")
+        return self
+
+    @property
+    def volume(self) -> float:
+        return math.prod(b - a for a, b in zip(self.lo, self.hi))
+
+    def bounds(self) -> tuple[Vec3, Vec3]:
+        return self.lo, self.hi
+
+
+class CylinderRegion(Strict):
+    """Vertical (z) cylinder region."""
+
+    kind: Literal["cylinder"]
+    center: Vec2
+    radius: PositiveFloat
+    z_min: float
+    z_max: float
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.z_min >= self.z_max:
+            raise ValueError("z_min must be below z_max")
+        return self
+
+    @property
+    def volume(self) -> float:
+        return math.pi * self.radius**2 * (self.z_max - self.z_min)
+
+    def bounds(self) -> tuple[Vec3, Vec3]:
+        cx, cy = self.center
+        r = self.radius
+        return (cx - r, cy - r, self.z_min), (cx + r, cy + r, self.z_max)
+
+
+Region = Annotated[Union[BoxRegion, CylinderRegion], Field(discriminator="kind")]
+
+
+# ------------------------------------------------------------------ stages
+class FillStage(Strict):
+    """Insert particles (a number or a total mass) into a region, once, seeded."""
+
+    kind: Literal["fill"]
+    region: Region
+    count: Annotated[int, Field(gt=0)] | None = None
+    mass: PositiveFloat | None = None  # kg
+    velocity: Vec3 = (0.0, 0.0, 0.0)  # m/s
+    seed: Annotated[int, Field(ge=1)] | None = None  # defaults to numerics.seed
+
+    @model_validator(mode="after")
+    def _one_target(self):
+        if (self.count is None) == (self.mass is None):
+            raise ValueError("give exactly one of count or mass")
+        return self
+
+
+class SettleStage(Strict):
+    """Run until the translational kinetic energy drops below a threshold."""
+
+    kind: Literal["settle"]
+    ke_threshold: PositiveFloat  # J
+    max_time: PositiveFloat  # s, cap
+    check_interval: PositiveFloat = 0.01  # s between checks
+
+
+class OpenStage(Strict):
+    """Remove walls (the orifice plug)."""
+
+    kind: Literal["open"]
+    remove: tuple[Name, ...]
+
+
+class DischargeStage(Strict):
+    """Run for a time, or until a mass has left through the outlet (capped by max_time)."""
+
+    kind: Literal["discharge"]
+    duration: PositiveFloat | None = None  # s
+    until_mass: PositiveFloat | None = None  # kg
+    max_time: PositiveFloat | None = None  # s, cap for until_mass
+    check_interval: PositiveFloat = 0.01  # s
+
+    @model_validator(mode="after")
+    def _target(self):
+        if (self.duration is None) == (self.until_mass is None):
+            raise ValueError("give exactly one of duration or until_mass")
+        if self.until_mass is not None and self.max_time is None:
+            raise ValueError("until_mass needs max_time as a cap")
+        return self
+
+
+class RunStage(Strict):
+    """Plain integration for a time (e.g. let particles fall after the fill)."""
+
+    kind: Literal["run"]
+    duration: PositiveFloat  # s
+
+
+Stage = Annotated[
+    Union[FillStage, SettleStage, OpenStage, DischargeStage, RunStage], Field(discriminator="kind")
+]
+
+
+class Outlet(Strict):
+    """Horizontal counting plane; particles crossing it downward are counted and deleted."""
+
+    z: float
+
+
+class Measure(Strict):
+    thermo_interval: PositiveFloat  # s
+    outlet: Outlet | None = None
+    dump_interval: PositiveFloat | None = None  # s; None = no particle dumps
+
+
+class Numerics(Strict):
+    timestep: PositiveFloat | None = None  # s
+    timestep_rayleigh_fraction: Annotated[float, Field(gt=0, le=1.0)] | None = None
+    skin: PositiveFloat | None = None  # m; default: the largest particle radius
+    seed: Annotated[int, Field(ge=1)] = 12345
+
+    @model_validator(mode="after")
+    def _one(self):
+        if (self.timestep is None) == (self.timestep_rayleigh_fraction is None):
+            raise ValueError("give exactly one of timestep or timestep_rayleigh_fraction")
+        return self
+
+
+class Domain(Strict):
+    lo: Vec3
+    hi: Vec3
+    gravity: Vec3 = (0.0, 0.0, -9.81)  # m/s^2
+
+    @model_validator(mode="after")
+    def _order(self):
+        if any(a >= b for a, b in zip(self.lo, self.hi)):
+            raise ValueError("lo must be below hi in every coordinate")
+        return self
+
+
+class Scene(Strict):
+    """A validated, immutable scene.  Build with :func:`load_scene`."""
+
+    name: Name
+    description: str = ""
+    domain: Domain
+    materials: dict[Name, Material]
+    contacts: tuple[Contact, ...]
+    particles: Particles
+    walls: tuple[Wall, ...] = ()
+    stages: tuple[Stage, ...]
+    measure: Measure
+    numerics: Numerics
+    # Directory of the case file, so STL paths resolve; excluded from the hash.
+    source_dir: str = Field(default=".", exclude=True)
+
+    # ---- derived quantities -------------------------------------------
+    @property
+    def particle_material(self) -> Material:
+        return self.materials[self.particles.material]
+
+    def material_order(self) -> list[str]:
+        """Materials in atom-type order: the particle material is type 1, then walls."""
+        order = [self.particles.material]
+        for w in self.walls:
+            if w.material not in order:
+                order.append(w.material)
+        return order
+
+    def contact(self, a: str, b: str) -> Contact | None:
+        for c in self.contacts:
+            if set(c.materials) == {a, b} and (a != b or c.materials[0] == c.materials[1]):
+                return c
+        return None
+
+    @property
+    def rolling_friction(self) -> bool:
+        return any(c.rolling_friction for c in self.contacts)
+
+    def rayleigh_time(self) -> float:
+        """Rayleigh time (s) of the smallest particle, as fix check/timestep/gran defines it."""
+        m = self.particle_material
+        r = self.particles.min_radius
+        return math.pi * r * math.sqrt(m.density / m.shear_modulus) / (0.1631 * m.poisson_ratio + 0.8766)
+
+    def max_impact_speed(self) -> float:
+        """Upper estimate (m/s) of collision speed: free fall over the domain height plus fill speed."""
+        g = math.sqrt(sum(x * x for x in self.domain.gravity))
+        h = self.domain.hi[2] - self.domain.lo[2]
+        v_fill = max((math.sqrt(sum(x * x for x in s.velocity)) for s in self.stages
+                      if isinstance(s, FillStage)), default=0.0)
+        return math.sqrt(2 * g * h) + v_fill
+
+    def hertz_time(self, speed: float | None = None) -> float:
+        """Hertz contact time (s) of two smallest particles at ``speed``, as check/timestep/gran."""
+        m = self.particle_material
+        r = self.particles.min_radius
+        mass = m.density * 4.0 / 3.0 * math.pi * r**3
+        meff, reff = mass / 2, r / 2
+        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
+        v = speed if speed is not None else self.max_impact_speed()
+        return 2.87 * (meff**2 / (reff * yeff**2 * v)) ** 0.2
+
+    @property
+    def timestep(self) -> float:
+        n = self.numerics
+        if n.timestep is not None:
+            return n.timestep
+        return n.timestep_rayleigh_fraction * self.rayleigh_time()
+
+    @property
+    def skin(self) -> float:
+        return self.numerics.skin if self.numerics.skin is not None else self.particles.max_radius
+
+    def steps(self, seconds: float) -> int:
+        """Number of whole time steps covering ``seconds`` (at least 1)."""
+        return max(1, int(round(seconds / self.timestep)))
+
+    def stage_names(self) -> list[str]:
+        """Stage labels used by both engines: the kind, numbered only when repeated."""
+        kinds = [s.kind for s in self.stages]
+        names, seen = [], {}
+        for k in kinds:
+            seen[k] = seen.get(k, 0) + 1
+            names.append(k if kinds.count(k) == 1 else f"{k}_{seen[k]}")
+        return names
+
+    def wall(self, name: str):
+        for w in self.walls:
+            if w.name == name:
+                return w
+        raise KeyError(name)
+
+    def resolved(self) -> dict:
+        """Canonical, fully resolved description (what the run hash covers)."""
+        d = self.model_dump(mode="json")
+        radii, fractions, basis = self.particles.classes()
+        d["resolved"] = {
+            "timestep": self.timestep,
+            "rayleigh_time": self.rayleigh_time(),
+            "skin": self.skin,
+            "particle_classes": {"radii": radii, "fractions": fractions, "basis": basis},
+            "material_order": self.material_order(),
+            "stl_sha256": {w.name: _sha256(self.stl_path(w)) for w in self.walls
+                           if isinstance(w, StlWall)},
+        }
+        return d
+
+    def stl_path(self, wall: StlWall) -> Path:
+        return (Path(self.source_dir) / wall.file).resolve()
+
+    def case_hash(self, extra: dict | None = None) -> str:
+        payload = {"scene": self.resolved(), "engine": extra or {}}
+        text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    def features(self) -> dict[str, str]:
+        """What the scene models and why, for ``lgh check``."""
+        f = {}
+        f["contact"] = "Hertz normal + tangential history (always)"
+        if self.rolling_friction:
+            f["rolling friction"] = "cdt: set for " + ", ".join(
+                "-".join(c.materials) for c in self.contacts if c.rolling_friction)
+        else:
+            f["rolling friction"] = "off: no contact sets rolling_friction"
+        meshes = [w.name for w in self.walls if isinstance(w, (HopperWall, StlWall))]
+        f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no hopper or stl wall"
+        f["cohesion"] = "off: not supported in this version"
+        f["outlet"] = (f"counting plane at z = {self.measure.outlet.z:g} m"
+                       if self.measure.outlet else "none: no discharge measured")
+        return f
+
+    # ---- cross-field physics checks --------------------------------------
+    @model_validator(mode="after")
+    def _physics(self):
+        problems: list[str] = []
+        names = [self.name, *self.materials, *(w.name for w in self.walls)]
+        for n in names:
+            if n.lower() in RESERVED_NAMES:
+                problems.append(f"name '{n}' is a LIGGGHTS command word; choose another name")
+        wall_names = [w.name for w in self.walls]
+        if len(set(wall_names)) != len(wall_names):
+            problems.append("walls: names must be unique")
+        if self.particles.material not in self.materials:
+            problems.append(f"particles.material: unknown material '{self.particles.material}'")
+        for i, w in enumerate(self.walls):
+            if w.material not in self.materials:
+                problems.append(f"walls[{i}].material: unknown material '{w.material}'")
+        for i, c in enumerate(self.contacts):
+            for m in c.materials:
+                if m not in self.materials:
+                    problems.append(f"contacts[{i}].materials: unknown material '{m}'")
+        seen = set()
+        for i, c in enumerate(self.contacts):
+            key = frozenset(c.materials)
+            if key in seen:
+                problems.append(f"contacts[{i}]: pair {c.materials} given twice")
+            seen.add(key)
+        if problems:
+            raise ValueError("; ".join(problems))
+        pm = self.particles.material
+        needed = [(pm, pm)] + [(pm, w.material) for w in self.walls]
+        for a, b in needed:
+            if self.contact(a, b) is None:
+                problems.append(f"contacts: no entry for the pair ({a}, {b}), which the scene needs")
+        # Stages
+        if not self.stages or not isinstance(self.stages[0], FillStage):
+            problems.append("stages[0]: the first stage must be a fill")
+        for i, s in enumerate(self.stages):
+            if isinstance(s, OpenStage):
+                for n in s.remove:
+                    if n not in wall_names:
+                        problems.append(f"stages[{i}].remove: no wall named '{n}'")
+            if isinstance(s, DischargeStage) and self.measure.outlet is None:
+                problems.append(f"stages[{i}]: a discharge stage needs measure.outlet")
+            if isinstance(s, FillStage):
+                lo, hi = s.region.bounds()
+                if any(a < d for a, d in zip(lo, self.domain.lo)) or any(
+                        b > d for b, d in zip(hi, self.domain.hi)):
+                    problems.append(f"stages[{i}].region: insertion region must lie inside the domain")
+                solid = self._fill_solid_volume(s)
+                frac = solid / s.region.volume
+                if frac > 0.40:
+                    problems.append(
+                        f"stages[{i}]: fill needs a solid fraction of {frac:.2f} in its region; "
+                        "random insertion fails above 0.40: enlarge the region or insert less")
+        if self.measure.outlet is not None:
+            z = self.measure.outlet.z
+            if not self.domain.lo[2] < z < self.domain.hi[2]:
+                problems.append("measure.outlet.z: must lie inside the domain")
+        # Orifice against the largest particle.
+        dmax = 2 * self.particles.max_radius
+        for i, w in enumerate(self.walls):
+            if isinstance(w, HopperWall):
+                if w.orifice_diameter <= 2 * dmax:
+                    problems.append(
+                        f"walls[{i}].orifice_diameter: {w.orifice_diameter:g} m is at most 2 particle "
+                        f"diameters ({dmax:g} m): it will clog; use at least 5 diameters")
+                elif w.orifice_diameter < 5 * dmax:
+                    warnings.warn(
+                        f"walls[{i}].orifice_diameter: only {w.orifice_diameter / dmax:.1f} particle "
+                        "diameters: intermittent clogging is likely (Beverloo needs >= 6)",
+                        stacklevel=2)
+                top = w.z_orifice + w.cone_height + w.barrel_height
+                r = w.barrel_diameter / 2
+                cx, cy = w.center
+                if (w.z_orifice < self.domain.lo[2] or top > self.domain.hi[2]
+                        or cx - r < self.domain.lo[0] or cx + r > self.domain.hi[0]
+                        or cy - r < self.domain.lo[1] or cy + r > self.domain.hi[1]):
+                    problems.append(f"walls[{i}]: hopper does not fit inside the domain")
+            if isinstance(w, StlWall) and not self.stl_path(w).is_file():
+                problems.append(f"walls[{i}].file: no such file {self.stl_path(w)}")
+        # Time step against Rayleigh and Hertz times.
+        dt, tr = self.timestep, self.rayleigh_time()
+        th = self.hertz_time()
+        if dt > 0.8 * tr:
+            problems.append(
+                f"numerics: time step {dt:.3g} s is {dt / tr:.2f} of the Rayleigh time {tr:.3g} s; "
+                "above 0.8 the integration is unstable: use at most 0.3")
+        elif dt > th / 5:
+            problems.append(
+                f"numerics: time step {dt:.3g} s resolves a Hertz contact ({th:.3g} s at "
+                f"{self.max_impact_speed():.2g} m/s) in fewer than 5 steps: reduce it")
+        elif dt > 0.3 * tr:
+            warnings.warn(f"numerics: time step is {dt / tr:.2f} of the Rayleigh time (0.1-0.3 is usual)",
+                          stacklevel=2)
+        if self.measure.thermo_interval < dt:
+            problems.append("measure.thermo_interval: shorter than the time step")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    def _fill_solid_volume(self, s: FillStage) -> float:
+        if s.count is not None:
+            return s.count * self.particles.mean_volume()
+        return s.mass / self.particle_material.density
+
+
+def _sha256(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _format_errors(path: str, err: ValidationError) -> str:
+    lines = []
+    for e in err.errors(include_url=False):
+        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith(("function-", "tagged-union")))
+        # Discriminated unions put the tag in the location; keep it readable.
+        msg = e["msg"].removeprefix("Value error, ")
+        inp = e.get("input")
+        got = "" if isinstance(inp, dict) or e["type"] == "missing" else f" (got {inp!r})"
+        lines.append(f"{path}: {loc or '<scene>'}: {msg}{got}")
+    return "\n".join(lines)
+
+
+def scene_from_dict(data: dict, source: str = "<dict>", source_dir: str = ".") -> Scene:
+    """Validate a plain dict as a Scene; raise SceneError naming ``source``."""
+    try:
+        return Scene.model_validate({**data, "source_dir": source_dir})
+    except ValidationError as err:
+        raise SceneError(_format_errors(source, err)) from None
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a TOML case file.  Raises SceneError (nothing is written)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"{p}: no such case file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SceneError(f"{p}: not valid TOML: {err}") from None
+    if "source_dir" in data:
+        raise SceneError(f"{p}: source_dir: Extra inputs are not permitted")
+    return scene_from_dict(data, source=str(p), source_dir=str(p.parent.resolve()))
