@@ -660,7 +660,8 @@ def _format_errors(path: str, err: ValidationError) -> str:
         inp = e.get("input")
         got = "" if isinstance(inp, dict) or e["type"] == "missing" else f" (got {inp!r})"
         lines.append(f"{path}: {loc or '<scene>'}: {msg}{got}")
-    return "\n".join(lines)
+    # One line: the CLI prints exactly one line per failure.
+    return "; ".join(lines)
 
 
 def scene_from_dict(data: dict, source: str = "<dict>", source_dir: str = ".") -> Scene:

@@ -44,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     except LghError as err:
         print(f"lgh: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into head & co.
+        return 0
     except KeyboardInterrupt:
         print("lgh: interrupted; the run is recorded as failed", file=sys.stderr)
         return 130

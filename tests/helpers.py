@@ -1,0 +1,75 @@
+"""Small helpers shared by the tests (no fixtures with side effects)."""
+from __future__ import annotations
+
+import copy
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = ROOT / "cases"
+TEST_CASES = ROOT / "tests" / "cases"
+
+
+def lgh_command() -> list[str]:
+    """The installed console script, as a user runs it (falls back to python -m wrapper)."""
+    exe = Path(sys.executable).parent / "lgh"
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "wrapper"]
+
+
+def case_dict(name: str) -> dict:
+    for d in (TEST_CASES, CASES):
+        p = d / f"{name}.toml"
+        if p.exists():
+            return tomllib.loads(p.read_text())
+    raise FileNotFoundError(name)
+
+
+def mutate(data: dict, path: str, value) -> dict:
+    """Copy of ``data`` with the dotted ``path`` set to ``value`` (ints index lists)."""
+    out = copy.deepcopy(data)
+    node = out
+    keys = [int(k) if k.isdigit() else k for k in path.split(".")]
+    for k in keys[:-1]:
+        node = node[k]
+    node[keys[-1]] = value
+    return out
+
+
+def to_toml(data: dict) -> str:
+    """Minimal TOML writer for test case files (tables, arrays of tables, inline values)."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)  # JSON string escapes are valid TOML basic-string escapes
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+        raise TypeError(v)
+
+    lines = []
+    scalars = {k: v for k, v in data.items() if not isinstance(v, dict) and not (
+        isinstance(v, list) and v and isinstance(v[0], dict))}
+    for k, v in scalars.items():
+        lines.append(f"{k} = {val(v)}")
+    for k, v in data.items():
+        if k in scalars:
+            continue
+        if isinstance(v, dict):
+            if all(isinstance(x, dict) for x in v.values()) and k == "materials":
+                for name, sub in v.items():
+                    lines.append(f"[{k}.{name}]")
+                    lines += [f"{a} = {val(b)}" for a, b in sub.items()]
+            else:
+                lines.append(f"[{k}]")
+                lines += [f"{a} = {val(b)}" for a, b in v.items()]
+        else:
+            for item in v:
+                lines.append(f"[[{k}]]")
+                lines += [f"{a} = {val(b)}" for a, b in item.items()]
+    return "\n".join(lines) + "\n"
