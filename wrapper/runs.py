@@ -195,9 +195,8 @@ def log_to_result(log: LogData | None, ex: Execution, meta: dict, dt: float | No
         meta["variables"] = {k: v for k, v in log.variables.items()}
         thermo = _tidy_thermo(log.thermo, dt)
         timings = log.timings()
-        if "f_outlet[1]" in thermo:
-            discharge = pd.DataFrame({"time": thermo["time"], "mass_out": thermo["f_outlet[1]"],
-                                      "count_out": thermo["f_outlet[2]"]}).reset_index(drop=True)
+        if "mass_out" in thermo:
+            discharge = thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
         error = log.error_line
     if error is None:
         if ex.timed_out:
@@ -243,6 +242,8 @@ def _tidy_thermo(raw: pd.DataFrame, dt: float | None) -> pd.DataFrame:
     df["stage"] = df["stage"].fillna("")
     if "time" not in df:
         df["time"] = df["step"] * dt if dt is not None else float("nan")
+    # Our decks' columns get the names the reference solver uses: one schema.
+    df = df.rename(columns={"c_rke": "rke", "f_outlet[1]": "mass_out", "f_outlet[2]": "count_out"})
     rest = [c for c in df.columns if c not in THERMO_COLUMNS and c != "run_index"]
     cols = [c for c in THERMO_COLUMNS if c in df] + rest
     df = df.drop_duplicates(subset=["step"], keep="first")[cols].reset_index(drop=True)

@@ -11,7 +11,7 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import check, doctor, render, run, run_deck
+from . import check, compare, demo, doctor, render, run, run_deck
 
 COMMANDS = {
     "check": check,
@@ -19,6 +19,8 @@ COMMANDS = {
     "run": run,
     "run-deck": run_deck,
     "doctor": doctor,
+    "compare": compare,
+    "demo": demo,
 }
 
 

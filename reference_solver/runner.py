@@ -1,0 +1,265 @@
+"""Run a Scene on the reference solver and return the same Result as LIGGGHTS.
+
+This is the Python layer above the kernels: it builds arrays from the Scene,
+drives the stages exactly as the rendered deck does (fill with a seeded
+insertion then ``run 1``, settle in chunks until KE < threshold, open removes
+walls, discharge for a time or a mass), records thermo rows at the same step
+multiples LIGGGHTS uses, and writes the Result tables.
+"""
+from __future__ import annotations
+
+import math
+import platform
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from wrapper import geometry
+from wrapper.launch import now_iso
+from wrapper.progress import Progress
+from wrapper.result import Result
+from wrapper.scene import (
+    CylinderWall,
+    DischargeStage,
+    FillStage,
+    OpenStage,
+    PlaneWall,
+    RunStage,
+    Scene,
+    SettleStage,
+)
+
+from .errors import SimulationError
+from .insertion import insert_spheres
+
+AXES = {"x": 0, "y": 1, "z": 2}
+PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
+
+
+def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
+    """A Simulation with the scene's materials and walls (no particles yet); wall ids by name."""
+    from .sim import Simulation
+
+    order = scene.material_order()
+    n = len(order)
+    youngs = np.array([scene.materials[m].youngs_modulus for m in order])
+    poisson = np.array([scene.materials[m].poisson_ratio for m in order])
+    rest = np.ones((n, n))
+    fric = np.zeros((n, n))
+    roll = np.zeros((n, n))
+    for i, a in enumerate(order):
+        for j, b in enumerate(order):
+            c = scene.contact(a, b)
+            if c is not None:
+                rest[i, j] = c.restitution
+                fric[i, j] = c.friction
+                roll[i, j] = c.rolling_friction or 0.0
+    sim = Simulation(scene.timestep, np.asarray(scene.domain.gravity, float),
+                     np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
+                     scene.skin, youngs, poisson, rest, fric,
+                     rolling_friction=roll if scene.rolling_friction else None,
+                     threads=threads, strategy=strategy)
+    mtype = {m: i for i, m in enumerate(order)}
+    walls = {}
+    for w in scene.walls:
+        t = mtype[w.material]
+        if isinstance(w, PlaneWall):
+            k = AXES[w.axis]
+            point = np.zeros(3)
+            point[k] = w.position
+            normal = np.zeros(3)
+            normal[k] = 1.0
+            walls[w.name] = sim.add_plane(point, normal, t)
+        elif isinstance(w, CylinderWall):
+            k = AXES[w.axis]
+            center = np.zeros(3)
+            others = [i for i in range(3) if i != k]
+            center[others[0]], center[others[1]] = w.center
+            axis = np.zeros(3)
+            axis[k] = 1.0
+            walls[w.name] = sim.add_cylinder(axis, center, w.radius, t)
+        else:
+            walls[w.name] = sim.add_mesh(geometry.wall_triangles(scene, w), t)
+    if scene.measure.outlet is not None:
+        sim.set_outlet(scene.measure.outlet.z, direction=-1)
+    return sim, walls
+
+
+class _Recorder:
+    """Thermo rows and dumps at the same step multiples as the LIGGGHTS deck."""
+
+    def __init__(self, scene: Scene, sim, run_dir: Path, bar: Progress):
+        self.scene, self.sim, self.run_dir, self.bar = scene, sim, run_dir, bar
+        self.thermo_every = scene.steps(scene.measure.thermo_interval)
+        self.dump_every = (scene.steps(scene.measure.dump_interval)
+                           if scene.measure.dump_interval is not None else None)
+        self.rows: list[dict] = []
+        self.loop_s = 0.0
+        self.t0 = time.perf_counter()
+
+    def record(self, stage: str) -> None:
+        sim = self.sim
+        if self.rows and self.rows[-1]["step"] == sim.step_count:
+            return
+        mass_out, count_out = sim.discharged
+        m, r, w = sim.masses, sim.radii, sim.omegas
+        rke = float(0.5 * np.sum(0.4 * m * r * r * np.einsum("ij,ij->i", w, w))) if len(m) else 0.0
+        self.rows.append({"stage": stage, "step": sim.step_count, "time": sim.step_count * self.scene.timestep,
+                          "atoms": sim.n, "ke": sim.kinetic_energy(), "rke": rke,
+                          "mass_out": mass_out, "count_out": count_out,
+                          "cpu": time.perf_counter() - self.t0})
+
+    def advance(self, nsteps: int, stage: str) -> None:
+        sim = self.sim
+        remaining = int(nsteps)
+        while remaining > 0:
+            k = min(remaining, self.thermo_every - sim.step_count % self.thermo_every)
+            if self.dump_every:
+                k = min(k, self.dump_every - sim.step_count % self.dump_every)
+            t = time.perf_counter()
+            sim.run(k)
+            self.loop_s += time.perf_counter() - t
+            remaining -= k
+            if sim.step_count % self.thermo_every == 0:
+                self.record(stage)
+            if self.dump_every and sim.step_count % self.dump_every == 0:
+                t = time.perf_counter()
+                write_dump(sim, self.run_dir / "post" / f"particles_{sim.step_count}.vtk")
+                sim.timers["output"] = sim.timers.get("output", 0.0) + time.perf_counter() - t
+            self.bar.update(sim.step_count)
+        self.record(stage)  # LIGGGHTS prints the last step of every run
+
+
+def write_dump(sim, path: Path) -> None:
+    """Particles as a legacy VTK file with LIGGGHTS' point-data names (meshio)."""
+    import meshio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pts = sim.positions
+    n = len(pts)
+    cells = [("vertex", np.arange(n, dtype=np.int64).reshape(-1, 1))] if n else []
+    meshio.write_points_cells(
+        str(path), pts, cells,
+        point_data={"id": sim.ids.astype(np.float64), "type": sim.types.astype(np.float64) + 1,
+                    "radius": sim.radii, "v": sim.velocities, "f": sim.forces, "omega": sim.omegas},
+        file_format="vtk", binary=False)
+
+
+def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> None:
+    pm = scene.particle_material
+    radii, _, _ = scene.particles.classes()
+    nfrac = scene.particles.number_fractions()
+    rec.record(scene.stage_names()[0])  # step 0, before insertion (LIGGGHTS prints it too)
+    for k, (name, s) in enumerate(zip(scene.stage_names(), scene.stages)):
+        if isinstance(s, FillStage):
+            seed = s.seed if s.seed is not None else scene.numerics.seed
+            existing = (sim.positions, sim.radii) if sim.n else None
+            pos, rad, requested = insert_spheres(
+                s.region, list(radii), list(nfrac), seed=seed * 1000 + k, count=s.count, mass=s.mass,
+                density=pm.density, existing=existing)
+            n = len(rad)
+            sim.add_particles(pos, np.tile(np.asarray(s.velocity, float), (n, 1)), np.zeros((n, 3)),
+                              rad, np.full(n, pm.density), np.zeros(n, dtype=np.int64))
+            meta.setdefault("variables", {}).setdefault("inserted", []).append(float(n))
+            if n < requested:
+                meta.setdefault("warnings", []).append(
+                    f"fill {name}: inserted {n} of {requested} particles (region too full)")
+            rec.advance(1, name)
+        elif isinstance(s, RunStage):
+            rec.advance(scene.steps(s.duration), name)
+        elif isinstance(s, SettleStage):
+            chunk = scene.steps(s.check_interval)
+            for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):
+                rec.advance(chunk, name)
+                if sim.kinetic_energy() < s.ke_threshold:
+                    break
+            meta["variables"].setdefault("settled_ke", []).append(sim.kinetic_energy())
+        elif isinstance(s, OpenStage):
+            for w in s.remove:
+                sim.remove_wall(walls[w])
+        elif isinstance(s, DischargeStage):
+            if s.until_mass is not None:
+                chunk = scene.steps(s.check_interval)
+                for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):
+                    rec.advance(chunk, name)
+                    if sim.discharged[0] >= s.until_mass:
+                        break
+            else:
+                rec.advance(scene.steps(s.duration), name)
+            meta["variables"].setdefault("mass_out", []).append(sim.discharged[0])
+
+
+def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: str = "owner",
+                  meta: dict | None = None, progress: bool | None = None) -> Result:
+    """Run ``scene`` in ``run_dir`` on the reference solver; return the Result (not written)."""
+    import numba
+
+    from . import __version__
+
+    run_dir = Path(run_dir)
+    (run_dir / "post").mkdir(parents=True, exist_ok=True)
+    meta = dict(meta or {})
+    meta.update(engine="reference", engine_version=f"{__version__} (numba {numba.__version__})",
+                workers=threads, strategy=strategy, host=socket.gethostname(),
+                command=f"reference_solver.run(threads={threads}, strategy={strategy!r})",
+                machine=f"{platform.machine()} {platform.processor() or ''}".strip(),
+                started=now_iso(), variables={}, warnings=[])
+    t_wall = time.perf_counter()
+    planned = _planned_steps(scene)
+    bar = Progress(f"reference x{threads}", planned, scene.timestep, enabled=progress)
+    error = None
+    sim = None
+    rec = None
+    try:
+        sim, walls = build_simulation(scene, threads=threads, strategy=strategy)
+        rec = _Recorder(scene, sim, run_dir, bar)
+        run_stages(scene, sim, walls, rec, meta)
+    except SimulationError as err:
+        error = f"reference solver stopped: {err}"
+    except KeyboardInterrupt:
+        error = "interrupted by the user"
+        raise
+    finally:
+        bar.close()
+        meta["finished"] = now_iso()
+        meta["wall_s"] = time.perf_counter() - t_wall
+        meta["exit_code"] = 0 if error is None else 1
+        meta["status"] = "ok" if error is None else "failed"
+        meta["error"] = error
+    thermo = pd.DataFrame(rec.rows if rec else [])
+    timings = pd.DataFrame(columns=["phase", "seconds", "fraction"])
+    if sim is not None:
+        meta["loop_s"] = rec.loop_s
+        meta["steps"] = sim.step_count
+        meta["compile_s"] = float(getattr(sim, "compile_seconds", 0.0))
+        t = {p: float(sim.timers.get(p, 0.0)) for p in PHASES}
+        accounted = sum(v for p, v in t.items() if p != "other")
+        t["other"] = max(0.0, rec.loop_s - accounted) + t["other"]
+        total = sum(t.values()) or 1.0
+        timings = pd.DataFrame({"phase": list(t), "seconds": list(t.values()),
+                                "fraction": [v / total for v in t.values()]})
+        for key in ("neighbor_builds", "dangerous_builds"):
+            if hasattr(sim, key):
+                meta[key] = int(getattr(sim, key))
+    discharge = (thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
+                 if len(thermo) and scene.measure.outlet is not None
+                 else pd.DataFrame(columns=["time", "mass_out", "count_out"]))
+    return Result(meta=meta, thermo=thermo, discharge=discharge, timings=timings)
+
+
+def _planned_steps(scene: Scene) -> int:
+    total = 0
+    for s in scene.stages:
+        if isinstance(s, FillStage):
+            total += 1
+        elif isinstance(s, RunStage):
+            total += scene.steps(s.duration)
+        elif isinstance(s, SettleStage):
+            total += scene.steps(s.check_interval) * max(1, math.ceil(s.max_time / s.check_interval))
+        elif isinstance(s, DischargeStage):
+            total += (scene.steps(s.duration) if s.duration is not None
+                      else scene.steps(s.check_interval) * math.ceil(s.max_time / s.check_interval))
+    return total

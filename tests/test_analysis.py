@@ -1,0 +1,45 @@
+"""Steady-window detection of discharge curves, on curves with a known answer."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from wrapper.analysis import steady_rate
+
+
+def curve(rate=0.05, t_open=0.3, t_ramp=0.05, total=0.06, t_end=2.0, dt=0.005, noise=0.0, seed=0):
+    """Zero until t_open, a quadratic start-up over t_ramp, then `rate` until `total` has left."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, t_end, dt)
+    s = np.clip(t - t_open, 0, None)
+    m = np.where(s < t_ramp, rate * s**2 / (2 * t_ramp), rate * (s - t_ramp / 2))
+    m = np.minimum(m, total)
+    m = np.maximum.accumulate(m + noise * rng.standard_normal(len(t)))
+    return pd.DataFrame({"time": t, "mass_out": m, "count_out": m / 1e-4})
+
+
+def test_emptied_hopper_rate_exact():
+    r = steady_rate(curve())
+    assert r.emptied
+    # 1e-9 relative: a noiseless linear window, only the start-up excluded; least squares is exact.
+    assert r.rate == pytest.approx(0.05, rel=1e-9)
+    assert 0.3 + 0.05 <= r.t_start and r.t_end <= 0.3 + 0.025 + 0.06 / 0.05
+
+
+def test_still_flowing_uses_record_end():
+    r = steady_rate(curve(total=1.0, t_end=1.0))
+    assert not r.emptied and r.t_end == pytest.approx(0.995)
+    assert r.rate == pytest.approx(0.05, rel=1e-9)
+
+
+def test_noisy_rate_within_its_error():
+    rates = [steady_rate(curve(noise=2e-4, seed=s)) for s in range(20)]
+    # The true rate lies within 3 standard errors for (nearly) all seeds: the
+    # block error is an honest uncertainty, not a decoration.
+    inside = sum(abs(r.rate - 0.05) <= 3 * r.stderr for r in rates)
+    assert inside >= 18
+    assert all(r.stderr > 0 for r in rates)
+
+
+def test_nothing_discharged_is_an_error():
+    with pytest.raises(ValueError):
+        steady_rate(curve(rate=0.0))

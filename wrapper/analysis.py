@@ -1,0 +1,71 @@
+"""Analysis of Results: the steady window of a discharge curve and its rate.
+
+Only ever reads Result tables; never knows which engine made them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass(frozen=True)
+class SteadyRate:
+    """Discharge rate (kg/s) over the steady window [t_start, t_end] (s)."""
+
+    rate: float
+    stderr: float  # kg/s, from the spread of the rates of 4 sub-windows
+    t_start: float
+    t_end: float
+    emptied: bool  # the flow stopped before the end of the record
+    n_points: int
+
+
+def steady_rate(discharge: pd.DataFrame, lo_frac: float = 0.15, hi_frac: float = 0.85,
+                blocks: int = 4) -> SteadyRate:
+    """Rate of a cumulative discharge curve over its steady part.
+
+    The start-up transient is the time until ``lo_frac`` of the finally
+    discharged mass has left; the end is where ``hi_frac`` has left if the
+    flow stopped (the hopper emptied or clogged), else the last record.  The
+    rate is the least-squares slope over that window; its standard error is
+    the standard deviation of the slopes of ``blocks`` equal sub-windows over
+    sqrt(blocks) (grain-scale flow is intermittent and correlated in time, so
+    the regression's own error would be far too small).
+    """
+    d = discharge.sort_values("time")
+    t = d["time"].to_numpy(float)
+    m = d["mass_out"].to_numpy(float)
+    if len(t) < 8 or m[-1] <= 0:
+        raise ValueError("discharge curve too short or nothing discharged")
+    final = m[-1]
+    # Flow stopped if the last 10 % of the record added under 1 % of the mass.
+    tail = t >= t[0] + 0.9 * (t[-1] - t[0])
+    emptied = (m[-1] - m[tail][0]) < 0.01 * final
+    if emptied:
+        final_t = t[np.argmax(m >= final)]  # first time the final mass was reached
+    else:
+        final_t = t[-1]
+    t_start = t[np.argmax(m >= lo_frac * final)]
+    t_end = t[np.argmax(m >= hi_frac * final)] if emptied else final_t
+    win = (t >= t_start) & (t <= t_end)
+    if win.sum() < 2 * blocks:
+        raise ValueError("steady window holds too few points; record the discharge more often")
+    tw, mw = t[win], m[win]
+    rate = float(np.polyfit(tw, mw, 1)[0])
+    edges = np.linspace(tw[0], tw[-1], blocks + 1)
+    sub = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (tw >= a) & (tw <= b)
+        if sel.sum() >= 2:
+            sub.append(np.polyfit(tw[sel], mw[sel], 1)[0])
+    stderr = float(np.std(sub, ddof=1) / np.sqrt(len(sub))) if len(sub) > 1 else float("nan")
+    return SteadyRate(rate=rate, stderr=stderr, t_start=float(t_start), t_end=float(t_end),
+                      emptied=bool(emptied), n_points=int(win.sum()))
+
+
+def open_time(thermo: pd.DataFrame) -> float | None:
+    """Simulated time (s) at which the discharge stage began, if there is one."""
+    rows = thermo[thermo["stage"].astype(str).str.startswith("discharge")]
+    return float(rows["time"].min()) if len(rows) else None

@@ -1,0 +1,33 @@
+import os
+from pathlib import Path
+
+import pandas as pd
+
+from ..compare import compare_scene
+from ..scene import load_scene
+
+HELP = "run a scene on both engines and write comparison.csv and a report"
+
+
+def add_arguments(p):
+    p.add_argument("case", help="scene file (TOML)")
+    p.add_argument("--np", type=int, default=1, help="MPI ranks for LIGGGHTS (default 1)")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                   help="reference solver threads (default: all cores)")
+    p.add_argument("--strategy", choices=["owner", "pair"], default="owner")
+    p.add_argument("--out", default=None, help="output directory (default runs/compare-<scene>)")
+    p.add_argument("--timeout", type=float, default=None, help="wall-clock limit per run (s)")
+    p.add_argument("--force", action="store_true", help="rerun finished runs")
+
+
+def main(args) -> int:
+    scene = load_scene(args.case)
+    out = Path(args.out or f"runs/compare-{scene.name}")
+    report = compare_scene(scene, out, np=args.np, threads=args.threads, strategy=args.strategy,
+                           force=args.force, timeout=args.timeout)
+    table = pd.read_csv(out / "comparison.csv")
+    for _, r in table.iterrows():
+        verdict = "" if pd.isna(r.passed) else ("  ok" if r.passed else "  DIFFERS")
+        print(f"{r.metric:<24} liggghts {r.value_a:<12.5g} reference {r.value_b:<12.5g}{verdict}")
+    print(report)
+    return 0

@@ -1,0 +1,137 @@
+"""Run one scene on both engines and compare what they measured.
+
+Writes ``comparison.csv`` (metric, engine_a, engine_b, value_a, value_b,
+rel_err, tolerance, passed, reason), ``discharge.png``, ``report.md`` and a
+self-contained ``report.html`` (plots embedded) into the output directory.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from .analysis import open_time, steady_rate
+from .plots import discharge_plot
+from .result import write_csv_atomic
+from .runs import run_scene
+from .scene import Scene
+
+
+def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, strategy: str = "owner",
+                  force: bool = False, timeout: float | None = None, progress: bool | None = None) -> Path:
+    """Run both engines on ``scene`` and write the report; returns the report.html path."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {
+        "liggghts": run_scene(scene, "liggghts", out=out / "runs", np=np, force=force,
+                              timeout=timeout, progress=progress),
+        "reference": run_scene(scene, "reference", out=out / "runs", threads=threads,
+                               strategy=strategy, force=force, progress=progress),
+    }
+    rates = {}
+    for k, r in results.items():
+        try:
+            rates[k] = steady_rate(r.discharge) if r.ok and len(r.discharge) else None
+        except ValueError:
+            rates[k] = None
+    rows = _metrics(results, rates)
+    table = pd.DataFrame(rows)
+    write_csv_atomic(table, out / "comparison.csv")
+    png = None
+    if any(len(r.discharge) for r in results.values()):
+        png = discharge_plot([(f"{k} ({r.meta.get('workers')} worker)", r, rates[k])
+                              for k, r in results.items() if len(r.discharge)],
+                             out / "discharge.png", f"{scene.name}: discharged mass")
+    md = _markdown(scene, results, rates, table, png)
+    (out / "report.md").write_text(md)
+    path = out / "report.html"
+    path.write_text(_html(scene, md, table, png))
+    return path
+
+
+def _metrics(results, rates) -> list[dict]:
+    a, b = results["liggghts"], results["reference"]
+    rows = []
+
+    def add(metric, va, vb, tol=None, reason=""):
+        rel = abs(vb - va) / abs(va) if va not in (None, 0) and vb is not None else float("nan")
+        passed = None if tol is None or math.isnan(rel) else bool(rel <= tol)
+        rows.append(dict(metric=metric, engine_a="liggghts", engine_b="reference", value_a=va,
+                         value_b=vb, rel_err=rel, tolerance=tol, passed=passed, reason=reason))
+
+    add("status_ok", float(a.ok), float(b.ok), 0.0, "both runs must finish")
+    ins_a = a.meta.get("variables", {}).get("inserted", [None])[0]
+    ins_b = b.meta.get("variables", {}).get("inserted", [None])[0]
+    add("inserted_particles", ins_a, ins_b, 0.0, "both engines insert the requested number")
+    ra, rb = rates["liggghts"], rates["reference"]
+    if ra and rb:
+        spread = math.hypot(ra.stderr, rb.stderr) / ra.rate
+        add("discharge_rate_kg_s", ra.rate, rb.rate, 2 * spread,
+            "2 sigma of the combined steady-window uncertainty of one seed per engine; "
+            "random insertion differs between engines, so only statistical agreement is expected")
+    da, db = a.discharge, b.discharge
+    if len(da) and len(db):
+        add("mass_out_final_kg", float(da["mass_out"].iloc[-1]), float(db["mass_out"].iloc[-1]), None,
+            "informative: depends on when the flow started")
+    ta, tb = open_time(a.thermo), open_time(b.thermo)
+    if ta is not None and tb is not None:
+        add("settle_end_time_s", ta, tb, None,
+            "informative: the settle stage ends when KE drops below its threshold")
+    for k, r in (("liggghts", a), ("reference", b)):
+        steps = r.meta.get("steps") or 0
+        loop = r.meta.get("loop_s") or float("nan")
+        n = r.thermo["atoms"].mean() if len(r.thermo) else float("nan")
+        r.meta["particle_steps_per_s"] = steps * n / loop if loop else float("nan")
+    add("particle_steps_per_s", a.meta["particle_steps_per_s"], b.meta["particle_steps_per_s"], None,
+        "speed, mean atoms x steps / loop seconds; one run each on this machine")
+    return rows
+
+
+def _fmt(v):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _markdown(scene, results, rates, table, png) -> str:
+    lines = [f"# {scene.name}: LIGGGHTS against the reference solver", "", scene.description, ""]
+    lines += ["| engine | status | workers | wall (s) | loop (s) | compile (s) | run directory |",
+              "|---|---|---|---|---|---|---|"]
+    for k, r in results.items():
+        m = r.meta
+        lines.append(f"| {k} {m.get('engine_version', '')} | {m.get('status')}"
+                     f"{': ' + m['error'] if m.get('error') else ''} | {m.get('workers')} | "
+                     f"{_fmt(m.get('wall_s'))} | {_fmt(m.get('loop_s'))} | {_fmt(m.get('compile_s'))} | "
+                     f"`{m.get('run_dir')}` |")
+    lines += ["", "## Steady discharge", ""]
+    for k, rt in rates.items():
+        if rt:
+            lines.append(f"- {k}: {rt.rate * 1e3:.2f} ± {rt.stderr * 1e3:.2f} g/s over "
+                         f"t = {rt.t_start:.3f}-{rt.t_end:.3f} s ({'emptied' if rt.emptied else 'still flowing'})")
+        else:
+            lines.append(f"- {k}: no steady window (run failed or nothing discharged)")
+    lines += ["", "## Comparison", "", "| metric | liggghts | reference | rel. error | tolerance | passed | reason |",
+              "|---|---|---|---|---|---|---|"]
+    for _, row in table.iterrows():
+        lines.append(f"| {row.metric} | {_fmt(row.value_a)} | {_fmt(row.value_b)} | {_fmt(row.rel_err)} | "
+                     f"{_fmt(row.tolerance)} | {_fmt(row.passed)} | {row.reason} |")
+    if png:
+        lines += ["", f"![discharged mass]({Path(png).name})"]
+    return "\n".join(lines) + "\n"
+
+
+def _html(scene, md, table, png) -> str:
+    img = ""
+    if png:
+        data = base64.b64encode(Path(png).read_bytes()).decode()
+        img = f'<img alt="discharged mass" src="data:image/png;base64,{data}" style="max-width:100%">'
+    body = html.escape(md.split("## Comparison")[0])
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(scene.name)} report</title>"
+            "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
+            "td,th{border:1px solid #aaa;padding:2px 6px}pre{white-space:pre-wrap}</style></head><body>"
+            f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}</body></html>\n")
