@@ -658,7 +658,8 @@ def _format_errors(path: str, err: ValidationError) -> str:
         # Discriminated unions put the tag in the location; keep it readable.
         msg = e["msg"].removeprefix("Value error, ")
         inp = e.get("input")
-        got = "" if isinstance(inp, dict) or e["type"] == "missing" else f" (got {inp!r})"
+        got = ("" if isinstance(inp, dict) or e["type"] == "missing" or "got " in msg
+               else f" (got {inp!r})")
         lines.append(f"{path}: {loc or '<scene>'}: {msg}{got}")
     # One line: the CLI prints exactly one line per failure.
     return "; ".join(lines)
