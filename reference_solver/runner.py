@@ -26,6 +26,7 @@ from wrapper.scene import (
     DischargeStage,
     FillStage,
     OpenStage,
+    PlaceStage,
     PlaneWall,
     RunStage,
     Scene,
@@ -96,6 +97,8 @@ class _Recorder:
         self.thermo_every = scene.steps(scene.measure.thermo_interval)
         self.dump_every = (scene.steps(scene.measure.dump_interval)
                            if scene.measure.dump_interval is not None else None)
+        self.trace_every = scene.measure.trace_every
+        self.trace = open(run_dir / "trace.dump", "w") if self.trace_every else None
         self.rows: list[dict] = []
         self.loop_s = 0.0
         self.t0 = time.perf_counter()
@@ -112,6 +115,27 @@ class _Recorder:
                           "mass_out": mass_out, "count_out": count_out,
                           "cpu": time.perf_counter() - self.t0})
 
+    def write_trace(self) -> None:
+        """One frame of trace.dump, sorted by id, in LIGGGHTS' dump custom layout."""
+        from wrapper.dumpparse import write_dump_frame
+
+        sim = self.sim
+        if self.trace_last == sim.step_count:
+            return
+        self.trace_last = sim.step_count
+        order = np.argsort(sim.ids)
+        data = np.column_stack([sim.ids, sim.types + 1, sim.radii, sim.positions, sim.velocities,
+                                sim.forces, sim.omegas])[order]
+        write_dump_frame(self.trace, sim.step_count, self.scene.domain.lo, self.scene.domain.hi,
+                         ["id", "type", "radius", "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
+                          "omegax", "omegay", "omegaz"], data)
+
+    trace_last = None
+
+    def close(self) -> None:
+        if self.trace is not None:
+            self.trace.close()
+
     def advance(self, nsteps: int, stage: str) -> None:
         sim = self.sim
         remaining = int(nsteps)
@@ -119,12 +143,16 @@ class _Recorder:
             k = min(remaining, self.thermo_every - sim.step_count % self.thermo_every)
             if self.dump_every:
                 k = min(k, self.dump_every - sim.step_count % self.dump_every)
+            if self.trace_every:
+                k = min(k, self.trace_every - sim.step_count % self.trace_every)
             t = time.perf_counter()
             sim.run(k)
             self.loop_s += time.perf_counter() - t
             remaining -= k
             if sim.step_count % self.thermo_every == 0:
                 self.record(stage)
+            if self.trace_every and sim.step_count % self.trace_every == 0:
+                self.write_trace()
             if self.dump_every and sim.step_count % self.dump_every == 0:
                 t = time.perf_counter()
                 write_dump(sim, self.run_dir / "post" / f"particles_{sim.step_count}.vtk")
@@ -168,6 +196,15 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                 meta.setdefault("warnings", []).append(
                     f"fill {name}: inserted {n} of {requested} particles (region too full)")
             rec.advance(1, name)
+        elif isinstance(s, PlaceStage):
+            ps = s.particles
+            n = len(ps)
+            sim.add_particles(np.array([p.position for p in ps], float), np.array([p.velocity for p in ps], float),
+                              np.array([p.omega for p in ps], float), np.array([p.radius for p in ps], float),
+                              np.full(n, pm.density), np.zeros(n, dtype=np.int64))
+            meta.setdefault("variables", {}).setdefault("inserted", []).append(float(n))
+            if rec.trace_every:
+                rec.write_trace()  # LIGGGHTS dumps the placed state at the first run's setup
         elif isinstance(s, RunStage):
             rec.advance(scene.steps(s.duration), name)
         elif isinstance(s, SettleStage):
@@ -224,6 +261,8 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         raise
     finally:
         bar.close()
+        if rec is not None:
+            rec.close()
         meta["finished"] = now_iso()
         meta["wall_s"] = time.perf_counter() - t_wall
         meta["exit_code"] = 0 if error is None else 1

@@ -21,6 +21,7 @@ from .scene import (
     DischargeStage,
     FillStage,
     OpenStage,
+    PlaceStage,
     PlaneWall,
     RunStage,
     Scene,
@@ -158,6 +159,11 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
                                 f"{fmt(r.z_min)} {fmt(r.z_max)}")
             else:
                 st["region"] = "block " + " ".join(f"{fmt(a)} {fmt(b)}" for a, b in zip(r.lo, r.hi))
+        elif isinstance(s, PlaceStage):
+            st["particles"] = [
+                {"position": fmt_vec(p.position), "diameter": fmt(2 * p.radius), "density": fmt(pm.density),
+                 "velocity": [fmt(x) for x in p.velocity], "omega": [fmt(x) for x in p.omega]}
+                for p in s.particles]
         elif isinstance(s, RunStage):
             st["steps"] = scene.steps(s.duration)
         elif isinstance(s, SettleStage):
@@ -200,6 +206,7 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "walls": walls,
         "outlet": outlet,
         "thermo_every": scene.steps(scene.measure.thermo_interval),
+        "trace_every": scene.measure.trace_every,
         "dump_every": (scene.steps(scene.measure.dump_interval)
                        if scene.measure.dump_interval is not None else None),
         "stages": stages,

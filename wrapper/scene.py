@@ -323,6 +323,23 @@ class FillStage(Strict):
         return self
 
 
+class PlacedParticle(Strict):
+    position: Vec3  # m
+    radius: PositiveFloat  # m
+    velocity: Vec3 = (0.0, 0.0, 0.0)  # m/s
+    omega: Vec3 = (0.0, 0.0, 0.0)  # rad/s
+
+
+class PlaceStage(Strict):
+    """Put particles at given positions with given velocities (impact benchmarks).
+
+    Atom ids are 1, 2, ... in the order listed, in both engines.
+    """
+
+    kind: Literal["place"]
+    particles: tuple[PlacedParticle, ...] = Field(min_length=1, max_length=1000)
+
+
 class SettleStage(Strict):
     """Run until the translational kinetic energy drops below a threshold."""
 
@@ -365,7 +382,8 @@ class RunStage(Strict):
 
 
 Stage = Annotated[
-    Union[FillStage, SettleStage, OpenStage, DischargeStage, RunStage], Field(discriminator="kind")
+    Union[FillStage, PlaceStage, SettleStage, OpenStage, DischargeStage, RunStage],
+    Field(discriminator="kind"),
 ]
 
 
@@ -379,6 +397,9 @@ class Measure(Strict):
     thermo_interval: PositiveFloat  # s
     outlet: Outlet | None = None
     dump_interval: PositiveFloat | None = None  # s; None = no particle dumps
+    # Every this many steps, a text dump (trace.dump) of id, x, v, f, omega for all
+    # particles at full double precision: per-step comparisons of the engines.
+    trace_every: Annotated[int, Field(ge=1)] | None = None
 
 
 class Numerics(Strict):
@@ -445,24 +466,38 @@ class Scene(Strict):
     def rolling_friction(self) -> bool:
         return any(c.rolling_friction for c in self.contacts)
 
+    @property
+    def min_radius(self) -> float:
+        """Smallest particle radius (m) of any stage: inserted classes and placed particles."""
+        placed = [p.radius for s in self.stages if isinstance(s, PlaceStage) for p in s.particles]
+        return min([self.particles.min_radius, *placed])
+
+    @property
+    def max_radius(self) -> float:
+        placed = [p.radius for s in self.stages if isinstance(s, PlaceStage) for p in s.particles]
+        return max([self.particles.max_radius, *placed])
+
     def rayleigh_time(self) -> float:
         """Rayleigh time (s) of the smallest particle, as fix check/timestep/gran defines it."""
         m = self.particle_material
-        r = self.particles.min_radius
+        r = self.min_radius
         return math.pi * r * math.sqrt(m.density / m.shear_modulus) / (0.1631 * m.poisson_ratio + 0.8766)
 
     def max_impact_speed(self) -> float:
         """Upper estimate (m/s) of collision speed: free fall over the domain height plus fill speed."""
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
         h = self.domain.hi[2] - self.domain.lo[2]
-        v_fill = max((math.sqrt(sum(x * x for x in s.velocity)) for s in self.stages
-                      if isinstance(s, FillStage)), default=0.0)
+        speeds = [math.sqrt(sum(x * x for x in s.velocity)) for s in self.stages
+                  if isinstance(s, FillStage)]
+        speeds += [math.sqrt(sum(x * x for x in p.velocity)) for s in self.stages
+                   if isinstance(s, PlaceStage) for p in s.particles]
+        v_fill = 2 * max(speeds, default=0.0)  # two bodies approaching head-on
         return math.sqrt(2 * g * h) + v_fill
 
     def hertz_time(self, speed: float | None = None) -> float:
         """Hertz contact time (s) of two smallest particles at ``speed``, as check/timestep/gran."""
         m = self.particle_material
-        r = self.particles.min_radius
+        r = self.min_radius
         mass = m.density * 4.0 / 3.0 * math.pi * r**3
         meff, reff = mass / 2, r / 2
         yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
@@ -478,7 +513,7 @@ class Scene(Strict):
 
     @property
     def skin(self) -> float:
-        return self.numerics.skin if self.numerics.skin is not None else self.particles.max_radius
+        return self.numerics.skin if self.numerics.skin is not None else self.max_radius
 
     def steps(self, seconds: float) -> int:
         """Number of whole time steps covering ``seconds`` (at least 1)."""
@@ -572,8 +607,11 @@ class Scene(Strict):
             if self.contact(a, b) is None:
                 problems.append(f"contacts: no entry for the pair ({a}, {b}), which the scene needs")
         # Stages
-        if not self.stages or not isinstance(self.stages[0], FillStage):
-            problems.append("stages[0]: the first stage must be a fill")
+        if not self.stages or not isinstance(self.stages[0], (FillStage, PlaceStage)):
+            problems.append("stages[0]: the first stage must be a fill or a place")
+        for i, s in enumerate(self.stages[1:], start=1):
+            if isinstance(s, PlaceStage):
+                problems.append(f"stages[{i}]: a place stage can only be the first stage")
         for i, s in enumerate(self.stages):
             if isinstance(s, OpenStage):
                 for n in s.remove:
@@ -581,6 +619,18 @@ class Scene(Strict):
                         problems.append(f"stages[{i}].remove: no wall named '{n}'")
             if isinstance(s, DischargeStage) and self.measure.outlet is None:
                 problems.append(f"stages[{i}]: a discharge stage needs measure.outlet")
+            if isinstance(s, PlaceStage):
+                for j, p in enumerate(s.particles):
+                    if any(x - p.radius < a or x + p.radius > b
+                           for x, a, b in zip(p.position, self.domain.lo, self.domain.hi)):
+                        problems.append(f"stages[{i}].particles[{j}]: particle must lie inside the domain")
+                for j, p in enumerate(s.particles):
+                    for k2 in range(j):
+                        q = s.particles[k2]
+                        d = math.dist(p.position, q.position)
+                        if d < p.radius + q.radius:
+                            problems.append(f"stages[{i}].particles[{j}]: overlaps particle {k2} "
+                                            "at the start; place them apart")
             if isinstance(s, FillStage):
                 lo, hi = s.region.bounds()
                 if any(a < d for a, d in zip(lo, self.domain.lo)) or any(
@@ -597,7 +647,7 @@ class Scene(Strict):
             if not self.domain.lo[2] < z < self.domain.hi[2]:
                 problems.append("measure.outlet.z: must lie inside the domain")
         # Orifice against the largest particle.
-        dmax = 2 * self.particles.max_radius
+        dmax = 2 * self.max_radius
         for i, w in enumerate(self.walls):
             if isinstance(w, HopperWall):
                 if w.orifice_diameter <= 2 * dmax:
