@@ -190,6 +190,7 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "ntypes": len(order),
         "type_legend": ", ".join(f"{i + 1}={m}" for i, m in enumerate(order)),
         "youngs": fmt_vec(m.youngs_modulus for m in mats),
+        "hard_particles": any(m.youngs_modulus > 1e9 for m in mats),
         "poisson": fmt_vec(m.poisson_ratio for m in mats),
         # Material pairs that never meet (wall-wall) still need a valid entry;
         # 1.0 / 0.0 are placeholders LIGGGHTS accepts and never uses.

@@ -11,7 +11,7 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import check, compare, demo, doctor, render, run, run_deck
+from . import check, compare, demo, doctor, render, run, run_deck, verify
 
 COMMANDS = {
     "check": check,
@@ -21,6 +21,7 @@ COMMANDS = {
     "doctor": doctor,
     "compare": compare,
     "demo": demo,
+    "verify": verify,
 }
 
 
