@@ -9,6 +9,7 @@ multiples LIGGGHTS uses, and writes the Result tables.
 from __future__ import annotations
 
 import math
+import os
 import platform
 import socket
 import time
@@ -25,7 +26,9 @@ from wrapper.scene import (
     CylinderWall,
     DischargeStage,
     FillStage,
+    LoadStage,
     OpenStage,
+    SaveStage,
     PlaceStage,
     PlaneWall,
     RunStage,
@@ -117,16 +120,23 @@ class _Recorder:
 
     def write_trace(self) -> None:
         """One frame of trace.dump, sorted by id, in LIGGGHTS' dump custom layout."""
+        if self.trace_last == self.sim.step_count:
+            return
+        self.trace_last = self.sim.step_count
+        self._frame(self.trace)
+
+    def write_frame(self, path: Path) -> None:
+        with open(path, "w") as fh:
+            self._frame(fh)
+
+    def _frame(self, fh) -> None:
         from wrapper.dumpparse import write_dump_frame
 
         sim = self.sim
-        if self.trace_last == sim.step_count:
-            return
-        self.trace_last = sim.step_count
         order = np.argsort(sim.ids)
         data = np.column_stack([sim.ids, sim.types + 1, sim.radii, sim.positions, sim.velocities,
                                 sim.forces, sim.omegas])[order]
-        write_dump_frame(self.trace, sim.step_count, self.scene.domain.lo, self.scene.domain.hi,
+        write_dump_frame(fh, sim.step_count, self.scene.domain.lo, self.scene.domain.hi,
                          ["id", "type", "radius", "x", "y", "z", "vx", "vy", "vz", "fx", "fy", "fz",
                           "omegax", "omegay", "omegaz"], data)
 
@@ -138,6 +148,7 @@ class _Recorder:
 
     def advance(self, nsteps: int, stage: str) -> None:
         sim = self.sim
+        self.record(stage)  # LIGGGHTS prints a row at the setup of every run
         remaining = int(nsteps)
         while remaining > 0:
             k = min(remaining, self.thermo_every - sim.step_count % self.thermo_every)
@@ -162,27 +173,42 @@ class _Recorder:
 
 
 def write_dump(sim, path: Path) -> None:
-    """Particles as a legacy VTK file with LIGGGHTS' point-data names (meshio)."""
+    """Particles as a legacy VTK file named and typed like LIGGGHTS' ``dump custom/vtk``.
+
+    Point data ``id`` and ``type`` (integers, type 1-based), ``radius`` (m), ``v`` (m/s),
+    ``f`` (N) and ``omega`` (1/s): the names LIGGGHTS gives the columns ``id type radius
+    vx vy vz fx fy fz omegax omegay omegaz``, so one reader serves both engines
+    (wrapper.dumps).  Binary (smaller and faster than LIGGGHTS' ASCII; VTK reads
+    both), VTK file version 4.2 because meshio's 5.1 writer labels integer arrays
+    ``vtktypeint32``, which VTK's legacy reader refuses.
+    """
     import meshio
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    pts = sim.positions
+    pts = np.asarray(sim.positions, dtype=np.float64).reshape(-1, 3)
     n = len(pts)
     cells = [("vertex", np.arange(n, dtype=np.int64).reshape(-1, 1))] if n else []
-    meshio.write_points_cells(
-        str(path), pts, cells,
-        point_data={"id": sim.ids.astype(np.float64), "type": sim.types.astype(np.float64) + 1,
-                    "radius": sim.radii, "v": sim.velocities, "f": sim.forces, "omega": sim.omegas},
-        file_format="vtk", binary=False)
+    mesh = meshio.Mesh(
+        pts, cells,
+        point_data={"id": np.asarray(sim.ids).astype(np.int32),
+                    "type": np.asarray(sim.types).astype(np.int32) + 1,
+                    "radius": np.asarray(sim.radii, dtype=np.float64),
+                    "v": np.asarray(sim.velocities, dtype=np.float64).reshape(-1, 3),
+                    "f": np.asarray(sim.forces, dtype=np.float64).reshape(-1, 3),
+                    "omega": np.asarray(sim.omegas, dtype=np.float64).reshape(-1, 3)})
+    # Temporary name, then rename: an interrupted run never leaves a truncated dump.
+    tmp = path.with_name(f".{path.name}.tmp")
+    meshio.vtk.write(str(tmp), mesh, binary=True, fmt_version="4.2")
+    os.replace(tmp, path)
 
 
 def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> None:
     pm = scene.particle_material
     radii, _, _ = scene.particles.classes()
     nfrac = scene.particles.number_fractions()
-    rec.record(scene.stage_names()[0])  # step 0, before insertion (LIGGGHTS prints it too)
     for k, (name, s) in enumerate(zip(scene.stage_names(), scene.stages)):
         if isinstance(s, FillStage):
+            rec.record(name)  # LIGGGHTS prints this row at the run's setup, before inserting
             seed = s.seed if s.seed is not None else scene.numerics.seed
             existing = (sim.positions, sim.radii) if sim.n else None
             pos, rad, requested = insert_spheres(
@@ -196,6 +222,17 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                 meta.setdefault("warnings", []).append(
                     f"fill {name}: inserted {n} of {requested} particles (region too full)")
             rec.advance(1, name)
+        elif isinstance(s, SaveStage):
+            rec.write_frame(rec.run_dir / "bed.dump")
+        elif isinstance(s, LoadStage):
+            from wrapper.bed import read_bed
+
+            bed = read_bed(scene.bed_path(s))
+            sim.add_particles(bed.x, bed.v, bed.omega, bed.radius, np.full(bed.n, pm.density),
+                              np.zeros(bed.n, dtype=np.int64))
+            meta.setdefault("variables", {}).setdefault("inserted", []).append(float(bed.n))
+            if rec.trace_every:
+                rec.write_trace()
         elif isinstance(s, PlaceStage):
             ps = s.particles
             n = len(ps)
@@ -234,7 +271,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
     """Run ``scene`` in ``run_dir`` on the reference solver; return the Result (not written)."""
     import numba
 
-    from . import __version__
+    from wrapper import __version__
 
     run_dir = Path(run_dir)
     (run_dir / "post").mkdir(parents=True, exist_ok=True)
@@ -271,12 +308,14 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
     thermo = pd.DataFrame(rec.rows if rec else [])
     timings = pd.DataFrame(columns=["phase", "seconds", "fraction"])
     if sim is not None:
-        meta["loop_s"] = rec.loop_s
-        meta["steps"] = sim.step_count
+        # JIT compilation happens inside the first run() calls; it is reported
+        # apart and kept out of the loop time (a cached rerun compiles nothing).
         meta["compile_s"] = float(getattr(sim, "compile_seconds", 0.0))
+        meta["loop_s"] = max(0.0, rec.loop_s - meta["compile_s"])
+        meta["steps"] = sim.step_count
         t = {p: float(sim.timers.get(p, 0.0)) for p in PHASES}
         accounted = sum(v for p, v in t.items() if p != "other")
-        t["other"] = max(0.0, rec.loop_s - accounted) + t["other"]
+        t["other"] = max(0.0, meta["loop_s"] - accounted) + t["other"]
         total = sum(t.values()) or 1.0
         timings = pd.DataFrame({"phase": list(t), "seconds": list(t.values()),
                                 "fraction": [v / total for v in t.values()]})

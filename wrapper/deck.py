@@ -20,6 +20,7 @@ from .scene import (
     CylinderWall,
     DischargeStage,
     FillStage,
+    LoadStage,
     OpenStage,
     PlaceStage,
     PlaneWall,
@@ -72,12 +73,15 @@ class Deck:
     text: str
     meshes: dict[str, np.ndarray] = field(default_factory=dict)
     planned_steps: int = 0  # upper bound: settle and until_mass loops counted at their caps
+    data_files: dict[str, object] = field(default_factory=dict)  # name -> callable(path)
 
     def write(self, run_dir: Path) -> Path:
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         for rel, tris in self.meshes.items():
             geometry.write_stl(tris, run_dir / rel)
+        for rel, writer in self.data_files.items():
+            writer(run_dir / rel)
         (run_dir / "post").mkdir(exist_ok=True)
         path = run_dir / DECK_NAME
         path.write_text(self.text)
@@ -159,6 +163,8 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
                                 f"{fmt(r.z_min)} {fmt(r.z_max)}")
             else:
                 st["region"] = "block " + " ".join(f"{fmt(a)} {fmt(b)}" for a, b in zip(r.lo, r.hi))
+        elif isinstance(s, LoadStage):
+            st["file"] = "bed.data"
         elif isinstance(s, PlaceStage):
             st["particles"] = [
                 {"position": fmt_vec(p.position), "diameter": fmt(2 * p.radius), "density": fmt(pm.density),
@@ -187,6 +193,7 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "case_hash": case_hash,
         # region block takes xlo xhi ylo yhi zlo zhi
         "domain_bounds": " ".join(f"{fmt(a)} {fmt(b)}" for a, b in zip(lo, hi)),
+        "bed": next((st["file"] for st in stages if st["kind"] == "load"), None),
         "ntypes": len(order),
         "type_legend": ", ".join(f"{i + 1}={m}" for i, m in enumerate(order)),
         "youngs": fmt_vec(m.youngs_modulus for m in mats),
@@ -221,8 +228,17 @@ def render_deck(scene: Scene, case_hash: str | None = None) -> Deck:
     ctx, meshes = deck_context(scene, h)
     text = _environment().get_template("scene.lgh.j2").render(**ctx)
     text = "\n".join(line.rstrip() for line in text.splitlines()) + "\n"
+    data_files = {}
+    for s in scene.stages:
+        if isinstance(s, LoadStage):
+            from .bed import read_bed, write_data_file
+
+            bed = read_bed(scene.bed_path(s))
+            data_files["bed.data"] = lambda path, bed=bed: write_data_file(
+                bed, path, ntypes=ctx["ntypes"], lo=scene.domain.lo, hi=scene.domain.hi,
+                density=scene.particle_material.density)
     planned = 0
     for st in ctx["stages"]:
         planned += {"fill": 1}.get(st["kind"], 0) + st.get("steps", 0)
         planned += st.get("chunk_steps", 0) * st.get("chunks", 0)
-    return Deck(text=text, meshes=meshes, planned_steps=planned)
+    return Deck(text=text, meshes=meshes, planned_steps=planned, data_files=data_files)

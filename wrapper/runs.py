@@ -47,13 +47,34 @@ def _fresh_dir(run_dir: Path) -> None:
     run_dir.mkdir(parents=True)
 
 
+def start_run_dir(scene: Scene, settings: dict, out: Path, *, status: str = "running",
+                  extra: dict | None = None) -> tuple[Path, str, dict]:
+    """Create the (fresh) run directory of ``scene`` + ``settings``: scene.json, then run.json.
+
+    Returns (run_dir, case_hash, meta).  Every way of running a scene (here, a
+    local sweep, a Slurm batch job) starts its directory through this function,
+    so the same scene and settings always give the same directory and files.
+    """
+    run_dir, case_hash = run_dir_for(scene, settings, out)
+    _fresh_dir(run_dir)
+    write_json_atomic(scene.resolved(), run_dir / "scene.json")
+    meta = {"engine": settings["engine"], "case_hash": case_hash, "scene": scene.name,
+            "run_dir": str(run_dir), "status": status, "started": now_iso(),
+            "timestep": scene.timestep, "settings": settings, **(extra or {})}
+    write_json_atomic(meta, run_dir / "run.json")
+    return run_dir, case_hash, meta
+
+
 def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"), np: int = 1,
               threads: int = 1, strategy: str = "owner", force: bool = False,
-              timeout: float | None = None, progress: bool | None = None) -> Result:
+              timeout: float | None = None, progress: bool | None = None,
+              mpi_args: tuple[str, ...] = ()) -> Result:
     """Run ``scene`` on ``engine`` ("liggghts" or "reference"); returns its Result.
 
     The Result is also written to the run directory (``result.meta['run_dir']``).
     A previous ok run with the same hash is returned unchanged unless ``force``.
+    ``mpi_args`` go to mpirun when ``np > 1`` (hostfile, binding: see
+    wrapper.profiles); like the host, they are not part of the run's hash.
     """
     if engine == "liggghts":
         settings = {"engine": "liggghts", "np": int(np)}
@@ -66,12 +87,8 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
         res = Result.read(run_dir)
         res.meta["skipped"] = True
         return res
-    _fresh_dir(run_dir)
-    write_json_atomic(scene.resolved(), run_dir / "scene.json")
-    meta = {"engine": engine, "case_hash": case_hash, "scene": scene.name, "run_dir": str(run_dir),
-            "status": "running", "started": now_iso(), "timestep": scene.timestep,
-            "settings": settings}
-    write_json_atomic(meta, run_dir / "run.json")
+    run_dir, case_hash, meta = start_run_dir(
+        scene, settings, out, extra={"mpi_args": list(mpi_args)} if mpi_args else None)
     if engine == "reference":
         from reference_solver.runner import run_reference  # numba import only when needed
 
@@ -83,7 +100,8 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
         result = _run_liggghts(run_dir, deckmod.DECK_NAME, np=np, timeout=timeout, meta=meta,
                                dt=scene.timestep, planned_steps=deck.planned_steps,
                                progress=progress, expect_done=True,
-                               expect_discharge=scene.measure.outlet is not None)
+                               expect_discharge=scene.measure.outlet is not None,
+                               mpi_args=mpi_args)
     result.write(run_dir)
     return result
 
@@ -140,8 +158,9 @@ def _deck_planned_steps(text: str) -> int:
 
 def _run_liggghts(run_dir: Path, deck_name: str, *, np: int, timeout: float | None, meta: dict,
                   dt: float | None, planned_steps: int, progress: bool | None,
-                  expect_done: bool, expect_discharge: bool) -> Result:
-    command = liggghts_command(deck_name, np=np, log=LOG_NAME)
+                  expect_done: bool, expect_discharge: bool,
+                  mpi_args: tuple[str, ...] = ()) -> Result:
+    command = liggghts_command(deck_name, np=np, log=LOG_NAME, mpi_args=tuple(mpi_args))
     meta.update(engine_version=liggghts_version(), workers=np, command=command)
     bar = Progress(f"liggghts -np {np}", planned_steps, dt or 0.0, enabled=progress)
     log_path = run_dir / LOG_NAME
@@ -166,6 +185,9 @@ def _screen_error(screen: Path) -> str | None:
         return None
     for line in lines:
         if line.startswith("ERROR"):
+            return line.strip()
+    for line in lines:  # a launcher's own complaint, e.g. 'mpirun: Error: unknown option "-x"'
+        if re.match(r"^[\w./-]+: (error|Error|ERROR)\b", line):
             return line.strip()
     for line in reversed(lines):
         if line.strip():

@@ -340,6 +340,21 @@ class PlaceStage(Strict):
     particles: tuple[PlacedParticle, ...] = Field(min_length=1, max_length=1000)
 
 
+class LoadStage(Strict):
+    """Start from a particle bed: the last frame of a LIGGGHTS text dump (id, radius, x, y, z,
+    optionally vx.. and omegax..), path relative to the case file.  All particles get the
+    scene's particle material; contact history starts empty in both engines."""
+
+    kind: Literal["load"]
+    file: str
+
+
+class SaveStage(Strict):
+    """Write the current particles to ``bed.dump`` in the run directory (a bed to load later)."""
+
+    kind: Literal["save"]
+
+
 class SettleStage(Strict):
     """Run until the translational kinetic energy drops below a threshold."""
 
@@ -382,7 +397,8 @@ class RunStage(Strict):
 
 
 Stage = Annotated[
-    Union[FillStage, PlaceStage, SettleStage, OpenStage, DischargeStage, RunStage],
+    Union[FillStage, PlaceStage, LoadStage, SaveStage, SettleStage, OpenStage, DischargeStage,
+          RunStage],
     Field(discriminator="kind"),
 ]
 
@@ -546,8 +562,12 @@ class Scene(Strict):
             "material_order": self.material_order(),
             "stl_sha256": {w.name: _sha256(self.stl_path(w)) for w in self.walls
                            if isinstance(w, StlWall)},
+            "bed_sha256": [_sha256(self.bed_path(s)) for s in self.stages if isinstance(s, LoadStage)],
         }
         return d
+
+    def bed_path(self, stage: "LoadStage") -> Path:
+        return (Path(self.source_dir) / stage.file).resolve()
 
     def stl_path(self, wall: StlWall) -> Path:
         return (Path(self.source_dir) / wall.file).resolve()
@@ -607,11 +627,28 @@ class Scene(Strict):
             if self.contact(a, b) is None:
                 problems.append(f"contacts: no entry for the pair ({a}, {b}), which the scene needs")
         # Stages
-        if not self.stages or not isinstance(self.stages[0], (FillStage, PlaceStage)):
-            problems.append("stages[0]: the first stage must be a fill or a place")
+        if not self.stages or not isinstance(self.stages[0], (FillStage, PlaceStage, LoadStage)):
+            problems.append("stages[0]: the first stage must be a fill, a place or a load")
         for i, s in enumerate(self.stages[1:], start=1):
-            if isinstance(s, PlaceStage):
-                problems.append(f"stages[{i}]: a place stage can only be the first stage")
+            if isinstance(s, (PlaceStage, LoadStage)):
+                problems.append(f"stages[{i}]: a {s.kind} stage can only be the first stage")
+        for i, s in enumerate(self.stages):
+            if isinstance(s, LoadStage):
+                bed = self.bed_path(s)
+                if not bed.is_file():
+                    problems.append(f"stages[{i}].file: no such file {bed}")
+                    continue
+                try:
+                    from .bed import read_bed
+
+                    b = read_bed(bed)
+                except (ValueError, OSError) as err:
+                    problems.append(f"stages[{i}].file: {err}")
+                    continue
+                lo_ok = (b.x - b.radius[:, None] >= self.domain.lo).all()
+                hi_ok = (b.x + b.radius[:, None] <= self.domain.hi).all()
+                if not (lo_ok and hi_ok):
+                    problems.append(f"stages[{i}].file: bed particles lie outside the domain")
         for i, s in enumerate(self.stages):
             if isinstance(s, OpenStage):
                 for n in s.remove:
