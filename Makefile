@@ -17,7 +17,10 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $@
 
-# LIGGGHTS-PUBLIC 3.8.0 and Open MPI from Debian's packages, when missing.
+# LIGGGHTS-PUBLIC 3.8.0 and Open MPI from Debian's packages, when missing; and
+# Chromium, which the report test uses to screenshot report.html headless
+# (without it, and not root, that one test is skipped and says why).
+# Slurm (slurm-wlm) and munge too, for the slurm tests' one-node cluster on localhost.
 engine:
 	@if command -v liggghts >/dev/null && command -v mpirun >/dev/null && [ -d /usr/share/doc/liggghts/examples ]; then \
 	  echo "engine: $$(liggghts -h | head -n 1)"; \
@@ -29,8 +32,28 @@ engine:
 	  echo "engine: liggghts is missing and this is not root: run 'sudo apt-get install -y liggghts liggghts-doc openmpi-bin', then retry" >&2; \
 	  exit 1; \
 	fi
+	@# Slurm and munge for the slurm-marked tests (a one-node cluster on localhost);
+	@# without root a missing Slurm is no error: those tests skip and say why.
+	@if command -v sbatch >/dev/null && command -v slurmctld >/dev/null && command -v slurmd >/dev/null && command -v munged >/dev/null; then \
+	  echo "engine: $$(slurmd -V) (Slurm, for the slurm tests)"; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  echo "engine: installing slurm-wlm munge from Debian"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null; \
+	  slurmd -V; \
+	else \
+	  echo "engine: Slurm is missing and this is not root: the slurm tests will be skipped ('sudo apt-get install -y slurm-wlm munge' runs them)"; \
+	fi
+	@if command -v chromium >/dev/null; then \
+	  echo "engine: $$(chromium --version 2>/dev/null)"; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  echo "engine: installing chromium from Debian (headless screenshots of report.html)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	    || echo "engine: could not install chromium; the report screenshot test will be skipped" >&2; \
+	else \
+	  echo "engine: chromium is missing and this is not root: the report screenshot test will be skipped ('sudo apt-get install -y chromium' to run it)" >&2; \
+	fi
 
-# Unit tests plus small real-engine tests (serial and mpirun -np 2).
+# Unit tests plus small real-engine tests (serial, mpirun -np 2, a one-node Slurm).
 test: venv engine
 	$(PY) -m pytest -q
 

@@ -10,3 +10,4 @@ if str(ROOT) not in sys.path:
 def pytest_configure(config):
     config.addinivalue_line("markers", "liggghts: runs the real LIGGGHTS engine on a tiny scene")
     config.addinivalue_line("markers", "slow: long validation run, not in the default test run")
+    config.addinivalue_line("markers", "slurm: real batch jobs on a one-node Slurm on localhost")

@@ -15,3 +15,11 @@ class EngineNotFound(LghError):
 
 class RunFailed(LghError):
     """An engine run failed; the message carries the engine's own error line."""
+
+
+class ProfileError(LghError):
+    """A run profile (profiles.toml) is invalid or unknown: names the file, the field and the reason."""
+
+
+class SchedulerError(LghError):
+    """The batch scheduler (Slurm) is missing or refused a command; carries its own message."""

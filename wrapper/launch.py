@@ -54,11 +54,16 @@ def mpi_env() -> dict[str, str]:
     return env
 
 
+def liggghts_args(deck: str, log: str = "log.liggghts") -> list[str]:
+    """Arguments after the binary, the same for every launcher (serial, mpirun, srun, batch)."""
+    return ["-in", deck, "-log", log, "-nocite"]
+
+
 def liggghts_command(deck: str, np: int = 1, binary: str | None = None,
                      log: str = "log.liggghts", mpi_args: tuple[str, ...] = ()) -> list[str]:
     """Command line that runs ``deck`` (relative to the run directory) on ``np`` ranks."""
     exe = find_liggghts(binary)
-    cmd = [exe, "-in", deck, "-log", log, "-nocite"]
+    cmd = [exe, *liggghts_args(deck, log)]
     if np <= 1:
         return cmd
     mpirun = shutil.which("mpirun")
@@ -102,7 +107,7 @@ def execute(command: list[str], cwd: Path, *, timeout: float | None = None,
     with open(cwd / "screen.txt", "wb") as screen:
         proc = subprocess.Popen(command, cwd=cwd, stdout=screen, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=env or mpi_env(),
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_die_with_parent)
         try:
             while True:
                 try:
@@ -123,6 +128,23 @@ def execute(command: list[str], cwd: Path, *, timeout: float | None = None,
     return Execution(command=command, host=socket.gethostname(), started=started,
                      finished=now_iso(), wall_s=time.monotonic() - t0, exit_code=code,
                      timed_out=timed_out, signal=sig, interrupted=interrupted)
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: ask Linux to SIGTERM it when lgh dies.
+
+    The engine runs in its own session (so Ctrl-C and timeouts can kill the
+    whole MPI job), which also means a SIGKILLed lgh would leave it running,
+    still writing into a run directory that a resumed sweep is about to
+    recreate.  PR_SET_PDEATHSIG closes that gap; mpirun passes the SIGTERM
+    on to its ranks.  Elsewhere than Linux this does nothing.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _kill_group(proc: subprocess.Popen) -> None:

@@ -11,7 +11,8 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import check, compare, demo, doctor, render, run, run_deck, verify
+from . import (check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
+               scaling, submit, sweep, verify)
 
 COMMANDS = {
     "check": check,
@@ -22,6 +23,12 @@ COMMANDS = {
     "compare": compare,
     "demo": demo,
     "verify": verify,
+    "scaling": scaling,
+    "profiles": profiles,
+    "submit": submit,
+    "status": status,
+    "collect": collect,
+    "sweep": sweep,
 }
 
 

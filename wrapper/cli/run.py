@@ -1,8 +1,10 @@
 from pathlib import Path
 
-from ..errors import RunFailed
+from ..errors import ProfileError, RunFailed
+from ..profiles import LocalProfile, get_profile
 from ..runs import run_scene
 from ..scene import load_scene
+from .profiles import add_profiles_argument
 
 HELP = "run a case file on an engine and write its run directory"
 
@@ -10,7 +12,11 @@ HELP = "run a case file on an engine and write its run directory"
 def add_arguments(p):
     p.add_argument("case", help="scene file (TOML)")
     p.add_argument("--engine", choices=["liggghts", "reference"], default="liggghts")
-    p.add_argument("--np", type=int, default=1, help="MPI ranks for LIGGGHTS (default 1)")
+    p.add_argument("--np", type=int, default=None,
+                   help="MPI ranks for LIGGGHTS (default: the profile's np, 1 for the built-in 'local')")
+    p.add_argument("--profile", default="local",
+                   help="a local run profile: ranks, hostfile, binding (see lgh profiles)")
+    add_profiles_argument(p)
     p.add_argument("--threads", type=int, default=1, help="threads for the reference solver")
     p.add_argument("--strategy", choices=["owner", "pair"], default="owner",
                    help="reference solver force strategy")
@@ -20,9 +26,14 @@ def add_arguments(p):
 
 
 def main(args) -> int:
+    profile = get_profile(args.profile, args.profiles)
+    if not isinstance(profile, LocalProfile):
+        raise ProfileError(f"profile '{args.profile}' is a {profile.kind} profile: "
+                           f"use 'lgh submit CASE --profile {args.profile}'")
     scene = load_scene(args.case)
-    res = run_scene(scene, args.engine, out=Path(args.out), np=args.np, threads=args.threads,
-                    strategy=args.strategy, force=args.force, timeout=args.timeout)
+    res = run_scene(scene, args.engine, out=Path(args.out), np=args.np or profile.np,
+                    threads=args.threads, strategy=args.strategy, force=args.force,
+                    timeout=args.timeout or profile.timeout, mpi_args=profile.mpirun_args())
     report(res)
     return 0
 

@@ -1,0 +1,42 @@
+from pathlib import Path
+
+from ..scaling import run_scaling
+from ..scene import load_scene
+
+HELP = "speedup curves for a scene: LIGGGHTS MPI ranks and reference solver threads"
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x]
+
+
+def add_arguments(p):
+    p.add_argument("case", help="scene file (TOML) with fill and settle stages")
+    p.add_argument("--engine", action="append", choices=["liggghts", "reference"],
+                   help="engine(s) (default both)")
+    p.add_argument("--np", default="1,2", help="LIGGGHTS MPI ranks, e.g. 1,2,4 (default 1,2)")
+    p.add_argument("--threads", default="1,2", help="reference solver threads (default 1,2)")
+    p.add_argument("--strategy", action="append", choices=["owner", "pair"],
+                   help="reference force strategies (default both)")
+    p.add_argument("--repeats", type=int, default=3, help="runs per point (default 3)")
+    p.add_argument("--steps", type=int, default=2000, help="timed steps per run (default 2000)")
+    p.add_argument("--out", default=None, help="output directory (default runs/scaling-<scene>)")
+
+
+def main(args) -> int:
+    scene = load_scene(args.case)
+    engines = {}
+    for e in args.engine or ("liggghts", "reference"):
+        engines[e] = _ints(args.np if e == "liggghts" else args.threads)
+    out = Path(args.out or f"runs/scaling-{scene.name}")
+    table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
+                        repeats=args.repeats, steps=args.steps)
+    med = table[table.status == "ok"].groupby(["engine", "strategy", "workers"]).median(numeric_only=True)
+    for (e, s, w), r in med.iterrows():
+        print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
+              f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}")
+    failed = table[table.status != "ok"]
+    for _, r in failed.iterrows():
+        print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
+    print(out / "scaling.csv")
+    return 1 if len(failed) else 0

@@ -1,0 +1,76 @@
+"""Speedup, efficiency and per-phase profile plots of a scaling table."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .scaling import REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
+
+COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
+          ("reference", "pair"): "tab:green"}
+
+
+def speedup_plot(table, prof, path: Path, title: str) -> Path:
+    """Speedup (with ideal, Amdahl and the report's curve), efficiency, and the phase profile."""
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.6), dpi=110)
+    ok = table[table.status == "ok"]
+    nmax = max(8, int(ok.workers.max()) if len(ok) else 1)
+    n = np.arange(1, nmax + 1)
+    ax = axs[0]
+    ax.plot(n, n, "k:", lw=1, label="ideal")
+    ax.plot(n, amdahl(REPORT_PARALLEL_FRACTION, n), color="grey", ls="--", lw=1,
+            label=f"report's Amdahl bound ({REPORT_PARALLEL_FRACTION:.0%} parallel: 3.3x at 8)")
+    for w, s in REPORT_SPEEDUP.items():
+        ax.plot([w], [s], "s", color="grey", ms=8, label=f"report's measurement ({s}x at {w} threads)")
+    for (engine, strat), g in ok.groupby(["engine", "strategy"]):
+        c = COLORS.get((engine, strat), None)
+        med = g.groupby("workers")[["speedup", "amdahl_speedup"]].median()
+        lab = f"{engine} ({'MPI ranks' if strat == 'mpi' else strat + ' threads'})"
+        ax.plot(med.index, med["speedup"], "o-", color=c, label=lab)
+        # spread of repeats: speedup of each repeat against the median 1-worker time
+        t1 = g[g.workers == 1]["loop_s"].median()
+        ax.plot(g["workers"], t1 / g["loop_s"], ".", color=c, alpha=0.5)
+        if med["amdahl_speedup"].notna().any():
+            pf = g["parallel_fraction"].dropna().iloc[0]
+            ax.plot(n, amdahl(pf, n), color=c, ls="--", lw=0.8,
+                    label=f"{lab}: Amdahl from its profile ({pf:.1%} parallel)")
+    ax.set_xlabel("workers (threads or MPI ranks)")
+    ax.set_ylabel("speedup (median loop time, 1 worker / n)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6.5, loc="upper left")
+    ax = axs[1]
+    for (engine, strat), g in ok.groupby(["engine", "strategy"]):
+        med = g.groupby("workers")["efficiency"].median()
+        ax.plot(med.index, med.values * 100, "o-", color=COLORS.get((engine, strat)), label=f"{engine} {strat}")
+    ax.axhline(100, color="k", ls=":", lw=1)
+    ax.plot([8], [2.92 / 8 * 100], "s", color="grey", label="report (36.5 % at 8)")
+    ax.set_xlabel("workers")
+    ax.set_ylabel("parallel efficiency (%)")
+    ax.set_ylim(0, 115)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax = axs[2]
+    if len(prof):
+        p1 = prof[prof.workers == prof.groupby(["engine", "strategy"]).workers.transform("min")]
+        med = p1.groupby(["engine", "strategy", "workers", "phase"])["seconds"].median().unstack("phase").fillna(0)
+        frac = med.div(med.sum(axis=1), axis=0) * 100
+        labels = [f"{e}\n{s}, {w} worker" for e, s, w in frac.index]
+        bottom = np.zeros(len(frac))
+        for phase in frac.columns:
+            ax.bar(labels, frac[phase].values, bottom=bottom, label=phase)
+            bottom += frac[phase].values
+        ax.set_ylabel("share of the loop time (%)")
+        ax.set_title("per-phase profile (single worker)")
+        ax.legend(fontsize=7, loc="upper right")
+        ax.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,161 @@
+"""Speedup curves: the report's OpenMP study, for both engines, on any scene.
+
+Method (the report's, made repeatable):
+1. the scene's fill and settle stages run once (LIGGGHTS, cached by hash) and
+   save the settled bed;
+2. every point (engine, strategy, workers) starts from that same bed and runs
+   the rest of the process (the plug removed, discharge) for a fixed number of
+   steps, ``repeats`` times;
+3. loop time excludes start-up and, for the reference solver, numba compile
+   time (reported apart); speedup, efficiency and the Karp-Flatt serial
+   fraction come from the medians; the Amdahl prediction uses the measured
+   single-worker profile (which phases run in parallel, which do not).
+"""
+from __future__ import annotations
+
+import os
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .result import write_csv_atomic
+from .runs import run_scene
+from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
+
+# Phases that run serially in each engine, from how each is parallelised:
+# LIGGGHTS (MPI domain decomposition) parallelises everything but its output;
+# the reference solver's Python step loop, error checks and output are serial.
+SERIAL_PHASES = {"liggghts": {"output"}, "reference": {"output", "other"}}
+
+# The report's measured curve and its Amdahl bound (SEED.md): 2.92x on 8
+# threads; contact force (80 %) parallel only -> 3.3x bound on 8 threads.
+REPORT_SPEEDUP = {8: 2.92}
+REPORT_PARALLEL_FRACTION = 0.80
+
+
+@dataclass(frozen=True)
+class Point:
+    engine: str
+    strategy: str  # "mpi" for LIGGGHTS
+    workers: int
+
+
+def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
+    """Run the scene's stages up to its last settle (LIGGGHTS) and save the bed; its path."""
+    data = scene.model_dump(mode="json")
+    stages = list(data["stages"])
+    last = max((i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)), default=None)
+    if last is None:
+        raise ValueError(f"{scene.name}: scaling needs a settle stage to make the bed")
+    data["stages"] = stages[:last + 1] + [{"kind": "save"}]
+    data["name"] = f"{scene.name}_bed"
+    bed_scene = scene_from_dict(data, source_dir=scene.source_dir)
+    res = run_scene(bed_scene, "liggghts", out=out, np=1, progress=progress)
+    if not res.ok:
+        raise RuntimeError(f"making the settled bed failed: {res.meta['error']}")
+    return Path(res.meta["run_dir"]) / "bed.dump"
+
+
+def timed_scene(scene: Scene, bed: Path, steps: int) -> Scene:
+    """The scene after its settle, started from ``bed``, running ``steps`` steps in all."""
+    data = scene.model_dump(mode="json")
+    last = max(i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage))
+    rest = []
+    for s in scene.stages[last + 1:]:
+        if isinstance(s, OpenStage):
+            rest.append(s.model_dump(mode="json"))
+    rest.append({"kind": "discharge" if scene.measure.outlet else "run",
+                 "duration": steps * scene.timestep})
+    data["stages"] = [{"kind": "load", "file": str(bed)}] + rest
+    data["name"] = f"{scene.name}_timed"
+    # Thermo output at its usual interval; no dumps in timed runs.
+    data["measure"] = {**data["measure"], "dump_interval": None, "trace_every": None}
+    return scene_from_dict(data, source_dir=scene.source_dir)
+
+
+def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strategies=("owner",),
+                repeats: int = 3, steps: int = 2000, progress=None) -> pd.DataFrame:
+    """Measure every point; write scaling.csv and speedup.png into ``out``; return the table."""
+    out = Path(out)
+    bed = settled_bed(scene, out / "bed", progress=progress)
+    timed = timed_scene(scene, bed, steps)
+    points = []
+    for engine, workers in engines.items():
+        for strat in (strategies if engine == "reference" else ("mpi",)):
+            for w in workers:
+                points.append(Point(engine, strat, w))
+    rows, profiles = [], []
+    for p in points:
+        for r in range(repeats):
+            pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
+            kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
+            res = run_scene(timed, p.engine, out=pdir, progress=progress, **kw)
+            m = res.meta
+            row = dict(engine=p.engine, strategy=p.strategy, workers=p.workers, repeat=r,
+                       status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
+                       loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
+                       steps=m.get("steps"), run_dir=m.get("run_dir"))
+            n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
+            row["particle_steps_per_s"] = (row["steps"] or 0) * n / row["loop_s"] if row["loop_s"] else np.nan
+            rows.append(row)
+            if res.ok:
+                for _, t in res.timings.iterrows():
+                    profiles.append(dict(engine=p.engine, strategy=p.strategy, workers=p.workers,
+                                         repeat=r, phase=t["phase"], seconds=t["seconds"]))
+    table = pd.DataFrame(rows)
+    prof = pd.DataFrame(profiles)
+    table = add_scaling_metrics(table, prof)
+    table["machine"] = f"{platform.node()} {platform.machine()} {os.cpu_count()} cores"
+    write_csv_atomic(table, out / "scaling.csv")
+    write_csv_atomic(prof, out / "profile.csv")
+    from .plots_scaling import speedup_plot
+
+    speedup_plot(table, prof, out / "speedup.png", title=f"{scene.name}: speedup")
+    return table
+
+
+def karp_flatt(speedup: float, n: int) -> float:
+    """Experimentally determined serial fraction e = (1/S - 1/n) / (1 - 1/n)."""
+    if n <= 1:
+        return float("nan")
+    return (1.0 / speedup - 1.0 / n) / (1.0 - 1.0 / n)
+
+
+def amdahl(parallel_fraction: float, n) -> np.ndarray:
+    return 1.0 / ((1.0 - parallel_fraction) + parallel_fraction / np.asarray(n, float))
+
+
+def parallel_fraction(prof: pd.DataFrame, engine: str, strategy: str) -> float:
+    """Share of the single-worker loop time spent in phases that run in parallel."""
+    p1 = prof[(prof.engine == engine) & (prof.strategy == strategy) & (prof.workers == 1)]
+    if p1.empty:
+        return float("nan")
+    per_phase = p1.groupby("phase")["seconds"].median()
+    total = per_phase.sum()
+    serial = per_phase[per_phase.index.isin(SERIAL_PHASES.get(engine, set()))].sum()
+    return float(1.0 - serial / total) if total > 0 else float("nan")
+
+
+def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame:
+    """Speedup, efficiency, Karp-Flatt and Amdahl prediction per row (from medians)."""
+    table = table.copy()
+    for col in ("speedup", "efficiency", "karp_flatt", "amdahl_speedup", "parallel_fraction"):
+        table[col] = np.nan
+    ok = table[table.status == "ok"]
+    for (engine, strat), g in ok.groupby(["engine", "strategy"]):
+        med = g.groupby("workers")["loop_s"].median()
+        if 1 not in med.index:
+            continue
+        pf = parallel_fraction(prof, engine, strat) if len(prof) else float("nan")
+        for w, t in med.items():
+            s = med[1] / t
+            sel = (table.engine == engine) & (table.strategy == strat) & (table.workers == w)
+            table.loc[sel, "speedup"] = s
+            table.loc[sel, "efficiency"] = s / w
+            table.loc[sel, "karp_flatt"] = karp_flatt(s, w)
+            table.loc[sel, "parallel_fraction"] = pf
+            table.loc[sel, "amdahl_speedup"] = float(amdahl(pf, w)) if pf == pf else np.nan
+    return table
