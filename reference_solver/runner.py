@@ -149,7 +149,7 @@ class _Recorder:
     def advance(self, nsteps: int, stage: str) -> None:
         sim = self.sim
         self.record(stage)  # LIGGGHTS prints a row at the setup of every run
-        remaining = int(nsteps)
+        remaining = nsteps = int(nsteps)
         while remaining > 0:
             k = min(remaining, self.thermo_every - sim.step_count % self.thermo_every)
             if self.dump_every:
@@ -157,7 +157,9 @@ class _Recorder:
             if self.trace_every:
                 k = min(k, self.trace_every - sim.step_count % self.trace_every)
             t = time.perf_counter()
-            sim.run(k)
+            # One LIGGGHTS `run` = one setup (list rebuild, force evaluation without
+            # advancing shear history); our chunks of it continue seamlessly.
+            sim.run(k, setup=remaining == nsteps)
             self.loop_s += time.perf_counter() - t
             remaining -= k
             if sim.step_count % self.thermo_every == 0:
@@ -311,7 +313,10 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         # JIT compilation happens inside the first run() calls; it is reported
         # apart and kept out of the loop time (a cached rerun compiles nothing).
         meta["compile_s"] = float(getattr(sim, "compile_seconds", 0.0))
-        meta["loop_s"] = max(0.0, rec.loop_s - meta["compile_s"])
+        # LIGGGHTS' "Loop time" excludes each run's setup (list build, first force
+        # evaluation); so does ours.
+        meta["setup_s"] = float(getattr(sim, "setup_seconds", 0.0))
+        meta["loop_s"] = max(0.0, rec.loop_s - meta["compile_s"] - meta["setup_s"])
         meta["steps"] = sim.step_count
         t = {p: float(sim.timers.get(p, 0.0)) for p in PHASES}
         accounted = sum(v for p, v in t.items() if p != "other")

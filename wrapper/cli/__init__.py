@@ -11,7 +11,7 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import (check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
+from . import (bench, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
                scaling, submit, sweep, verify)
 
 COMMANDS = {
@@ -24,6 +24,7 @@ COMMANDS = {
     "demo": demo,
     "verify": verify,
     "scaling": scaling,
+    "bench": bench,
     "profiles": profiles,
     "submit": submit,
     "status": status,

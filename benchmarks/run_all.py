@@ -1,0 +1,25 @@
+"""`make bench`: the benchmarks behind benchmarks/RESULTS.md (never part of make test).
+
+1. `lgh bench`: throughput of both engines on dense lattice beds of 10k, 100k
+   and 900k particles, 1 and all workers, both reference force strategies,
+   3 repeats (medians), peak memory, the machine recorded.
+2. `lgh scaling cases/hopper_small.toml`: speedup curves from the settled
+   hopper bed, LIGGGHTS ranks and reference threads.
+Results land in runs/bench and runs/scaling-hopper_small; copy the tables
+into RESULTS.md with the machine line they print.
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+LGH = str(Path(sys.executable).parent / "lgh")
+
+
+def main() -> int:
+    rc = subprocess.call([LGH, "bench", "--out", "runs/bench"])
+    rc |= subprocess.call([LGH, "scaling", "cases/hopper_small.toml", "--out", "runs/scaling-hopper_small"])
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""Throughput of both engines on dense beds (10k, 100k, 900k particles).
+
+Each point is a separate ``lgh run`` process (so its peak memory is its own),
+from the same lattice bed (wrapper.bedgen), repeated; the table reports
+medians.  Particle-steps per second = particles x steps / loop time (compile
+and setup excluded); contact-steps per second uses the bed's contact count.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .bedgen import count_contacts, lattice_bed, write_bed
+from .result import write_csv_atomic
+
+RADIUS = 0.0015  # m
+MEM_WRAPPER = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:]); "
+               "print('LGH_MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
+               "sys.exit(p.returncode)")
+
+
+def bench_case(n: int, folder: Path, steps: int) -> Path:
+    """Write a bed of ``n`` spheres and a box scene that loads it and runs ``steps`` steps."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pos, lo, hi = lattice_bed(n, RADIUS)
+    write_bed(folder / "bed.dump", pos, RADIUS, lo, hi)
+    lo, hi = lo.tolist(), hi.tolist()  # Python floats: their repr is valid TOML
+    (folder / "contacts.json").write_text(json.dumps({"contacts": count_contacts(pos, RADIUS)}))
+    walls = [("floor", "z", 0.0), ("xlo", "x", 0.0), ("xhi", "x", hi[0]),
+             ("ylo", "y", 0.0), ("yhi", "y", hi[1])]
+    wall_toml = "".join(f'\n[[walls]]\nkind = "plane"\nname = "{nm}"\nmaterial = "steel"\naxis = "{ax}"\n'
+                        f"position = {pos_!r}\n" for nm, ax, pos_ in walls)
+    dt = 1.1486275619633289e-05  # 0.2 Rayleigh time of these beads
+    case = f'''# Benchmark: {n} glass beads on a lattice in a box (written by lgh bench)
+name = "bench_{n}"
+
+[domain]
+lo = [{lo[0] - 2 * RADIUS!r}, {lo[1] - 2 * RADIUS!r}, {lo[2] - 2 * RADIUS!r}]
+hi = [{hi[0] + 2 * RADIUS!r}, {hi[1] + 2 * RADIUS!r}, {hi[2]!r}]
+
+[materials.glass]
+density = 2500.0
+youngs_modulus = 5.0e7
+poisson_ratio = 0.25
+
+[materials.steel]
+density = 7800.0
+youngs_modulus = 2.0e8
+poisson_ratio = 0.3
+
+[[contacts]]
+materials = ["glass", "glass"]
+restitution = 0.6
+friction = 0.5
+
+[[contacts]]
+materials = ["glass", "steel"]
+restitution = 0.6
+friction = 0.4
+
+[particles]
+material = "glass"
+size = {{ kind = "constant", radius = {RADIUS!r} }}
+{wall_toml}
+[[stages]]
+kind = "load"
+file = "bed.dump"
+
+[[stages]]
+kind = "run"
+duration = {steps * dt!r}
+
+[measure]
+thermo_interval = {steps * dt / 4!r}
+
+[numerics]
+timestep = {dt!r}
+skin = 0.00075
+'''
+    path = folder / f"bench_{n}.toml"
+    path.write_text(case)
+    return path
+
+
+def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -> dict:
+    lgh = Path(sys.executable).parent / "lgh"
+    cmd = [str(lgh), "run", str(case), "--engine", engine, "--out", str(out), "--force"]
+    cmd += ["--np", str(workers)] if engine == "liggghts" else ["--threads", str(workers), "--strategy", strategy]
+    proc = subprocess.run([sys.executable, "-c", MEM_WRAPPER, *cmd], capture_output=True, text=True)
+    rss = next((int(line.split()[1]) for line in proc.stdout.splitlines()
+                if line.startswith("LGH_MAXRSS_KB")), None)
+    run_dirs = [Path(line) for line in proc.stdout.splitlines() if line.startswith(str(out))]
+    meta = json.loads((run_dirs[-1] / "run.json").read_text()) if run_dirs else {}
+    return {"status": meta.get("status", "failed"), "error": meta.get("error") or proc.stderr.strip()[-300:],
+            "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
+            "steps": meta.get("steps"), "peak_rss_mb": rss / 1024 if rss else None,
+            "run_dir": str(run_dirs[-1]) if run_dirs else None}
+
+
+def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
+              engines=("liggghts", "reference"), strategies=("owner", "pair"),
+              pstep_budget: float = 2e7) -> pd.DataFrame:
+    out = Path(out)
+    workers = sorted(set(workers or (1, os.cpu_count() or 1)))
+    rows = []
+    for n in sizes:
+        steps = max(20, int(pstep_budget / n))
+        case = bench_case(n, out / f"bed_{n}", steps)
+        contacts = json.loads((case.parent / "contacts.json").read_text())["contacts"]
+        for engine in engines:
+            for strat in (strategies if engine == "reference" else ("mpi",)):
+                for w in workers:
+                    for r in range(repeats):
+                        res = run_point(case, engine, w, strat, out / "points" / f"{n}-{engine}-{strat}-{w}-r{r}")
+                        loop = res["loop_s"] or float("nan")
+                        rows.append(dict(particles=n, contacts=contacts, engine=engine, strategy=strat,
+                                         workers=w, repeat=r, **res,
+                                         particle_steps_per_s=n * (res["steps"] or 0) / loop,
+                                         contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
+                        print(f"bench {n:>7} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
+                              f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
+                        write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
+    table = pd.DataFrame(rows)
+    table["machine"] = machine_line()
+    write_csv_atomic(table, out / "bench.csv")
+    return table
+
+
+def machine_line() -> str:
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.node()}: {cpu or platform.processor()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def markdown_table(table: pd.DataFrame) -> str:
+    ok = table[table.status == "ok"]
+    med = ok.groupby(["particles", "engine", "strategy", "workers"]).agg(
+        particle_steps_per_s=("particle_steps_per_s", "median"),
+        contact_steps_per_s=("contact_steps_per_s", "median"),
+        peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
+        compile_s=("compile_s", "median")).reset_index()
+    lines = ["| particles | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
+             "ratio to LIGGGHTS 1 rank | peak RSS (MB) | runs | compile (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for _, r in med.iterrows():
+        base = med[(med.particles == r.particles) & (med.engine == "liggghts") & (med.workers == 1)]
+        ratio = r.particle_steps_per_s / base.particle_steps_per_s.iloc[0] if len(base) else np.nan
+        lines.append(f"| {r.particles} | {r.engine} | {r.strategy} | {r.workers} | "
+                     f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | {ratio:.2f} | "
+                     f"{r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
+    return "\n".join(lines)

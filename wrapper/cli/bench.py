@@ -1,0 +1,26 @@
+import os
+from pathlib import Path
+
+from ..bench import machine_line, markdown_table, run_bench
+
+HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
+
+
+def add_arguments(p):
+    p.add_argument("--sizes", default="10000,100000,900000", help="bed sizes (default 10000,100000,900000)")
+    p.add_argument("--workers", default=None, help=f"worker counts (default 1,{os.cpu_count()})")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--engine", action="append", choices=["liggghts", "reference"])
+    p.add_argument("--out", default="runs/bench")
+
+
+def main(args) -> int:
+    sizes = [int(x) for x in args.sizes.split(",")]
+    workers = [int(x) for x in args.workers.split(",")] if args.workers else None
+    table = run_bench(Path(args.out), sizes=sizes, workers=workers, repeats=args.repeats,
+                      engines=tuple(args.engine or ("liggghts", "reference")))
+    md = f"Machine: {machine_line()}\n\n" + markdown_table(table) + "\n"
+    (Path(args.out) / "bench.md").write_text(md)
+    print(md)
+    print(Path(args.out) / "bench.csv")
+    return 0 if (table.status == "ok").all() else 1
