@@ -1,0 +1,69 @@
+"""The same scene on both engines, started from the same settled bed.
+
+LIGGGHTS fills and settles the tiny hopper and saves the bed; both engines
+load it (LIGGGHTS through read_data) and discharge for 0.2 s.  With the same
+initial state, the same contact law and integrator, the two runs agree at
+first to a few parts in 1e5 and then drift apart as tiny differences (order
+of floating-point operations) amplify chaotically in a dense granular flow, as
+in any two DEM codes; the bulk flow must still agree.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from helpers import case_dict
+from wrapper.runs import run_scene
+from wrapper.scene import scene_from_dict
+
+pytestmark = pytest.mark.liggghts
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cross")
+    d = case_dict("tiny_hopper")
+    d["name"] = "tiny_bed"
+    d["stages"] = d["stages"][:2] + [{"kind": "save"}]
+    bed_run = run_scene(scene_from_dict(d), "liggghts", out=out)
+    assert bed_run.ok, bed_run.meta["error"]
+    bed = Path(bed_run.meta["run_dir"]) / "bed.dump"
+    d2 = case_dict("tiny_hopper")
+    d2["name"] = "tiny_from_bed"
+    d2["stages"] = [{"kind": "load", "file": str(bed)}] + d2["stages"][2:]
+    scene = scene_from_dict(d2)
+    return {e: run_scene(scene, e, out=out) for e in ("liggghts", "reference")}
+
+
+def test_both_ok(both):
+    for e, r in both.items():
+        assert r.ok, (e, r.meta["error"])
+        assert r.meta["variables"]["inserted"] == [200.0]
+
+
+def test_same_state_at_start(both):
+    a, b = both["liggghts"].thermo, both["reference"].thermo
+    m = a.merge(b, on="step", suffixes=("_l", "_r"))
+    first = m.iloc[0]
+    assert first["step"] == 0 and first["atoms_l"] == first["atoms_r"] == 200
+    # 1e-6: LIGGGHTS prints thermo values with 8 significant digits.
+    assert first["ke_r"] == pytest.approx(first["ke_l"], rel=1e-6)
+    early = m[(m["step"] > 0) & (m["step"] <= 400)]
+    assert len(early) >= 2
+    # 1e-3 over the first 400 steps: measured here 3e-5 after 174 steps and
+    # 4e-4 after 348 (small differences amplify fast in a dense bed); a wrong
+    # force law or a missed wall contact gives percent-level differences.
+    rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
+    assert rel < 1e-3, rel
+
+
+def test_bulk_flow_agrees(both):
+    a, b = both["liggghts"].discharge, both["reference"].discharge
+    na, nb = a["count_out"].iloc[-1], b["count_out"].iloc[-1]
+    assert na > 100 and nb > 100
+    # 10 %: after ~1000 steps the two runs are different realisations of the same
+    # flow; their discharged counts after 0.2 s differed by 1-5 % in repeated
+    # trials here, and a systematic physics difference (e.g. friction or a wall
+    # leak) shifts it by more.
+    assert abs(na - nb) / na < 0.10, (na, nb)
