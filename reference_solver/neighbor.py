@@ -1,0 +1,255 @@
+"""Cell lists, spatial sorting, Verlet neighbour lists and history hand-over (``Neigh`` phase).
+
+A neighbour list is rebuilt when any particle moved more than ``skin/2``
+since the last build (LIGGGHTS ``neigh_modify delay 0 check yes``).  On a
+rebuild the particles are re-sorted by cell (a stable counting sort), which
+keeps neighbours close in memory; the tangential history of every touching
+pair and wall contact is carried over to the new list and the new particle
+order.
+
+A pair (i, j) is listed when ``|x_i - x_j| < R_i + R_j + skin`` (LIGGGHTS'
+granular list criterion).  Lists are CSR arrays: ``start`` (n+1,) int64 and
+``idx`` (E,) int32.  ``half=True`` keeps each pair once, in the list of the
+lower index; ``half=False`` keeps it in both lists.  The building order of
+entries depends only on positions and the particle order, never on the
+thread count.
+
+Units: m.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import njit, njit_parallel, prange
+
+
+def cell_grid(x, rcut, n_max_cells):
+    """Cell grid covering the points ``x`` (n,3) with cells at least ``rcut`` (m) wide.
+
+    Returns ``(lo (3,), inv_size (3,), ncell (3,) int64)``.  The cell size is
+    enlarged when the box would need more than ``n_max_cells`` cells (sparse
+    scenes), which only makes the candidate search a little wider.
+    """
+    lo = x.min(axis=0)
+    hi = x.max(axis=0)
+    ext = np.maximum(hi - lo, 0.0)
+    size = float(rcut)
+    for _ in range(64):
+        ncell = np.maximum(np.floor(ext / size).astype(np.int64), 1)
+        if int(np.prod(ncell)) <= n_max_cells:
+            break
+        size *= 1.25
+    cs = np.where(ncell > 1, ext / ncell, size)
+    cs = np.maximum(cs, size)  # never smaller than the cutoff
+    # keep the top boundary inside the last cell
+    inv = 1.0 / (cs * (1.0 + 1e-12))
+    return lo.astype(np.float64), inv.astype(np.float64), ncell.astype(np.int64)
+
+
+@njit
+def sort_by_cell(x, keep, lo, inv, ncell):
+    """Stable counting sort of the kept particles by cell index.
+
+    Returns ``(perm, cell_start)``: ``perm[new] = old`` index (kept ones only),
+    and ``cell_start`` (ncells+1,) offsets of each cell in the new order.
+    """
+    n = x.shape[0]
+    nx = ncell[0]
+    ny = ncell[1]
+    nz = ncell[2]
+    ncells = nx * ny * nz
+    cell = np.empty(n, np.int64)
+    counts = np.zeros(ncells + 1, np.int64)
+    for i in range(n):
+        if keep[i]:
+            cx = int((x[i, 0] - lo[0]) * inv[0])
+            cy = int((x[i, 1] - lo[1]) * inv[1])
+            cz = int((x[i, 2] - lo[2]) * inv[2])
+            cx = min(max(cx, 0), nx - 1)
+            cy = min(max(cy, 0), ny - 1)
+            cz = min(max(cz, 0), nz - 1)
+            cc = (cz * ny + cy) * nx + cx
+            cell[i] = cc
+            counts[cc + 1] += 1
+        else:
+            cell[i] = -1
+    for cc in range(ncells):
+        counts[cc + 1] += counts[cc]
+    start = counts.copy()
+    nkeep = counts[ncells]
+    perm = np.empty(nkeep, np.int64)
+    fill = counts[:ncells].copy()
+    for i in range(n):
+        cc = cell[i]
+        if cc >= 0:
+            perm[fill[cc]] = i
+            fill[cc] += 1
+    return perm, start
+
+
+@njit_parallel
+def _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, counts):
+    nchunk = bounds.size - 1
+    nx = ncell[0]
+    ny = ncell[1]
+    nz = ncell[2]
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            xi = x[i, 0]
+            yi = x[i, 1]
+            zi = x[i, 2]
+            ri = radius[i] + skin
+            cx = min(max(int((xi - lo[0]) * inv[0]), 0), nx - 1)
+            cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
+            cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
+            cnt = 0
+            for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
+                for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
+                        cc = (zz * ny + yy) * nx + xx
+                        jlo = cell_start[cc]
+                        if half and jlo <= i:
+                            jlo = i + 1
+                        for j in range(jlo, cell_start[cc + 1]):
+                            if j == i:
+                                continue
+                            dx = xi - x[j, 0]
+                            dy = yi - x[j, 1]
+                            dz = zi - x[j, 2]
+                            cut = ri + radius[j]
+                            if dx * dx + dy * dy + dz * dz < cut * cut:
+                                cnt += 1
+            counts[i] = cnt
+
+
+@njit_parallel
+def _fill_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, start, idx):
+    nchunk = bounds.size - 1
+    nx = ncell[0]
+    ny = ncell[1]
+    nz = ncell[2]
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            xi = x[i, 0]
+            yi = x[i, 1]
+            zi = x[i, 2]
+            ri = radius[i] + skin
+            cx = min(max(int((xi - lo[0]) * inv[0]), 0), nx - 1)
+            cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
+            cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
+            pos = start[i]
+            for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
+                for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
+                        cc = (zz * ny + yy) * nx + xx
+                        jlo = cell_start[cc]
+                        if half and jlo <= i:
+                            jlo = i + 1
+                        for j in range(jlo, cell_start[cc + 1]):
+                            if j == i:
+                                continue
+                            dx = xi - x[j, 0]
+                            dy = yi - x[j, 1]
+                            dz = zi - x[j, 2]
+                            cut = ri + radius[j]
+                            if dx * dx + dy * dy + dz * dz < cut * cut:
+                                idx[pos] = j
+                                pos += 1
+
+
+def build_neighbor_list(x, radius, lo, inv, ncell, cell_start, skin, half, bounds):
+    """CSR Verlet list ``(start (n+1,) int64, idx (E,) int32)`` of sorted particles."""
+    n = x.shape[0]
+    counts = np.zeros(n, np.int64)
+    if n:
+        _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, counts)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    idx = np.empty(int(start[-1]), np.int32)
+    if n:
+        _fill_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, start, idx)
+    return start, idx
+
+
+@njit_parallel
+def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
+                          old_start, old_idx, old_hist, old_touch, half, bounds):
+    """Carry the shear history of touching pairs from the old list to the new one.
+
+    Only pairs touching now need it: any other entry would be reset by the
+    next force evaluation, which uses these same positions.  ``perm[new] =
+    old`` particle index.  With ``half`` the old entry is looked up in the
+    list of the lower old index.  New entries without history get
+    ``touch = 0`` (their ``hist`` row is never read before being zeroed).
+    """
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            oi = perm[i]
+            ri = radius[i]
+            for k in range(start[i], start[i + 1]):
+                touch[k] = 0
+                j = idx[k]
+                dx = x[i, 0] - x[j, 0]
+                dy = x[i, 1] - x[j, 1]
+                dz = x[i, 2] - x[j, 2]
+                rs = ri + radius[j]
+                if dx * dx + dy * dy + dz * dz >= rs * rs:
+                    continue
+                oj = perm[j]
+                a = oi
+                b = oj
+                if half and oj < oi:
+                    a = oj
+                    b = oi
+                for m in range(old_start[a], old_start[a + 1]):
+                    if old_idx[m] == b:
+                        if old_touch[m] != 0:
+                            hist[k, 0] = old_hist[m, 0]
+                            hist[k, 1] = old_hist[m, 1]
+                            hist[k, 2] = old_hist[m, 2]
+                            touch[k] = 1
+                        break
+
+
+@njit_parallel
+def transfer_wall_history(start, code, hist, touch, perm, old_start, old_code,
+                          old_hist, old_touch, bounds):
+    """Carry wall-contact history over a rebuild, keyed by (particle, wall code).
+
+    ``code`` is a stable wall element index (primitive wall or triangle).
+    """
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            oi = perm[i]
+            for k in range(start[i], start[i + 1]):
+                touch[k] = 0
+                w = code[k]
+                for m in range(old_start[oi], old_start[oi + 1]):
+                    if old_code[m] == w:
+                        if old_touch[m] != 0:
+                            hist[k, 0] = old_hist[m, 0]
+                            hist[k, 1] = old_hist[m, 1]
+                            hist[k, 2] = old_hist[m, 2]
+                            touch[k] = 1
+                        break
+
+
+def balanced_bounds(work, nchunk):
+    """Split ``range(len(work))`` into ``nchunk`` contiguous chunks of about equal ``work``.
+
+    This is the static equivalent of the report's ``schedule(dynamic)``: coarse
+    particles have more contacts, so chunks are cut by cumulative work, not by
+    particle count.  Returns (nchunk+1,) int64 bounds.
+    """
+    n = len(work)
+    bounds = np.zeros(nchunk + 1, np.int64)
+    bounds[-1] = n
+    if n == 0 or nchunk == 1:
+        return bounds
+    cum = np.cumsum(work, dtype=np.float64)
+    total = cum[-1]
+    targets = total * np.arange(1, nchunk) / nchunk
+    bounds[1:-1] = np.searchsorted(cum, targets)
+    return np.maximum.accumulate(bounds)

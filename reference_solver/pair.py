@@ -1,0 +1,568 @@
+"""Particle-particle force kernels (the ``Pair`` phase).
+
+Two parallel strategies, chosen by ``Simulation(strategy=...)``:
+
+``owner`` (owner-computes, no reduction)
+    Every pair is evaluated once, in the orientation (smaller id, larger id),
+    and its result (force on the first particle, torques on both) is stored
+    in the pair's slot; then each particle sums *its own* contacts from its
+    full contact list (the pairs it owns plus the pairs it is the partner
+    of), in a fixed order.  No particle is written by two threads, there are
+    no per-thread buffers and no reduction, both owners get exactly opposite
+    forces, and the result is bit-identical for any thread count.  (The
+    literal variant that evaluates every contact twice, once per owner, was
+    measured 1.8x slower and dropped; see benchmarks/bench_reference_core.py.)
+
+``pair`` (pair-once, the method of the OpenMP report)
+    Half list (each pair once).  Each chunk of particles (one per thread)
+    accumulates into its own force/torque buffer; :func:`reduce_buffers`
+    sums the buffers in parallel over particles and zeroes them for the next
+    step.  The result depends on the thread count only through the order of
+    the floating-point sums (rounding level).
+
+How a chunk is processed (both strategies)
+------------------------------------------
+1. *Scan*: for every list entry the distance test ``|x_i - x_j| < R_i + R_j``
+   is done and touching entries are appended, branch-free, to a batch of
+   ``BATCH`` contacts (list order is kept).
+2. *Gather*: for each contact of a full batch, the data of the pair in its
+   canonical orientation is copied into a flat per-chunk scratch array.
+3. *Compute*: :func:`compute_batch_plain` / :func:`compute_batch_rolling`
+   evaluate the contact law (:mod:`reference_solver.contact`, same formulas
+   and operation order) for the whole batch in one branch-free loop that LLVM
+   turns into SIMD code; the scratch rows sit at compile-time-constant offsets
+   so the vectoriser can prove they do not overlap.  Branches of the scalar
+   law (Coulomb cap, zero shear, rolling with zero spin) are evaluated as
+   selects between the values both branches would produce, which gives the
+   same bits as the scalar code.
+4. *Scatter*: forces and torques are added to the owners (or to the chunk's
+   buffer), the new shear history is stored.
+
+Both kernels take ``roll`` = the rolling-friction coefficient matrix or
+``None``; numba prunes the ``roll is not None`` branches at compile time, so a
+scene without rolling friction runs kernels without any rolling code.
+
+Units: positions m, velocities m/s, angular velocities rad/s, radii m,
+masses kg, gravity m/s^2, forces N, torques N m, history m.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit, njit_always_inline, njit_parallel, prange
+from .errors import OVERLAP_PAIR
+from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
+
+#: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, ~43 kB)
+BATCH = 128
+
+# rows of the per-chunk scratch (each row BATCH doubles): inputs ...
+R_DX, R_DY, R_DZ, R_RSQ = 0, 1, 2, 3
+R_RI, R_RJ, R_MI, R_MJ = 4, 5, 6, 7
+R_VR1, R_VR2, R_VR3 = 8, 9, 10
+R_WIX, R_WIY, R_WIZ, R_WJX, R_WJY, R_WJZ = 11, 12, 13, 14, 15, 16
+R_KN, R_SN, R_ST, R_G, R_MU, R_RMU = 17, 18, 19, 20, 21, 22
+R_S0, R_S1, R_S2 = 23, 24, 25
+# ... and outputs
+R_FX, R_FY, R_FZ = 26, 27, 28
+R_TPX, R_TPY, R_TPZ = 29, 30, 31
+R_TQX, R_TQY, R_TQZ = 32, 33, 34
+R_DELTAN = 35
+R_N0, R_N1, R_N2 = 36, 37, 38
+NROW = 39
+
+_B = BATCH
+
+
+@njit_always_inline
+def _contact_math(S, m, dt, update):
+    """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
+
+    Returns ``(kn, deltan, enx, eny, enz)`` for the rolling-friction term.
+    """
+    B = _B
+    ddx = S[R_DX * B + m]
+    ddy = S[R_DY * B + m]
+    ddz = S[R_DZ * B + m]
+    r = math.sqrt(S[R_RSQ * B + m])
+    rinv = 1.0 / r
+    enx = ddx * rinv
+    eny = ddy * rinv
+    enz = ddz * rinv
+    mi = S[R_MI * B + m]
+    mj = S[R_MJ * B + m]
+    meff = mi * mj / (mi + mj)
+    ri = S[R_RI * B + m]
+    rj = S[R_RJ * B + m]
+    radsum = ri + rj
+    vr1 = S[R_VR1 * B + m]
+    vr2 = S[R_VR2 * B + m]
+    vr3 = S[R_VR3 * B + m]
+    vn = vr1 * enx + vr2 * eny + vr3 * enz
+    vt1 = vr1 - vn * enx
+    vt2 = vr2 - vn * eny
+    vt3 = vr3 - vn * enz
+    deltan = radsum - r
+    cri = ri - 0.5 * deltan
+    crj = rj - 0.5 * deltan
+    wr1 = (cri * S[R_WIX * B + m] + crj * S[R_WJX * B + m]) * rinv
+    wr2 = (cri * S[R_WIY * B + m] + crj * S[R_WJY * B + m]) * rinv
+    wr3 = (cri * S[R_WIZ * B + m] + crj * S[R_WJZ * B + m]) * rinv
+    vtr1 = vt1 - (ddz * wr2 - ddy * wr3)
+    vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
+    vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
+
+    reff = ri * rj / (ri + rj)
+    sqrtval = math.sqrt(reff * deltan)
+    sn = S[R_SN * B + m] * sqrtval
+    st = S[R_ST * B + m] * sqrtval
+    kn = S[R_KN * B + m] * sqrtval
+    kt = st
+    cg = S[R_G * B + m]
+    gamman = cg * math.sqrt(sn * meff)
+    gammat = cg * math.sqrt(st * meff)
+    fn = -gamman * vn + kn * deltan
+
+    s0 = S[R_S0 * B + m]
+    s1 = S[R_S1 * B + m]
+    s2 = S[R_S2 * B + m]
+    if update:
+        s0 = s0 + vtr1 * dt
+        s1 = s1 + vtr2 * dt
+        s2 = s2 + vtr3 * dt
+        rsht = s0 * enx + s1 * eny + s2 * enz
+        s0 -= rsht * enx
+        s1 -= rsht * eny
+        s2 -= rsht * enz
+    shrmag = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    ft1 = -(kt * s0)
+    ft2 = -(kt * s1)
+    ft3 = -(kt * s2)
+    ft_shear = kt * shrmag
+    ft_friction = S[R_MU * B + m] * abs(fn)
+    # Coulomb: both branches evaluated, the right one selected (same bits as if/else)
+    capped = ft_shear > ft_friction
+    nonzero = shrmag != 0.0
+    ratio = ft_friction / ft_shear
+    c1 = ft1 * ratio if nonzero else 0.0
+    c2 = ft2 * ratio if nonzero else 0.0
+    c3 = ft3 * ratio if nonzero else 0.0
+    d1 = ft1 - gammat * vtr1
+    d2 = ft2 - gammat * vtr2
+    d3 = ft3 - gammat * vtr3
+    ft1 = c1 if capped else d1
+    ft2 = c2 if capped else d2
+    ft3 = c3 if capped else d3
+    rescale = capped & nonzero & update
+    s0 = -ft1 / kt if rescale else s0
+    s1 = -ft2 / kt if rescale else s1
+    s2 = -ft3 / kt if rescale else s2
+
+    tor1 = eny * ft3 - enz * ft2
+    tor2 = enz * ft1 - enx * ft3
+    tor3 = enx * ft2 - eny * ft1
+    S[R_FX * B + m] = fn * enx + ft1
+    S[R_FY * B + m] = fn * eny + ft2
+    S[R_FZ * B + m] = fn * enz + ft3
+    S[R_TPX * B + m] = -cri * tor1
+    S[R_TPY * B + m] = -cri * tor2
+    S[R_TPZ * B + m] = -cri * tor3
+    S[R_TQX * B + m] = -crj * tor1
+    S[R_TQY * B + m] = -crj * tor2
+    S[R_TQZ * B + m] = -crj * tor3
+    S[R_DELTAN * B + m] = deltan
+    S[R_N0 * B + m] = s0
+    S[R_N1 * B + m] = s1
+    S[R_N2 * B + m] = s2
+    return kn, deltan, enx, eny, enz, ri, rj
+
+
+@njit
+def compute_batch_plain(S, dt, update):
+    """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction)."""
+    for m in range(_B):
+        _contact_math(S, m, dt, update)
+
+
+@njit
+def compute_batch_rolling(S, dt, update):
+    """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
+
+    ``Tr = (w_i - w_j) * (rmu kn deltan reff / |w_i - w_j|)`` minus its normal
+    part; ``T_i -= Tr``, ``T_j += Tr``; nothing when ``|w_i - w_j| = 0``.
+    """
+    B = _B
+    for m in range(B):
+        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update)
+        w1 = S[R_WIX * B + m] - S[R_WJX * B + m]
+        w2 = S[R_WIY * B + m] - S[R_WJY * B + m]
+        w3 = S[R_WIZ * B + m] - S[R_WJZ * B + m]
+        wmag = math.sqrt(w1 * w1 + w2 * w2 + w3 * w3)
+        reff = ri * rj / (ri + rj)
+        scale = S[R_RMU * B + m] * kn * deltan * reff / wmag
+        t1 = w1 * scale
+        t2 = w2 * scale
+        t3 = w3 * scale
+        dot = t1 * enx + t2 * eny + t3 * enz
+        spin = wmag > 0.0
+        a1 = t1 - enx * dot if spin else 0.0
+        a2 = t2 - eny * dot if spin else 0.0
+        a3 = t3 - enz * dot if spin else 0.0
+        S[R_TPX * B + m] = S[R_TPX * B + m] - a1
+        S[R_TPY * B + m] = S[R_TPY * B + m] - a2
+        S[R_TPZ * B + m] = S[R_TPZ * B + m] - a3
+        S[R_TQX * B + m] = S[R_TQX * B + m] + a1
+        S[R_TQY * B + m] = S[R_TQY * B + m] + a2
+        S[R_TQZ * B + m] = S[R_TQZ * B + m] + a3
+
+
+@njit_always_inline
+def _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
+            table, roll, swap):
+    """Copy the canonical-orientation data of ``nb`` touching entries into ``S``."""
+    B = _B
+    for m in range(nb):
+        k = kk[m]
+        i = ii[m]
+        j = nb_idx[k]
+        sw = pid[j] < pid[i]
+        p = j if sw else i
+        q = i if sw else j
+        swap[m] = 1 if sw else 0
+        dx = x[p, 0] - x[q, 0]
+        dy = x[p, 1] - x[q, 1]
+        dz = x[p, 2] - x[q, 2]
+        S[R_DX * B + m] = dx
+        S[R_DY * B + m] = dy
+        S[R_DZ * B + m] = dz
+        S[R_RSQ * B + m] = dx * dx + dy * dy + dz * dz
+        S[R_RI * B + m] = radius[p]
+        S[R_RJ * B + m] = radius[q]
+        S[R_MI * B + m] = mass[p]
+        S[R_MJ * B + m] = mass[q]
+        S[R_VR1 * B + m] = v[p, 0] - v[q, 0]
+        S[R_VR2 * B + m] = v[p, 1] - v[q, 1]
+        S[R_VR3 * B + m] = v[p, 2] - v[q, 2]
+        S[R_WIX * B + m] = omega[p, 0]
+        S[R_WIY * B + m] = omega[p, 1]
+        S[R_WIZ * B + m] = omega[p, 2]
+        S[R_WJX * B + m] = omega[q, 0]
+        S[R_WJY * B + m] = omega[q, 1]
+        S[R_WJZ * B + m] = omega[q, 2]
+        tp = ptype[p]
+        tq = ptype[q]
+        S[R_KN * B + m] = table[tp, tq, C_KN]
+        S[R_SN * B + m] = table[tp, tq, C_SN]
+        S[R_ST * B + m] = table[tp, tq, C_ST]
+        S[R_G * B + m] = table[tp, tq, C_GAMMA]
+        S[R_MU * B + m] = table[tp, tq, C_MU]
+        if roll is not None:
+            S[R_RMU * B + m] = roll[tp, tq]
+        new = fresh[m] != 0
+        S[R_S0 * B + m] = 0.0 if new else hist[k, 0]
+        S[R_S1 * B + m] = 0.0 if new else hist[k, 1]
+        S[R_S2 * B + m] = 0.0 if new else hist[k, 2]
+
+
+@njit_always_inline
+def _compute(S, dt, update, roll):
+    if roll is not None:
+        compute_batch_rolling(S, dt, update)
+    else:
+        compute_batch_plain(S, dt, update)
+
+
+@njit_always_inline
+def _check_overlap(S, m, c, i, overlap_fraction, err):
+    B = _B
+    ri = S[R_RI * B + m]
+    rj = S[R_RJ * B + m]
+    rmin = ri if ri < rj else rj
+    dn = S[R_DELTAN * B + m]
+    if dn > overlap_fraction * rmin and err[c, 0] == 0.0:
+        err[c, 0] = OVERLAP_PAIR
+        err[c, 1] = i
+        err[c, 2] = dn / rmin
+
+
+@njit
+def _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
+                 hist, table, roll, dt, update, res, slot_swap, overlap_fraction, err):
+    """Evaluate a batch and store each pair's result in its slot ``res[k]``:
+    force on the first (smaller-id) particle, torque on it, torque on the second."""
+    B = _B
+    _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
+            table, roll, swap)
+    _compute(S, dt, update, roll)
+    for m in range(nb):
+        k = kk[m]
+        res[k, 0] = S[R_FX * B + m]
+        res[k, 1] = S[R_FY * B + m]
+        res[k, 2] = S[R_FZ * B + m]
+        res[k, 3] = S[R_TPX * B + m]
+        res[k, 4] = S[R_TPY * B + m]
+        res[k, 5] = S[R_TPZ * B + m]
+        res[k, 6] = S[R_TQX * B + m]
+        res[k, 7] = S[R_TQY * B + m]
+        res[k, 8] = S[R_TQZ * B + m]
+        slot_swap[k] = swap[m]
+        hist[k, 0] = S[R_N0 * B + m]
+        hist[k, 1] = S[R_N1 * B + m]
+        hist[k, 2] = S[R_N2 * B + m]
+        _check_overlap(S, m, c, ii[m], overlap_fraction, err)
+
+
+@njit
+def _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
+                hist, table, roll, dt, update, b, overlap_fraction, err):
+    B = _B
+    _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
+            table, roll, swap)
+    _compute(S, dt, update, roll)
+    for m in range(nb):
+        k = kk[m]
+        i = ii[m]
+        j = nb_idx[k]
+        sw = swap[m] != 0
+        p = j if sw else i
+        q = i if sw else j
+        fx = S[R_FX * B + m]
+        fy = S[R_FY * B + m]
+        fz = S[R_FZ * B + m]
+        b[p, 0] += fx
+        b[p, 1] += fy
+        b[p, 2] += fz
+        b[q, 0] -= fx
+        b[q, 1] -= fy
+        b[q, 2] -= fz
+        b[p, 3] += S[R_TPX * B + m]
+        b[p, 4] += S[R_TPY * B + m]
+        b[p, 5] += S[R_TPZ * B + m]
+        b[q, 3] += S[R_TQX * B + m]
+        b[q, 4] += S[R_TQY * B + m]
+        b[q, 5] += S[R_TQZ * B + m]
+        hist[k, 0] = S[R_N0 * B + m]
+        hist[k, 1] = S[R_N1 * B + m]
+        hist[k, 2] = S[R_N2 * B + m]
+        _check_overlap(S, m, c, i, overlap_fraction, err)
+
+
+def make_scratch(nchunk):
+    """Per-chunk work arrays of the pair kernels: ``(S, kk, ii, fresh, swap)``."""
+    return (np.zeros((nchunk, NROW * BATCH)), np.zeros((nchunk, BATCH), np.int64),
+            np.zeros((nchunk, BATCH), np.int64), np.zeros((nchunk, BATCH), np.uint8),
+            np.zeros((nchunk, BATCH), np.uint8))
+
+
+@njit_parallel
+def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
+                      nb_start, nb_idx, hist, touch, table, roll,
+                      dt, update, gravity, f, torque, bounds,
+                      overlap_fraction, err, scratch, res, slot_swap, rev_start, rev_idx):
+    """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
+
+    Pass 1 evaluates every touching entry of the half list ``nb_start/nb_idx``
+    once and stores its result in ``res[k]`` (E, 9) with ``slot_swap[k] = 1``
+    when the list owner is the second (larger-id) particle of the pair.
+    Pass 2 sets, for each particle i, ``f[i]`` = sum over its contacts -- first
+    the entries of its own list, then those of ``rev_start/rev_idx`` (entries
+    of other lists that name i) -- of +F or -F, plus ``m_i * gravity`` (added
+    after the pair forces, as ``fix gravity`` does in ``post_force``), and
+    ``torque[i]`` likewise.  ``hist`` (E, 3) / ``touch`` (E,) are the shear
+    history and "was touching at the last evaluation" flag; a new contact
+    starts from zero history, a separated one is marked untouched (LIGGGHTS
+    ``surfacesClose``).  ``bounds`` (nchunk+1,) splits particles into chunks,
+    one per thread; ``scratch`` comes from :func:`make_scratch`.  ``err``
+    (nchunk, 3) receives ``(code, particle index, overlap/radius)`` of the
+    first overlap beyond ``overlap_fraction`` in each chunk.
+    """
+    S_all, kk_all, ii_all, fr_all, sw_all = scratch
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        S = S_all[c]
+        kk = kk_all[c]
+        ii = ii_all[c]
+        fresh = fr_all[c]
+        swap = sw_all[c]
+        nb = 0
+        for i in range(bounds[c], bounds[c + 1]):
+            xi = x[i, 0]
+            yi = x[i, 1]
+            zi = x[i, 2]
+            ri = radius[i]
+            for k in range(nb_start[i], nb_start[i + 1]):
+                j = nb_idx[k]
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                dz = zi - x[j, 2]
+                rs = ri + radius[j]
+                hit = dx * dx + dy * dy + dz * dz < rs * rs
+                kk[nb] = k
+                ii[nb] = i
+                fresh[nb] = 1 if touch[k] == 0 else 0
+                touch[k] = 1 if hit else 0
+                nb += 1 if hit else 0
+                if nb == BATCH:
+                    _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
+                                 ptype, pid, nb_idx, hist, table, roll, dt, update, res,
+                                 slot_swap, overlap_fraction, err)
+                    nb = 0
+        if nb:
+            _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
+                         nb_idx, hist, table, roll, dt, update, res, slot_swap,
+                         overlap_fraction, err)
+    gx = gravity[0]
+    gy = gravity[1]
+    gz = gravity[2]
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            tx = 0.0
+            ty = 0.0
+            tz = 0.0
+            # branch-free: a slot that is not touching contributes exactly +0.0
+            # (its stale contents are finite: res starts zeroed at each rebuild)
+            for k in range(nb_start[i], nb_start[i + 1]):
+                # i owns slot k: it is the first particle unless the slot is swapped
+                on = touch[k] != 0
+                second = slot_swap[k] != 0
+                sgn = (-1.0 if second else 1.0) if on else 0.0
+                tsc = 1.0 if on else 0.0
+                off = 6 if second else 3
+                fx += sgn * res[k, 0]
+                fy += sgn * res[k, 1]
+                fz += sgn * res[k, 2]
+                tx += tsc * res[k, off]
+                ty += tsc * res[k, off + 1]
+                tz += tsc * res[k, off + 2]
+            for r in range(rev_start[i], rev_start[i + 1]):
+                k = rev_idx[r]
+                # i is the partner of slot k: the second particle unless swapped
+                on = touch[k] != 0
+                second = slot_swap[k] == 0
+                sgn = (-1.0 if second else 1.0) if on else 0.0
+                tsc = 1.0 if on else 0.0
+                off = 6 if second else 3
+                fx += sgn * res[k, 0]
+                fy += sgn * res[k, 1]
+                fz += sgn * res[k, 2]
+                tx += tsc * res[k, off]
+                ty += tsc * res[k, off + 1]
+                tz += tsc * res[k, off + 2]
+            m = mass[i]
+            f[i, 0] = fx + m * gx
+            f[i, 1] = fy + m * gy
+            f[i, 2] = fz + m * gz
+            torque[i, 0] = tx
+            torque[i, 1] = ty
+            torque[i, 2] = tz
+
+
+@njit_parallel
+def pair_forces_half(x, v, omega, radius, mass, ptype, pid,
+                     nb_start, nb_idx, hist, touch, table, roll,
+                     dt, update, buf, bounds, overlap_fraction, err, scratch):
+    """Pair-once forces from a half neighbour list into per-thread buffers.
+
+    ``buf`` (nchunk, n, 6) holds force (N) and torque (N m) per chunk and
+    particle; it must be zero on entry (``reduce_buffers`` leaves it so).
+    Chunk c writes only ``buf[c]``.  Other arguments as in
+    :func:`pair_forces_owner`.
+    """
+    S_all, kk_all, ii_all, fr_all, sw_all = scratch
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        b = buf[c]
+        S = S_all[c]
+        kk = kk_all[c]
+        ii = ii_all[c]
+        fresh = fr_all[c]
+        swap = sw_all[c]
+        nb = 0
+        for i in range(bounds[c], bounds[c + 1]):
+            xi = x[i, 0]
+            yi = x[i, 1]
+            zi = x[i, 2]
+            ri = radius[i]
+            for k in range(nb_start[i], nb_start[i + 1]):
+                j = nb_idx[k]
+                dx = xi - x[j, 0]
+                dy = yi - x[j, 1]
+                dz = zi - x[j, 2]
+                rs = ri + radius[j]
+                hit = dx * dx + dy * dy + dz * dz < rs * rs
+                kk[nb] = k
+                ii[nb] = i
+                fresh[nb] = 1 if touch[k] == 0 else 0
+                touch[k] = 1 if hit else 0
+                nb += 1 if hit else 0
+                if nb == BATCH:
+                    _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
+                                ptype, pid, nb_idx, hist, table, roll, dt, update, b,
+                                overlap_fraction, err)
+                    nb = 0
+        if nb:
+            _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
+                        nb_idx, hist, table, roll, dt, update, b, overlap_fraction, err)
+
+
+@njit_parallel
+def reduce_buffers(buf, mass, gravity, f, torque, bounds):
+    """``f = sum_c buf[c, :, :3] + m g`` and ``torque = sum_c buf[c, :, 3:]``; zero ``buf``.
+
+    Parallel over particles (chunked by ``bounds``), so the reduction and the
+    zeroing -- serial phases in the report's profile -- scale with threads.
+    """
+    nchunk = bounds.size - 1
+    nbuf = buf.shape[0]
+    gx = gravity[0]
+    gy = gravity[1]
+    gz = gravity[2]
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            s0 = buf[0, i, 0]
+            s1 = buf[0, i, 1]
+            s2 = buf[0, i, 2]
+            s3 = buf[0, i, 3]
+            s4 = buf[0, i, 4]
+            s5 = buf[0, i, 5]
+            for t in range(1, nbuf):
+                s0 += buf[t, i, 0]
+                s1 += buf[t, i, 1]
+                s2 += buf[t, i, 2]
+                s3 += buf[t, i, 3]
+                s4 += buf[t, i, 4]
+                s5 += buf[t, i, 5]
+            for t in range(nbuf):
+                for d in range(6):
+                    buf[t, i, d] = 0.0
+            m = mass[i]
+            f[i, 0] = s0 + m * gx
+            f[i, 1] = s1 + m * gy
+            f[i, 2] = s2 + m * gz
+            torque[i, 0] = s3
+            torque[i, 1] = s4
+            torque[i, 2] = s5
+
+
+@njit
+def reverse_list(start, idx, n):
+    """For a half list, the CSR ``(rev_start, rev_idx)`` of entries naming each particle
+    as partner: ``rev_idx`` holds entry indices k, ordered by the list owner."""
+    counts = np.zeros(n + 1, np.int64)
+    for k in range(idx.size):
+        counts[idx[k] + 1] += 1
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    rev = np.empty(idx.size, np.int64)
+    fill = counts[:n].copy()
+    for i in range(n):
+        for k in range(start[i], start[i + 1]):
+            j = idx[k]
+            rev[fill[j]] = k
+            fill[j] += 1
+    return counts, rev

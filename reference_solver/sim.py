@@ -1,0 +1,750 @@
+"""The array-level reference DEM solver: :class:`Simulation`.
+
+It reproduces one LIGGGHTS-PUBLIC 3.8 ``run`` of a deck with
+``pair_style gran model hertz tangential history [rolling_friction cdt]``,
+``fix wall/gran model hertz tangential history`` (primitive planes and
+cylinders, triangle meshes), ``fix nve/sphere`` and ``fix gravity``.
+
+One time step, as LAMMPS' ``Verlet::run`` orders it:
+
+1. ``initial_integrate`` (half kick, drift) -- *integrate* timer;
+2. neighbour check and, when any particle moved more than ``skin/2`` since
+   the last build, re-sort + rebuild of the lists -- *neigh*;
+3. forces from zero: particle pairs, then gravity -- *pair*; then walls
+   (primitives in the order they were added, then meshes) -- *walls*;
+4. ``final_integrate`` (half kick) and checks -- *integrate*;
+5. outlet counting/deletion and error reporting -- *other*.
+
+Every :meth:`Simulation.run` starts with LIGGGHTS' *setup*: a neighbour
+build and a force evaluation in which the shear history is not advanced
+(``shearupdate = 0`` while ``update->setupflag``).  A run split in two is
+therefore the same trajectory as a deck with two ``run`` commands, not as
+one long run; ``run(n, setup=False)`` continues without a setup.
+
+Units are SI throughout: m, s, kg, m/s, rad/s, N, N m, J.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numba
+import numpy as np
+
+from . import errors as _err
+from .errors import SimulationError
+from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
+from .materials import pair_table, sphere_mass
+from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, sort_by_cell,
+                       transfer_pair_history, transfer_wall_history)
+from .pair import make_scratch, pair_forces_half, pair_forces_owner, reduce_buffers, reverse_list
+from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
+                    count_primitive_candidates, count_triangle_candidates,
+                    fill_primitive_candidates, fill_triangle_candidates, mesh_wall_forces,
+                    primitive_wall_forces, triangle_normals)
+
+TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
+STRATEGIES = ("owner", "pair")
+_AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
+
+# feature sets already compiled (or loaded from numba's cache) in this process
+_WARM_FEATURES: set = set()
+
+
+def _vec3(name, value):
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.size != 3 or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected 3 finite numbers, got {value!r}")
+    return np.ascontiguousarray(arr)
+
+
+def _rows3(name, value, n):
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name}: expected shape ({n}, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: must be finite")
+    return np.ascontiguousarray(arr)
+
+
+class Simulation:
+    """A DEM scene of spheres and static walls, integrated like LIGGGHTS 3.8.
+
+    Parameters
+    ----------
+    dt : float
+        Time step (s).
+    gravity : (3,) float
+        Gravitational acceleration vector (m/s^2), added as ``m g`` to the force.
+    domain_lo, domain_hi : (3,) float
+        Domain box (m).  A particle leaving it raises :class:`SimulationError`
+        (LIGGGHTS would lose it).
+    skin : float
+        Neighbour skin (m); lists are rebuilt when a particle moved more than
+        ``skin/2`` since the last build.
+    youngs, poisson : (ntypes,) arrays
+        Young's modulus (Pa, >= 5e6) and Poisson ratio per type (0-based;
+        LIGGGHTS type = our type + 1).  Walls have types of their own.
+    restitution, friction : (ntypes, ntypes) arrays
+        Coefficients of restitution and sliding friction per type pair.
+    rolling_friction : (ntypes, ntypes) array or None
+        CDT rolling friction coefficients; ``None`` compiles kernels without
+        any rolling-friction code.
+    threads : int
+        Worker threads (numba prange).
+    strategy : {"owner", "pair"}
+        ``"owner"``: owner-computes from a full list, no reduction,
+        bit-identical results for any thread count.  ``"pair"``: pair-once
+        from a half list with one force buffer per thread and a reduction.
+    overlap_fraction : float
+        Largest allowed overlap as a fraction of the smaller radius (walls:
+        of the particle radius) before :class:`SimulationError` is raised.
+    """
+
+    def __init__(self, dt, gravity, domain_lo, domain_hi, skin,
+                 youngs, poisson, restitution, friction,
+                 rolling_friction=None, threads=1, strategy="owner",
+                 overlap_fraction=0.05):
+        self.dt = float(dt)
+        if not (self.dt > 0.0 and math.isfinite(self.dt)):
+            raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
+        self.gravity = _vec3("gravity", gravity)
+        self.domain_lo = _vec3("domain_lo", domain_lo)
+        self.domain_hi = _vec3("domain_hi", domain_hi)
+        if np.any(self.domain_hi <= self.domain_lo):
+            raise ValueError("domain_hi: must exceed domain_lo on every axis")
+        self.skin = float(skin)
+        if not (self.skin > 0.0 and math.isfinite(self.skin)):
+            raise ValueError(f"skin: must be a positive length in m, got {skin!r}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"strategy: must be one of {STRATEGIES}, got {strategy!r}")
+        self.strategy = strategy
+        threads = int(threads)
+        if threads < 1 or threads > numba.config.NUMBA_NUM_THREADS:
+            raise ValueError(f"threads: must be in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads}")
+        self.threads = threads
+        self.overlap_fraction = float(overlap_fraction)
+        if not self.overlap_fraction > 0.0:
+            raise ValueError("overlap_fraction: must be > 0")
+
+        self._material_args = (np.array(youngs, dtype=float), np.array(poisson, dtype=float),
+                               np.array(restitution, dtype=float), np.array(friction, dtype=float),
+                               None if rolling_friction is None else np.array(rolling_friction, dtype=float))
+        self.table = pair_table(youngs, poisson, restitution, friction, rolling_friction)
+        self.ntypes = self.table.shape[0]
+        self._roll = None if rolling_friction is None else np.ascontiguousarray(
+            self.table[:, :, 5].copy())
+
+        nchunk = self.threads
+        self._nchunk = nchunk
+        # per-particle state (structure of arrays, sorted by cell after each rebuild)
+        self._x = np.zeros((0, 3))
+        self._v = np.zeros((0, 3))
+        self._omega = np.zeros((0, 3))
+        self._f = np.zeros((0, 3))
+        self._torque = np.zeros((0, 3))
+        self._x_old = np.zeros((0, 3))
+        self._x_build = np.zeros((0, 3))
+        self._radius = np.zeros(0)
+        self._mass = np.zeros(0)
+        self._dtfm = np.zeros(0)
+        self._dtirot = np.zeros(0)
+        self._ptype = np.zeros(0, np.int64)
+        self._pid = np.zeros(0, np.int64)
+        self._dead = np.zeros(0, np.uint8)
+        self._exit = np.zeros(0, np.uint8)
+        self._next_id = 1
+        self._n_dead = 0
+        self._far_count = 0
+
+        # walls: stable element indices, never compacted (removed -> inactive)
+        self._walls = {}
+        self._next_wid = 0
+        self._pkind = np.zeros(0, np.int64)
+        self._paxis = np.zeros(0, np.int64)
+        self._pparam = np.zeros((0, 3))
+        self._pwtype = np.zeros(0, np.int64)
+        self._pactive = np.zeros(0, np.uint8)
+        self._tri = np.zeros((0, 3, 3))
+        self._tnorm = np.zeros((0, 3))
+        self._ttype = np.zeros(0, np.int64)
+        self._tmesh = np.zeros(0, np.int64)
+        self._tactive = np.zeros(0, np.uint8)
+        self._copl = (np.zeros(1, np.int64), np.zeros(0, np.int64))
+        self._bins = None
+        self._bins_dirty = True
+
+        # lists (CSR) and their histories
+        self._empty_lists()
+        self._bounds = np.zeros(nchunk + 1, np.int64)
+        self._buf = np.zeros((nchunk, 0, 6))
+        self._pair_scratch = make_scratch(nchunk)
+        self._scr_f = np.zeros((nchunk, 1, 4))
+        self._scr_i = np.zeros((nchunk, 1, 2), np.int64)
+        self._maxdisp = np.zeros(nchunk)
+        self._nexit = np.zeros(nchunk, np.int64)
+        self._err = np.zeros((nchunk, 3))
+        self._outlet = np.array([-1.0, 0.0, -1.0])
+
+        self.step_count = 0
+        self.timers = {k: 0.0 for k in TIMER_PHASES}
+        self.setup_seconds = 0.0
+        self.compile_seconds = 0.0
+        self.neigh_builds = 0
+        self._mass_out = 0.0
+        self._count_out = 0
+        self.discharge_log = []  #: (time s, mass_out kg, count_out) after each step that discharged
+        self._dirty = True       # particles/walls changed since the last force evaluation
+        self._failed = None
+        self._warm = False
+
+    # ------------------------------------------------------------------ scene building
+    def add_particles(self, x, v, omega, radius, density, ptype):
+        """Add spheres; returns their stable integer ids (1, 2, ... like LIGGGHTS atom ids).
+
+        ``x``, ``v``, ``omega``: (n,3) position (m), velocity (m/s), angular
+        velocity (rad/s); ``radius`` (m) and ``density`` (kg/m^3): (n,);
+        ``ptype``: (n,) 0-based material types.  Mass ``4 pi/3 r^3 rho``.
+        """
+        radius = np.asarray(radius, dtype=np.float64).reshape(-1)
+        n = radius.size
+        x = _rows3("x", x, n)
+        v = _rows3("v", v, n)
+        omega = _rows3("omega", omega, n)
+        density = np.asarray(density, dtype=np.float64).reshape(-1)
+        if density.size != n:
+            raise ValueError(f"density: expected {n} entries, got {density.size}")
+        ptype = np.asarray(ptype).reshape(-1)
+        if ptype.size != n or not np.issubdtype(ptype.dtype, np.integer):
+            raise ValueError(f"ptype: expected {n} integer types")
+        ptype = ptype.astype(np.int64)
+        if np.any(~np.isfinite(radius)) or np.any(radius <= 0.0):
+            raise ValueError("radius: must be positive (m)")
+        if np.any(~np.isfinite(density)) or np.any(density <= 0.0):
+            raise ValueError("density: must be positive (kg/m^3)")
+        if np.any(ptype < 0) or np.any(ptype >= self.ntypes):
+            raise ValueError(f"ptype: must be in 0..{self.ntypes - 1}")
+        if np.any(x < self.domain_lo) or np.any(x > self.domain_hi):
+            raise ValueError("x: particles must lie inside the domain box")
+        mass = sphere_mass(radius, density)
+        dtfm, dtirot = integration_factors(self.dt, mass, radius)
+        ids = np.arange(self._next_id, self._next_id + n, dtype=np.int64)
+        self._next_id += n
+        cat = np.concatenate
+        self._x = np.ascontiguousarray(cat([self._x, x]))
+        self._v = np.ascontiguousarray(cat([self._v, v]))
+        self._omega = np.ascontiguousarray(cat([self._omega, omega]))
+        self._f = np.ascontiguousarray(cat([self._f, np.zeros((n, 3))]))
+        self._torque = np.ascontiguousarray(cat([self._torque, np.zeros((n, 3))]))
+        self._x_old = np.ascontiguousarray(cat([self._x_old, x]))
+        self._x_build = np.ascontiguousarray(cat([self._x_build, x]))
+        self._radius = np.ascontiguousarray(cat([self._radius, radius]))
+        self._mass = np.ascontiguousarray(cat([self._mass, mass]))
+        self._dtfm = np.ascontiguousarray(cat([self._dtfm, dtfm]))
+        self._dtirot = np.ascontiguousarray(cat([self._dtirot, dtirot]))
+        self._ptype = np.ascontiguousarray(cat([self._ptype, ptype]))
+        self._pid = np.ascontiguousarray(cat([self._pid, ids]))
+        self._dead = np.ascontiguousarray(cat([self._dead, np.zeros(n, np.uint8)]))
+        self._exit = np.ascontiguousarray(cat([self._exit, np.zeros(n, np.uint8)]))
+        self._dirty = True
+        self._bins_dirty = True  # the largest radius may have changed
+        return ids.copy()
+
+    def _new_wall(self, info):
+        wid = self._next_wid
+        self._next_wid += 1
+        self._walls[wid] = info
+        self._dirty = True
+        return wid
+
+    def _check_type(self, wtype):
+        wtype = int(wtype)
+        if wtype < 0 or wtype >= self.ntypes:
+            raise ValueError(f"wtype: must be in 0..{self.ntypes - 1}, got {wtype}")
+        return wtype
+
+    def _add_primitive(self, kind, axis, param, wtype):
+        idx = self._pkind.size
+        self._pkind = np.append(self._pkind, np.int64(kind))
+        self._paxis = np.append(self._paxis, np.int64(axis))
+        self._pparam = np.ascontiguousarray(np.vstack([self._pparam, np.asarray(param, float)[None, :]]))
+        self._pwtype = np.append(self._pwtype, np.int64(wtype))
+        self._pactive = np.append(self._pactive, np.uint8(1))
+        return idx
+
+    def add_plane(self, point, normal, wtype):
+        """Add a LIGGGHTS primitive ``xplane``/``yplane``/``zplane`` wall; returns its wall id.
+
+        ``normal`` must be along a coordinate axis (its sign does not matter:
+        LIGGGHTS primitive planes are two-sided); the plane passes through
+        ``point`` (m).  ``wtype`` is the wall's 0-based material type.
+        """
+        point = _vec3("point", point)
+        normal = _vec3("normal", normal)
+        nz = np.nonzero(normal)[0]
+        if nz.size != 1:
+            raise ValueError(f"normal: LIGGGHTS primitive planes are axis-aligned, got {normal}")
+        axis = int(nz[0])
+        wtype = self._check_type(wtype)
+        idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0], wtype)
+        return self._new_wall({"kind": "plane", "index": idx, "active": True})
+
+    def add_cylinder(self, axis, center, radius, wtype):
+        """Add a LIGGGHTS primitive ``xcylinder``/``ycylinder``/``zcylinder``; returns its wall id.
+
+        ``axis`` in {"x","y","z"} (or 0,1,2); ``center``: a 3-d point on the
+        axis, or the two coordinates in LIGGGHTS' argument order (the axes
+        ``(axis+1)%3`` and ``(axis+2)%3``, i.e. (y,z) for x, (z,x) for y,
+        (x,y) for z); ``radius`` (m).  Two-sided like LIGGGHTS (particles are
+        normally inside).
+        """
+        if axis not in _AXES:
+            raise ValueError(f"axis: must be 'x', 'y' or 'z', got {axis!r}")
+        a = _AXES[axis]
+        center = np.asarray(center, dtype=np.float64).reshape(-1)
+        if center.size == 3:
+            c1, c2 = center[(a + 1) % 3], center[(a + 2) % 3]
+        elif center.size == 2:
+            c1, c2 = center
+        else:
+            raise ValueError("center: give a 3-d point on the axis or 2 coordinates")
+        radius = float(radius)
+        if not radius > 0.0:
+            raise ValueError("radius: must be positive (m)")
+        wtype = self._check_type(wtype)
+        idx = self._add_primitive(CYLINDER, a, [radius, float(c1), float(c2)], wtype)
+        return self._new_wall({"kind": "cylinder", "index": idx, "active": True})
+
+    def add_mesh(self, triangles, wtype):
+        """Add a static triangle mesh wall (``fix mesh/surface`` + ``wall/gran mesh``).
+
+        ``triangles``: (m,3,3) vertex coordinates (m), the same triangles as
+        the STL file the LIGGGHTS deck reads.  Returns the wall id.
+        """
+        tri = np.asarray(triangles, dtype=np.float64)
+        if tri.ndim != 3 or tri.shape[1:] != (3, 3) or tri.shape[0] == 0:
+            raise ValueError(f"triangles: expected shape (m, 3, 3), got {tri.shape}")
+        if not np.all(np.isfinite(tri)):
+            raise ValueError("triangles: must be finite")
+        normals = triangle_normals(tri)
+        wtype = self._check_type(wtype)
+        wid = self._next_wid
+        first = self._tri.shape[0]
+        m = tri.shape[0]
+        self._tri = np.ascontiguousarray(np.concatenate([self._tri, tri]))
+        self._tnorm = np.ascontiguousarray(np.concatenate([self._tnorm, normals]))
+        self._ttype = np.append(self._ttype, np.full(m, wtype, np.int64))
+        self._tmesh = np.append(self._tmesh, np.full(m, wid, np.int64))
+        self._tactive = np.append(self._tactive, np.ones(m, np.uint8))
+        self._copl = coplanar_neighbors(self._tri, self._tnorm, self._tmesh)
+        self._bins_dirty = True
+        return self._new_wall({"kind": "mesh", "first": first, "count": m, "active": True})
+
+    def remove_wall(self, wid):
+        """Remove a wall (e.g. the orifice plug); its contact histories are dropped.
+
+        Takes effect at the next force evaluation (the setup of the next run).
+        """
+        info = self._walls.get(wid)
+        if info is None or not info["active"]:
+            raise KeyError(f"no active wall with id {wid}")
+        info["active"] = False
+        if info["kind"] == "mesh":
+            self._tactive[info["first"]:info["first"] + info["count"]] = 0
+            self._bins_dirty = True
+        else:
+            self._pactive[info["index"]] = 0
+        self._dirty = True
+
+    def set_outlet(self, z, direction=-1):
+        """Counting plane at height ``z`` (m): a particle whose centre crosses it
+        (downward for ``direction=-1``) is counted (mass, count, time) and deleted,
+        like ``fix massflow/mesh ... delete_atoms yes`` (which deletes at the next
+        re-neighbouring; we delete at the end of the step)."""
+        direction = -1.0 if direction < 0 else 1.0
+        self._outlet = np.array([2.0, float(z), direction])
+
+    # ------------------------------------------------------------------ read-out
+    def _order(self):
+        live = np.nonzero(self._dead == 0)[0]
+        return live[np.argsort(self._pid[live], kind="stable")]
+
+    @property
+    def n(self):
+        """Number of live particles."""
+        return int(self._dead.size - self._n_dead)
+
+    @property
+    def time(self):
+        """Simulated time (s) = step_count * dt."""
+        return self.step_count * self.dt
+
+    @property
+    def ids(self):
+        """Stable ids of live particles, ascending (the order of every array property)."""
+        return self._pid[self._order()].copy()
+
+    positions = property(lambda self: self._x[self._order()].copy(), doc="(n,3) positions, m, id order")
+    velocities = property(lambda self: self._v[self._order()].copy(), doc="(n,3) velocities, m/s, id order")
+    omegas = property(lambda self: self._omega[self._order()].copy(), doc="(n,3) angular velocities, rad/s")
+    radii = property(lambda self: self._radius[self._order()].copy(), doc="(n,) radii, m, id order")
+    masses = property(lambda self: self._mass[self._order()].copy(), doc="(n,) masses, kg, id order")
+    types = property(lambda self: self._ptype[self._order()].copy(), doc="(n,) 0-based types, id order")
+    forces = property(lambda self: self._f[self._order()].copy(),
+                      doc="(n,3) total forces of the last evaluation (N), id order (LIGGGHTS fx fy fz)")
+    torques = property(lambda self: self._torque[self._order()].copy(),
+                       doc="(n,3) total torques of the last evaluation (N m), id order")
+
+    @property
+    def discharged(self):
+        """``(mass_out_cumulative kg, count_out_cumulative)`` through the outlet."""
+        return self._mass_out, self._count_out
+
+    def kinetic_energy(self):
+        """Translational kinetic energy of live particles (J), LIGGGHTS thermo ``ke``."""
+        return float(kinetic_energy(self._v, self._mass, self._dead))
+
+    # ------------------------------------------------------------------ running
+    def run(self, nsteps, setup=True, callback=None, every=0):
+        """Integrate ``nsteps`` time steps (one LIGGGHTS ``run nsteps``).
+
+        ``setup=True`` (LIGGGHTS semantics) first rebuilds the lists and
+        re-evaluates the forces without advancing the shear history.
+        ``setup=False`` continues seamlessly (ignored when particles or walls
+        changed since the last force evaluation).  ``callback(sim)`` is called
+        every ``every`` steps; its time counts as *output*.
+        Raises :class:`SimulationError` on NaN, excessive overlap, a particle
+        leaving the domain or crossing a wall.
+        """
+        nsteps = int(nsteps)
+        if nsteps < 0:
+            raise ValueError("nsteps: must be >= 0")
+        if self._failed is not None:
+            raise self._failed
+        numba.set_num_threads(self.threads)
+        if not self._warm:
+            self._warmup()
+        t0 = _time.perf_counter()
+        if setup or self._dirty:
+            self._setup()
+        self.setup_seconds += _time.perf_counter() - t0
+        timers = self.timers
+        for _ in range(nsteps):
+            self._step(timers)
+            if callback is not None and every and self.step_count % every == 0:
+                t = _time.perf_counter()
+                callback(self)
+                timers["output"] += _time.perf_counter() - t
+
+    def _setup(self):
+        numba.set_num_threads(self.threads)
+        self._rebuild()
+        self._forces(update=False)
+        self._check_errors()
+        self._dirty = False
+
+    def _step(self, timers):
+        perf = _time.perf_counter
+        numba.set_num_threads(self.threads)
+        t0 = perf()
+        self.step_count += 1
+        initial_integrate(self._x, self._v, self._omega, self._f, self._torque, self._dtfm,
+                          self._dtirot, self.dt, self._x_old, self._x_build, self.skin,
+                          self._bounds, self._maxdisp, self._err)
+        t1 = perf()
+        timers["integrate"] += t1 - t0
+        if self._maxdisp.max() > 0.25 * self.skin * self.skin:
+            self._rebuild()
+        t2 = perf()
+        timers["neigh"] += t2 - t1
+        self._forces(update=True, timers=timers)
+        t3 = perf()
+        final_integrate(self._x, self._x_old, self._v, self._omega, self._f, self._torque,
+                        self._dtfm, self._dtirot, self._dead, self.domain_lo, self.domain_hi,
+                        self._outlet, self._exit, self._bounds, self._nexit, self._err)
+        t4 = perf()
+        timers["integrate"] += t4 - t3
+        self._check_errors()
+        if self._outlet[0] >= 0 and self._nexit.any():
+            self._discharge()
+        timers["other"] += perf() - t4
+
+    def _forces(self, update, timers=None):
+        perf = _time.perf_counter
+        t0 = perf()
+        if self.strategy == "owner":
+            pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
+                              self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
+                              self.table, self._roll, self.dt, update, self.gravity,
+                              self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
+                              self._pair_scratch, self._res, self._slot_swap, self._rev_start,
+                              self._rev_idx)
+        else:
+            pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
+                             self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
+                             self.table, self._roll, self.dt, update, self._buf, self._bounds,
+                             self.overlap_fraction, self._err, self._pair_scratch)
+            reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
+        t1 = perf()
+        if self._pkind.size and self._wp_code.size:
+            primitive_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius,
+                                  self._mass, self._ptype, self._wp_start, self._wp_code,
+                                  self._wp_hist, self._wp_touch, self._pkind, self._paxis,
+                                  self._pparam, self._pwtype, self.table, self._roll, self.dt,
+                                  update, self._f, self._torque, self._bounds,
+                                  self.overlap_fraction, self._err)
+        if self._tri.shape[0] and self._wt_code.size:
+            mesh_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius, self._mass,
+                             self._ptype, self._wt_start, self._wt_code, self._wt_hist,
+                             self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
+                             self._copl[0], self._copl[1], self.table, self._roll, self.dt,
+                             update, self._f, self._torque, self._bounds, self._scr_f,
+                             self._scr_i, self.overlap_fraction, self._err)
+        if timers is not None:
+            t2 = perf()
+            timers["pair"] += t1 - t0
+            timers["walls"] += t2 - t1
+
+    def _check_errors(self):
+        err = self._err
+        if not err[:, 0].any():
+            return
+        c = int(np.nonzero(err[:, 0])[0][0])
+        code = int(err[c, 0])
+        idx = int(err[c, 1])
+        detail = float(err[c, 2])
+        pid = int(self._pid[idx]) if 0 <= idx < self._pid.size else None
+        cause = _err.CAUSES.get(code, f"error code {code}")
+        if code == _err.CROSSED_WALL:
+            cause += f" (wall element {int(detail)})"
+            detail = math.nan
+        exc = SimulationError(self.step_count, self.time, pid, cause, code, detail)
+        self._failed = exc
+        err[:] = 0.0
+        raise exc
+
+    def _discharge(self):
+        idx = np.nonzero(self._exit)[0]
+        self._exit[idx] = 0
+        self._nexit[:] = 0
+        self._mass_out += float(self._mass[idx].sum())
+        self._count_out += int(idx.size)
+        self.discharge_log.append((self.time, self._mass_out, self._count_out))
+        self._delete(idx)
+
+    def _delete(self, idx):
+        """Retire particles without touching the lists: park them far outside the
+        domain, at rest, with zero half-kick factors, until the next rebuild drops them."""
+        span = float(np.max(self.domain_hi - self.domain_lo))
+        spacing = 10.0 * (2.0 * float(self._radius.max()) + self.skin) + span
+        for i in idx:
+            self._far_count += 1
+            far = self.domain_hi + (10.0 * span + self._far_count * spacing)
+            self._x[i] = far
+            self._x_old[i] = far
+            self._x_build[i] = far
+            self._v[i] = 0.0
+            self._omega[i] = 0.0
+            self._f[i] = 0.0
+            self._torque[i] = 0.0
+            self._dtfm[i] = 0.0
+            self._dtirot[i] = 0.0
+            self._dead[i] = 1
+        self._n_dead += len(idx)
+
+    # ------------------------------------------------------------------ neighbour lists
+    def _empty_lists(self):
+        z64 = np.zeros(0, np.int64)
+        self._nb_start = np.zeros(1, np.int64)
+        self._nb_idx = np.zeros(0, np.int32)
+        self._rev_start = np.zeros(1, np.int64)
+        self._rev_idx = np.zeros(0, np.int64)
+        self._res = np.zeros((0, 9))
+        self._slot_swap = np.zeros(0, np.uint8)
+        self._hist = np.zeros((0, 3))
+        self._touch = np.zeros(0, np.uint8)
+        self._wp_start = np.zeros(1, np.int64)
+        self._wp_code = z64.copy()
+        self._wp_hist = np.zeros((0, 3))
+        self._wp_touch = np.zeros(0, np.uint8)
+        self._wt_start = np.zeros(1, np.int64)
+        self._wt_code = z64.copy()
+        self._wt_hist = np.zeros((0, 3))
+        self._wt_touch = np.zeros(0, np.uint8)
+
+    def _rebuild(self):
+        """Drop deleted particles, re-sort by cell, rebuild all lists, carry histories over."""
+        self.neigh_builds += 1
+        nchunk = self._nchunk
+        keep = self._dead == 0
+        nkeep = int(keep.sum())
+        old = (self._nb_start, self._nb_idx, self._hist, self._touch,
+               self._wp_start, self._wp_code, self._wp_hist, self._wp_touch,
+               self._wt_start, self._wt_code, self._wt_hist, self._wt_touch)
+        n_old = self._dead.size
+        if nkeep == 0:
+            perm = np.zeros(0, np.int64)
+            lo = np.zeros(3)
+            inv = np.ones(3)
+            ncell = np.ones(3, np.int64)
+            cell_start = np.zeros(2, np.int64)
+        else:
+            rmax = float(self._radius[keep].max())
+            lo, inv, ncell = cell_grid(self._x[keep], 2.0 * rmax + self.skin, max(8 * nkeep, 4096))
+            perm, cell_start = sort_by_cell(self._x, keep.astype(np.uint8), lo, inv, ncell)
+        if old[0].size != n_old + 1:
+            # particles were added since the last build: old lists cover a prefix only
+            pad = np.full(n_old + 1 - old[0].size, old[0][-1], np.int64)
+            old = (np.concatenate([old[0], pad]),) + old[1:4] + \
+                  (np.concatenate([old[4], np.full(n_old + 1 - old[4].size, old[4][-1], np.int64)]),) + \
+                  old[5:8] + \
+                  (np.concatenate([old[8], np.full(n_old + 1 - old[8].size, old[8][-1], np.int64)]),) + \
+                  old[9:]
+        for name in ("_x", "_v", "_omega", "_f", "_torque", "_x_old", "_radius", "_mass",
+                     "_dtfm", "_dtirot", "_ptype", "_pid", "_dead", "_exit"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[perm]))
+        self._n_dead = 0
+        n = nkeep
+        bounds0 = balanced_bounds(np.ones(n), nchunk)
+
+        # both strategies evaluate each pair once from a half list; "owner" adds the
+        # reverse (partner) lists so that every particle can sum its own contacts
+        half = True
+        start, idx = build_neighbor_list(self._x, self._radius, lo, inv, ncell, cell_start,
+                                         self.skin, half, bounds0)
+        hist = np.empty((idx.size, 3))
+        touch = np.zeros(idx.size, np.uint8)
+        if n:
+            transfer_pair_history(self._x, self._radius, start, idx, hist, touch, perm,
+                                  old[0], old[1], old[2], old[3], half, bounds0)
+        self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
+        if self.strategy == "owner":
+            self._rev_start, self._rev_idx = reverse_list(start, idx, n)
+            self._res = np.zeros((idx.size, 9))
+            self._slot_swap = np.zeros(idx.size, np.uint8)
+
+        # primitive wall candidates
+        if self._pkind.size and n:
+            counts = np.zeros(n, np.int64)
+            count_primitive_candidates(self._x, self._radius, self._dead, self._pkind, self._paxis,
+                                       self._pparam, self._pactive, self.skin, bounds0, counts)
+            wstart = np.zeros(n + 1, np.int64)
+            np.cumsum(counts, out=wstart[1:])
+            code = np.empty(int(wstart[-1]), np.int64)
+            fill_primitive_candidates(self._x, self._radius, self._dead, self._pkind, self._paxis,
+                                      self._pparam, self._pactive, self.skin, bounds0, wstart, code)
+            whist = np.empty((code.size, 3))
+            wtouch = np.zeros(code.size, np.uint8)
+            transfer_wall_history(wstart, code, whist, wtouch, perm, old[4], old[5], old[6], old[7],
+                                  bounds0)
+            self._wp_start, self._wp_code, self._wp_hist, self._wp_touch = wstart, code, whist, wtouch
+        else:
+            self._wp_start = np.zeros(n + 1, np.int64)
+            self._wp_code = np.zeros(0, np.int64)
+            self._wp_hist = np.zeros((0, 3))
+            self._wp_touch = np.zeros(0, np.uint8)
+
+        # triangle candidates
+        if self._tri.shape[0] and n and self._tactive.any():
+            rmax = float(self._radius.max())
+            if self._bins_dirty or self._bins is None or rmax > self._bins[-1]:
+                self._build_bins(rmax)
+            blo, binv, nbin, bstart, btri, _ = self._bins
+            counts = np.zeros(n, np.int64)
+            count_triangle_candidates(self._x, self._radius, self._dead, self._tri, self._tnorm,
+                                      blo, binv, nbin, bstart, btri, self.skin, bounds0, counts)
+            tstart = np.zeros(n + 1, np.int64)
+            np.cumsum(counts, out=tstart[1:])
+            code = np.empty(int(tstart[-1]), np.int64)
+            fill_triangle_candidates(self._x, self._radius, self._dead, self._tri, self._tnorm,
+                                     blo, binv, nbin, bstart, btri, self.skin, bounds0, tstart, code)
+            thist = np.empty((code.size, 3))
+            ttouch = np.zeros(code.size, np.uint8)
+            transfer_wall_history(tstart, code, thist, ttouch, perm, old[8], old[9], old[10],
+                                  old[11], bounds0)
+            self._wt_start, self._wt_code, self._wt_hist, self._wt_touch = tstart, code, thist, ttouch
+            maxc = max(1, int(counts.max()))
+            if self._scr_f.shape[1] < maxc:
+                self._scr_f = np.zeros((nchunk, maxc, 4))
+                self._scr_i = np.zeros((nchunk, maxc, 2), np.int64)
+        else:
+            self._wt_start = np.zeros(n + 1, np.int64)
+            self._wt_code = np.zeros(0, np.int64)
+            self._wt_hist = np.zeros((0, 3))
+            self._wt_touch = np.zeros(0, np.uint8)
+
+        # chunks balanced by work (the static equivalent of schedule(dynamic))
+        work = (2.0 + 2.0 * np.diff(self._nb_start) + 2.0 * np.diff(self._wp_start)
+                + 4.0 * np.diff(self._wt_start))
+        self._bounds = balanced_bounds(work, nchunk)
+        self._x_build = self._x.copy()
+        if self.strategy == "pair" and self._buf.shape[1] != n:
+            self._buf = np.zeros((nchunk, n, 6))
+
+    def _build_bins(self, rmax):
+        act = self._tactive.astype(bool)
+        tri = self._tri[act]
+        cutoff = rmax + self.skin
+        lo = tri.reshape(-1, 3).min(axis=0) - cutoff
+        hi = tri.reshape(-1, 3).max(axis=0) + cutoff
+        ext = hi - lo
+        size = max(2.0 * rmax + self.skin, 1e-12)
+        max_bins = 2_000_000
+        while np.prod(np.maximum(np.ceil(ext / size), 1)) > max_bins:
+            size *= 1.25
+        nbin = np.maximum(np.ceil(ext / size).astype(np.int64), 1)
+        bsize = ext / nbin
+        bstart, btri = bin_triangles(self._tri, self._tnorm, self._tactive, lo, bsize, nbin, cutoff)
+        self._bins = (lo, 1.0 / bsize, nbin, bstart, btri, rmax)
+        self._bins_dirty = False
+
+    # ------------------------------------------------------------------ compilation
+    def _features(self):
+        return (self.ntypes, self._roll is not None, self.strategy, bool(self._pkind.size),
+                bool(self._tri.shape[0]), self._outlet[0] >= 0)
+
+    def _warmup(self):
+        """Compile (or load from numba's cache) every kernel this scene needs, on a tiny
+        copy of it, so that compile time is reported apart (``compile_seconds``)."""
+        self._warm = True
+        key = self._features()
+        if key in _WARM_FEATURES:
+            return
+        t0 = _time.perf_counter()
+        y, nu, e, mu, rmu = self._material_args
+        w = Simulation(self.dt, self.gravity, self.domain_lo, self.domain_hi, self.skin,
+                       y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy,
+                       overlap_fraction=1e9)
+        w._warm = True
+        w._pkind = self._pkind.copy()
+        w._paxis = self._paxis.copy()
+        w._pparam = self._pparam.copy()
+        w._pwtype = self._pwtype.copy()
+        w._pactive = np.zeros_like(self._pactive)
+        c = 0.5 * (self.domain_lo + self.domain_hi)
+        s = 0.01 * float(np.min(self.domain_hi - self.domain_lo))
+        if self._tri.shape[0]:
+            h = -0.45 * s
+            w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
+        if self._outlet[0] >= 0:
+            w._outlet = self._outlet.copy()
+        w.add_particles([c, c + [0.9 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
+                        [0.5 * s, 0.5 * s], [1000.0, 1000.0], [0, 0])
+        if w._pkind.size:
+            # park every primitive so that it touches the tiny scene and its kernel runs
+            w._pactive[:] = 1
+            w._pparam = w._pparam.copy()
+            for k in range(w._pkind.size):
+                a = int(w._paxis[k])
+                if w._pkind[k] == PLANE:
+                    w._pparam[k] = [c[a] - 0.45 * s, 0.0, 0.0]
+                else:
+                    w._pparam[k] = [0.55 * s, c[(a + 1) % 3] + 0.1 * s, c[(a + 2) % 3]]
+        w.gravity = np.zeros(3)
+        try:
+            w.run(2)
+            w.kinetic_energy()
+        finally:
+            numba.set_num_threads(self.threads)
+        _WARM_FEATURES.add(key)
+        self.compile_seconds += _time.perf_counter() - t0

@@ -1,0 +1,608 @@
+"""Static walls (``fix wall/gran``): primitive planes and cylinders, and triangle meshes.
+
+Primitive walls follow ``primitive_wall_definitions.h`` of LIGGGHTS-PUBLIC
+3.8 (our code): both are two-sided.
+
+* ``xplane/yplane/zplane c``: axis ``a``; if ``x_a > c`` the closest wall
+  point is at ``x_a = c`` below, distance ``x_a - c``, else above, distance
+  ``c - x_a``;  ``delta_w = (c - x_a) e_a`` (m).
+* ``xcylinder/ycylinder/zcylinder R c1 c2``: radial offset ``(dy, dz)`` of
+  the centre from the axis in LIGGGHTS' cyclic axis order
+  (``(a+1)%3, (a+2)%3``), ``d = sqrt(dy^2+dz^2)``; inside (``d <= R``)
+  distance ``R - d`` and ``delta_w = (dy, dz) (R - d)/d``; outside distance
+  ``d - R`` and ``delta_w = -(dy, dz)(d - R)/d``.
+
+A contact exists when ``distance - R_i <= 0``.  Walls are static (velocity 0).
+
+Triangle meshes: the closest point on each candidate triangle (face, edge or
+vertex region, Ericson's method; the face foot point by normal projection
+as LIGGGHTS does).  A sphere near a shared edge or vertex finds the same
+closest point on several triangles, and a sphere over the face of one
+triangle can also reach the boundary of a coplanar neighbour.  LIGGGHTS
+removes these duplicates with active edge/corner flags and a "coplanar
+contact already handled" test; we remove them with one geometric rule per
+particle and mesh: contacts are taken closest first, and a contact whose
+point lies on or beyond the tangent plane of an already accepted contact
+(``(c_b - x).n_a >= d_a``, within rounding) is the same physical contact and
+is dropped.  Coincident points (shared edges/vertices) and coplanar
+neighbours are dropped; a genuine second contact in a concave corner is kept.
+A new contact on a triangle inherits the shear history of a coplanar
+node-neighbour triangle that was touched at the last step (LIGGGHTS
+``checkCoplanarContactHistory``), so rolling across a flat tessellated floor
+keeps its history.
+
+Leak detection: a particle centre whose step segment crosses a wall (plane,
+cylinder surface or triangle) raises ``CROSSED_WALL``.
+
+Units: m, m/s, rad/s, kg, N, N m.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit, njit_inline, njit_parallel, prange
+from .contact import hertz_history_wall
+from .errors import CROSSED_WALL, OVERLAP_WALL
+from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
+
+PLANE = 0
+CYLINDER = 1
+
+#: relative tolerance of the "same contact" (shadow) test, times the radius
+SHADOW_TOL = 1e-9
+
+
+# --------------------------------------------------------------------------- primitives
+
+@njit_inline
+def primitive_distance(kind, axis, p0, p1, p2, px, py, pz):
+    """Distance (m) from point (px,py,pz) to a primitive wall and ``delta_w`` = wall point - point."""
+    if axis == 0:
+        a = px
+        b = py
+        cc = pz
+    elif axis == 1:
+        a = py
+        b = pz
+        cc = px
+    else:
+        a = pz
+        b = px
+        cc = py
+    # (a, b, cc) = coordinates along (axis, axis+1, axis+2)
+    if kind == PLANE:
+        da = p0 - a
+        db = 0.0
+        dc = 0.0
+        if a > p0:
+            dist = a - p0
+        else:
+            dist = p0 - a
+    else:
+        dy = b - p1
+        dz = cc - p2
+        d = math.sqrt(dy * dy + dz * dz)
+        da = 0.0
+        if d > p0:
+            dist = d - p0
+            fact = (d - p0) / d
+            db = -dy * fact
+            dc = -dz * fact
+        else:
+            dist = p0 - d
+            fact = (p0 - d) / d
+            db = dy * fact
+            dc = dz * fact
+    if axis == 0:
+        return dist, da, db, dc
+    elif axis == 1:
+        return dist, dc, da, db
+    return dist, db, dc, da
+
+
+@njit_inline
+def primitive_side(kind, axis, p0, p1, p2, px, py, pz):
+    """Signed side of a point w.r.t. a primitive wall surface (m): sign changes = crossing."""
+    if axis == 0:
+        a = px
+        b = py
+        cc = pz
+    elif axis == 1:
+        a = py
+        b = pz
+        cc = px
+    else:
+        a = pz
+        b = px
+        cc = py
+    if kind == PLANE:
+        return a - p0
+    dy = b - p1
+    dz = cc - p2
+    return math.sqrt(dy * dy + dz * dz) - p0
+
+
+@njit_parallel
+def count_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, bounds, counts):
+    nchunk = bounds.size - 1
+    nw = kind.size
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            cnt = 0
+            if dead[i] == 0:
+                for w in range(nw):
+                    if active[w]:
+                        d, a, b, e = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
+                                                        param[w, 2], x[i, 0], x[i, 1], x[i, 2])
+                        if d - radius[i] < skin:
+                            cnt += 1
+            counts[i] = cnt
+
+
+@njit_parallel
+def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, bounds, start, code):
+    nchunk = bounds.size - 1
+    nw = kind.size
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            pos = start[i]
+            if dead[i] == 0:
+                for w in range(nw):
+                    if active[w]:
+                        d, a, b, e = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
+                                                        param[w, 2], x[i, 0], x[i, 1], x[i, 2])
+                        if d - radius[i] < skin:
+                            code[pos] = w
+                            pos += 1
+
+
+@njit_parallel
+def primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
+                          kind, axis, param, wtype, table, roll, dt, update, f, torque,
+                          bounds, overlap_fraction, err):
+    """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``.
+
+    ``start``/``code`` CSR: candidate primitive walls per particle (built at
+    the neighbour rebuild), ``hist`` (E,3) shear history (m), ``touch`` (E,).
+    """
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            ri = radius[i]
+            ti = ptype[i]
+            for k in range(start[i], start[i + 1]):
+                w = code[k]
+                dist, wdx, wdy, wdz = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
+                                                         param[w, 2], x[i, 0], x[i, 1], x[i, 2])
+                s_new = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
+                                       x[i, 0], x[i, 1], x[i, 2])
+                s_old = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
+                                       x_old[i, 0], x_old[i, 1], x_old[i, 2])
+                if s_new * s_old < 0.0 and err[c, 0] == 0.0:
+                    err[c, 0] = CROSSED_WALL
+                    err[c, 1] = i
+                    err[c, 2] = w
+                if dist - ri <= 0.0:
+                    if touch[k] == 0:
+                        hist[k, 0] = 0.0
+                        hist[k, 1] = 0.0
+                        hist[k, 2] = 0.0
+                        touch[k] = 1
+                    tw = wtype[w]
+                    rmu = 0.0
+                    if roll is not None:
+                        rmu = roll[ti, tw]
+                    res = hertz_history_wall(
+                        dist, wdx, wdy, wdz, ri, mass[i], v[i, 0], v[i, 1], v[i, 2],
+                        omega[i, 0], omega[i, 1], omega[i, 2],
+                        table[ti, tw, C_KN], table[ti, tw, C_SN], table[ti, tw, C_ST],
+                        table[ti, tw, C_GAMMA], table[ti, tw, C_MU], rmu, roll is not None,
+                        hist, k, update, dt)
+                    f[i, 0] += res[0]
+                    f[i, 1] += res[1]
+                    f[i, 2] += res[2]
+                    torque[i, 0] += res[3]
+                    torque[i, 1] += res[4]
+                    torque[i, 2] += res[5]
+                    if res[6] > overlap_fraction * ri and err[c, 0] == 0.0:
+                        err[c, 0] = OVERLAP_WALL
+                        err[c, 1] = i
+                        err[c, 2] = res[6] / ri
+                else:
+                    touch[k] = 0
+
+
+# --------------------------------------------------------------------------- triangles
+
+def triangle_normals(tri):
+    """Unit normals (m,3) of triangles (m,3,3) (right-hand rule on the vertex order)."""
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    if np.any(norm <= 0.0):
+        bad = int(np.nonzero(norm <= 0.0)[0][0])
+        raise ValueError(f"triangles: triangle {bad} is degenerate (zero area)")
+    return np.ascontiguousarray(n / norm[:, None])
+
+
+@njit_inline
+def closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz):
+    """Closest point (m) of triangle ``tri[t]`` to (px,py,pz); Ericson, Real-Time Collision Detection 5.1.5."""
+    ax = tri[t, 0, 0]
+    ay = tri[t, 0, 1]
+    az = tri[t, 0, 2]
+    abx = tri[t, 1, 0] - ax
+    aby = tri[t, 1, 1] - ay
+    abz = tri[t, 1, 2] - az
+    acx = tri[t, 2, 0] - ax
+    acy = tri[t, 2, 1] - ay
+    acz = tri[t, 2, 2] - az
+    apx = px - ax
+    apy = py - ay
+    apz = pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx = px - tri[t, 1, 0]
+    bpy = py - tri[t, 1, 1]
+    bpz = pz - tri[t, 1, 2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return tri[t, 1, 0], tri[t, 1, 1], tri[t, 1, 2]
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        s = d1 / (d1 - d3)
+        return ax + s * abx, ay + s * aby, az + s * abz
+    cpx = px - tri[t, 2, 0]
+    cpy = py - tri[t, 2, 1]
+    cpz = pz - tri[t, 2, 2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return tri[t, 2, 0], tri[t, 2, 1], tri[t, 2, 2]
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        s = d2 / (d2 - d6)
+        return ax + s * acx, ay + s * acy, az + s * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        s = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        bx = tri[t, 1, 0]
+        by = tri[t, 1, 1]
+        bz = tri[t, 1, 2]
+        return (bx + s * (tri[t, 2, 0] - bx), by + s * (tri[t, 2, 1] - by),
+                bz + s * (tri[t, 2, 2] - bz))
+    # face region: foot of the normal, as LIGGGHTS resolveFaceContactBary
+    dn = nx * apx + ny * apy + nz * apz
+    return px - nx * dn, py - ny * dn, pz - nz * dn
+
+
+@njit_inline
+def segment_crosses_triangle(ox, oy, oz, px, py, pz, tri, t, nx, ny, nz):
+    """True when the segment old->new strictly crosses the plane inside triangle ``t``."""
+    ax = tri[t, 0, 0]
+    ay = tri[t, 0, 1]
+    az = tri[t, 0, 2]
+    s0 = nx * (ox - ax) + ny * (oy - ay) + nz * (oz - az)
+    s1 = nx * (px - ax) + ny * (py - ay) + nz * (pz - az)
+    if not (s0 * s1 < 0.0):
+        return False
+    u = s0 / (s0 - s1)
+    qx = ox + u * (px - ox)
+    qy = oy + u * (py - oy)
+    qz = oz + u * (pz - oz)
+    # inside test with the edge functions (normals consistent with n)
+    for e in range(3):
+        e1 = (e + 1) % 3
+        ex = tri[t, e1, 0] - tri[t, e, 0]
+        ey = tri[t, e1, 1] - tri[t, e, 1]
+        ez = tri[t, e1, 2] - tri[t, e, 2]
+        wx = qx - tri[t, e, 0]
+        wy = qy - tri[t, e, 1]
+        wz = qz - tri[t, e, 2]
+        cx = ey * wz - ez * wy
+        cy = ez * wx - ex * wz
+        cz = ex * wy - ey * wx
+        if cx * nx + cy * ny + cz * nz < -1e-14 * (ex * ex + ey * ey + ez * ez):
+            return False
+    return True
+
+
+@njit
+def _tri_dist_sq(px, py, pz, tri, normals, t):
+    cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, normals[t, 0], normals[t, 1], normals[t, 2])
+    return (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
+
+
+@njit
+def bin_triangles(tri, normals, active, lo, bsize, nbin, cutoff):
+    """Uniform binning of triangles: each bin lists the triangles that come within
+    ``cutoff`` (m) of any point of the bin (conservative test: distance from the bin
+    centre <= half diagonal + cutoff).  Returns CSR ``(bin_start, bin_tri)``.
+    """
+    nx = nbin[0]
+    ny = nbin[1]
+    nz = nbin[2]
+    nb = nx * ny * nz
+    half_diag = 0.5 * math.sqrt(bsize[0] ** 2 + bsize[1] ** 2 + bsize[2] ** 2)
+    reach = half_diag + cutoff
+    reach_sq = reach * reach
+    counts = np.zeros(nb + 1, np.int64)
+    for sweep in range(2):
+        if sweep == 1:
+            for b in range(nb):
+                counts[b + 1] += counts[b]
+            out = np.empty(counts[nb], np.int64)
+            fill = counts[:nb].copy()
+        else:
+            out = np.empty(0, np.int64)
+            fill = np.empty(0, np.int64)
+        for t in range(tri.shape[0]):
+            if not active[t]:
+                continue
+            lo_i = np.empty(3, np.int64)
+            hi_i = np.empty(3, np.int64)
+            for d in range(3):
+                mn = min(tri[t, 0, d], min(tri[t, 1, d], tri[t, 2, d])) - cutoff
+                mx = max(tri[t, 0, d], max(tri[t, 1, d], tri[t, 2, d])) + cutoff
+                a = int(math.floor((mn - lo[d]) / bsize[d]))
+                b = int(math.floor((mx - lo[d]) / bsize[d]))
+                lo_i[d] = min(max(a, 0), nbin[d] - 1)
+                hi_i[d] = min(max(b, 0), nbin[d] - 1)
+            for zz in range(lo_i[2], hi_i[2] + 1):
+                for yy in range(lo_i[1], hi_i[1] + 1):
+                    for xx in range(lo_i[0], hi_i[0] + 1):
+                        px = lo[0] + (xx + 0.5) * bsize[0]
+                        py = lo[1] + (yy + 0.5) * bsize[1]
+                        pz = lo[2] + (zz + 0.5) * bsize[2]
+                        if _tri_dist_sq(px, py, pz, tri, normals, t) <= reach_sq:
+                            b = (zz * ny + yy) * nx + xx
+                            if sweep == 0:
+                                counts[b + 1] += 1
+                            else:
+                                out[fill[b]] = t
+                                fill[b] += 1
+    return counts, out
+
+
+@njit_parallel
+def count_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start,
+                              bin_tri, skin, bounds, counts):
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            cnt = 0
+            if dead[i] == 0:
+                b = _bin_of(x[i, 0], x[i, 1], x[i, 2], lo, inv_bsize, nbin)
+                if b >= 0:
+                    cut = radius[i] + skin
+                    for m in range(bin_start[b], bin_start[b + 1]):
+                        t = bin_tri[m]
+                        if _tri_dist_sq(x[i, 0], x[i, 1], x[i, 2], tri, normals, t) < cut * cut:
+                            cnt += 1
+            counts[i] = cnt
+
+
+@njit_parallel
+def fill_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start,
+                             bin_tri, skin, bounds, start, code):
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            pos = start[i]
+            if dead[i] == 0:
+                b = _bin_of(x[i, 0], x[i, 1], x[i, 2], lo, inv_bsize, nbin)
+                if b >= 0:
+                    cut = radius[i] + skin
+                    for m in range(bin_start[b], bin_start[b + 1]):
+                        t = bin_tri[m]
+                        if _tri_dist_sq(x[i, 0], x[i, 1], x[i, 2], tri, normals, t) < cut * cut:
+                            code[pos] = t
+                            pos += 1
+
+
+@njit_inline
+def _bin_of(px, py, pz, lo, inv, nbin):
+    fx = (px - lo[0]) * inv[0]
+    fy = (py - lo[1]) * inv[1]
+    fz = (pz - lo[2]) * inv[2]
+    if fx < 0.0 or fy < 0.0 or fz < 0.0:
+        return -1
+    bx = int(fx)
+    by = int(fy)
+    bz = int(fz)
+    if bx >= nbin[0] or by >= nbin[1] or bz >= nbin[2]:
+        return -1
+    return (bz * nbin[1] + by) * nbin[0] + bx
+
+
+def coplanar_neighbors(tri, normals, mesh_of, tol=1e-10):
+    """CSR ``(start, idx)``: for each triangle, the triangles of the same mesh that share
+    a vertex with it and lie in the same plane (LIGGGHTS ``areCoplanarNodeNeighs``)."""
+    m = tri.shape[0]
+    if m == 0:
+        return np.zeros(1, np.int64), np.zeros(0, np.int64)
+    verts = tri.reshape(-1, 3)
+    scale = max(float(np.max(np.abs(verts))), 1e-30)
+    keys = np.round(verts / (scale * 1e-12)).astype(np.int64)
+    _, vid = np.unique(keys, axis=0, return_inverse=True)
+    vid = vid.reshape(m, 3)
+    by_vertex = {}
+    for t in range(m):
+        for a in range(3):
+            by_vertex.setdefault(int(vid[t, a]), []).append(t)
+    nbrs = []
+    for t in range(m):
+        s = set()
+        for a in range(3):
+            for u in by_vertex[int(vid[t, a])]:
+                if u != t and mesh_of[u] == mesh_of[t] and abs(float(normals[t] @ normals[u])) >= 1.0 - tol:
+                    s.add(u)
+        nbrs.append(sorted(s))
+    start = np.zeros(m + 1, np.int64)
+    start[1:] = np.cumsum([len(s) for s in nbrs])
+    idx = np.array([u for s in nbrs for u in s], dtype=np.int64)
+    return start, idx
+
+
+@njit_parallel
+def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
+                     tri, normals, tri_type, tri_mesh, copl_start, copl_idx,
+                     table, roll, dt, update, f, torque, bounds,
+                     scr_f, scr_i, overlap_fraction, err):
+    """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts).
+
+    ``start``/``code``: candidate triangles per particle; ``hist``/``touch``:
+    per-candidate history (m) and touch flag.  ``scr_f`` (nchunk, maxc, 4)
+    and ``scr_i`` (nchunk, maxc, 2) are per-chunk scratch arrays
+    (``maxc`` = largest candidate count of a particle).
+    """
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        sf = scr_f[c]
+        si = scr_i[c]
+        for i in range(bounds[c], bounds[c + 1]):
+            k0 = start[i]
+            k1 = start[i + 1]
+            if k0 == k1:
+                continue
+            px = x[i, 0]
+            py = x[i, 1]
+            pz = x[i, 2]
+            ri = radius[i]
+            ti = ptype[i]
+            # 1) geometry of every candidate; collect touching ones
+            nc = 0
+            for k in range(k0, k1):
+                t = code[k]
+                nx = normals[t, 0]
+                ny = normals[t, 1]
+                nz = normals[t, 2]
+                if segment_crosses_triangle(x_old[i, 0], x_old[i, 1], x_old[i, 2], px, py, pz,
+                                            tri, t, nx, ny, nz) and err[c, 0] == 0.0:
+                    err[c, 0] = CROSSED_WALL
+                    err[c, 1] = i
+                    err[c, 2] = t
+                cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz)
+                wdx = cx - px
+                wdy = cy - py
+                wdz = cz - pz
+                d = math.sqrt(wdx * wdx + wdy * wdy + wdz * wdz)
+                if d - ri <= 0.0:
+                    sf[nc, 0] = d
+                    sf[nc, 1] = wdx
+                    sf[nc, 2] = wdy
+                    sf[nc, 3] = wdz
+                    si[nc, 0] = k
+                    si[nc, 1] = 0  # accepted flag
+                    nc += 1
+            if nc == 0:
+                for k in range(k0, k1):
+                    touch[k] = 0
+                continue
+            if nc > 1:
+                # 2) closest first; on a tie the contact that already has history first
+                for a in range(1, nc):
+                    b = a
+                    while b > 0:
+                        ka = si[b, 0]
+                        kb = si[b - 1, 0]
+                        da = sf[b, 0]
+                        db = sf[b - 1, 0]
+                        if da < db or (da == db and touch[ka] > touch[kb]):
+                            for col in range(4):
+                                tmp = sf[b, col]
+                                sf[b, col] = sf[b - 1, col]
+                                sf[b - 1, col] = tmp
+                            si[b, 0] = kb
+                            si[b - 1, 0] = ka
+                            b -= 1
+                        else:
+                            break
+                # 3) shadow test within the same mesh
+                tol = SHADOW_TOL * ri
+                for a in range(nc):
+                    keep = True
+                    ma = tri_mesh[code[si[a, 0]]]
+                    for b in range(a):
+                        if si[b, 1] == 1 and tri_mesh[code[si[b, 0]]] == ma:
+                            db = sf[b, 0]
+                            if db > 0.0:
+                                dot = (sf[a, 1] * sf[b, 1] + sf[a, 2] * sf[b, 2] + sf[a, 3] * sf[b, 3]) / db
+                                if dot >= db - tol:
+                                    keep = False
+                                    break
+                    si[a, 1] = 1 if keep else 0
+            else:
+                si[0, 1] = 1
+            # 4) new contacts inherit history from a coplanar neighbour touched last step
+            for a in range(nc):
+                if si[a, 1] == 1:
+                    ka = si[a, 0]
+                    if touch[ka] == 0:
+                        ta = code[ka]
+                        for k in range(k0, k1):
+                            if touch[k] == 0 or k == ka:
+                                continue
+                            # skip candidates accepted now (they keep their own history)
+                            taken = False
+                            for b in range(nc):
+                                if si[b, 0] == k and si[b, 1] == 1:
+                                    taken = True
+                                    break
+                            if taken:
+                                continue
+                            tk = code[k]
+                            neighbour = False
+                            for m in range(copl_start[ta], copl_start[ta + 1]):
+                                if copl_idx[m] == tk:
+                                    neighbour = True
+                                    break
+                            if neighbour:
+                                hist[ka, 0] = hist[k, 0]
+                                hist[ka, 1] = hist[k, 1]
+                                hist[ka, 2] = hist[k, 2]
+                                touch[ka] = 1
+                                break
+            # 5) candidates that are not accepted contacts lose their history
+            for k in range(k0, k1):
+                acc = False
+                for b in range(nc):
+                    if si[b, 0] == k and si[b, 1] == 1:
+                        acc = True
+                        break
+                if not acc:
+                    touch[k] = 0
+            # 6) forces of the accepted contacts
+            for a in range(nc):
+                if si[a, 1] == 0:
+                    continue
+                k = si[a, 0]
+                if touch[k] == 0:
+                    hist[k, 0] = 0.0
+                    hist[k, 1] = 0.0
+                    hist[k, 2] = 0.0
+                    touch[k] = 1
+                tw = tri_type[code[k]]
+                rmu = 0.0
+                if roll is not None:
+                    rmu = roll[ti, tw]
+                res = hertz_history_wall(
+                    sf[a, 0], sf[a, 1], sf[a, 2], sf[a, 3], ri, mass[i], v[i, 0], v[i, 1], v[i, 2],
+                    omega[i, 0], omega[i, 1], omega[i, 2],
+                    table[ti, tw, C_KN], table[ti, tw, C_SN], table[ti, tw, C_ST],
+                    table[ti, tw, C_GAMMA], table[ti, tw, C_MU], rmu, roll is not None,
+                    hist, k, update, dt)
+                f[i, 0] += res[0]
+                f[i, 1] += res[1]
+                f[i, 2] += res[2]
+                torque[i, 0] += res[3]
+                torque[i, 1] += res[4]
+                torque[i, 2] += res[5]
+                if res[6] > overlap_fraction * ri and err[c, 0] == 0.0:
+                    err[c, 0] = OVERLAP_WALL
+                    err[c, 1] = i
+                    err[c, 2] = res[6] / ri

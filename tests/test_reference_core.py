@@ -1,0 +1,424 @@
+"""Physics and engineering properties of the reference solver (no LIGGGHTS needed).
+
+Conservation and symmetry tests catch what golden files cannot; the
+parallel tests check the determinism promises of the two strategies; the
+error tests check that bad states fail loudly with a typed error.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from reference_solver import Simulation, SimulationError
+from reference_solver import errors as E
+
+BED = Path(__file__).parent / "data" / "reference" / "bed.npz"
+TWO_THREADS = numba.config.NUMBA_NUM_THREADS >= 2
+
+
+def zeros(n):
+    return np.zeros((n, 3))
+
+
+def two_body(e=0.6, mu=0.5, dt=2e-7, v=(1.5, -0.4, 0.2), w1=(30.0, 0.0, -80.0),
+             w2=(0.0, 50.0, 0.0), strategy="owner", skin=0.001):
+    sim = Simulation(dt, [0, 0, 0], [-0.05] * 3, [0.05] * 3, skin,
+                     [5e7, 2e8], [0.25, 0.35], [[e, e], [e, e]], [[mu, mu], [mu, mu]],
+                     strategy=strategy, overlap_fraction=0.1)
+    sim.add_particles([[-0.0046, 0.0012, -0.0008], [0.0051, -0.0012, 0.0009]],
+                      [list(v), [-0.8, 0.3, 0.0]], [list(w1), list(w2)],
+                      [0.004, 0.006], [2500, 7800], [0, 1])
+    return sim
+
+
+def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7):
+    """The settled polydisperse bed of tests/data/reference/bed.npz, stirred with random
+    velocities and spins so that contacts load, slide and open during the test."""
+    data = np.load(BED)
+    x, r = data["x"], data["radius"]
+    lo, hi = data["box"]
+    n = len(r)
+    rng = np.random.default_rng(seed)
+    v = rng.normal(0.0, 0.2, (n, 3))
+    w = rng.normal(0.0, 20.0, (n, 3))
+    types = (np.arange(n) % 2).astype(np.int64)  # two particle materials, type 2 = walls
+    roll = [[0.05, 0.08, 0.1], [0.08, 0.05, 0.1], [0.1, 0.1, 0.1]] if rolling else None
+    sim = Simulation(5e-6, [0, 0, -9.81], lo - 0.002, hi + 0.002, 0.3e-3,
+                     [5e6, 8e6, 1e8], [0.3, 0.25, 0.3],
+                     [[0.3, 0.4, 0.5], [0.4, 0.6, 0.5], [0.5, 0.5, 0.5]],
+                     [[0.5, 0.4, 0.3], [0.4, 0.6, 0.3], [0.3, 0.3, 0.3]],
+                     rolling_friction=roll, strategy=strategy, threads=threads,
+                     overlap_fraction=0.2)
+    sim.add_particles(x, v, w, r, np.full(n, 2500.0), types)
+    for axis in range(2):
+        for pos in (lo[axis], hi[axis]):
+            p = np.zeros(3)
+            p[axis] = pos
+            nrm = np.zeros(3)
+            nrm[axis] = 1.0
+            sim.add_plane(p, nrm, 2)
+    if mesh_floor:
+        a, b = lo[:2] - 0.001, hi[:2] + 0.001
+        floor = np.array([[[a[0], a[1], 0.0], [b[0], a[1], 0.0], [b[0], b[1], 0.0]],
+                          [[a[0], a[1], 0.0], [b[0], b[1], 0.0], [a[0], b[1], 0.0]]])
+        sim.add_mesh(floor, 2)
+    else:
+        sim.add_plane([0, 0, 0], [0, 0, 1], 2)
+    return sim
+
+
+def box_mesh(lo, hi):
+    """12 triangles of the closed box [lo, hi] (m)."""
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    c = np.array([[lo[0], lo[1], lo[2]], [hi[0], lo[1], lo[2]], [hi[0], hi[1], lo[2]], [lo[0], hi[1], lo[2]],
+                  [lo[0], lo[1], hi[2]], [hi[0], lo[1], hi[2]], [hi[0], hi[1], hi[2]], [lo[0], hi[1], hi[2]]])
+    quads = [(0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)]
+    tris = []
+    for a, b, cc, d in quads:
+        tris.append([c[a], c[b], c[cc]])
+        tris.append([c[a], c[cc], c[d]])
+    return np.array(tris)
+
+
+# ----------------------------------------------------------------------------- conservation
+
+def test_momentum_conserved_in_oblique_frictional_impact():
+    sim = two_body()
+    p0 = (sim.masses[:, None] * sim.velocities).sum(axis=0)
+    touched = False
+    sim.run(0)
+    for _ in range(25):
+        sim.run(100, setup=False)
+        touched |= bool(np.any(sim.forces != 0.0))
+        p = (sim.masses[:, None] * sim.velocities).sum(axis=0)
+        # pair forces are exact negatives; only m_i * (dtf/m_i * F) rounds: ~1e-16 per step
+        np.testing.assert_allclose(p, p0, rtol=0, atol=1e-13 * np.abs(p0).max())
+    assert touched
+    # the impact really exchanged momentum (guards against a test that cannot fail)
+    v = sim.velocities
+    assert abs(v[0, 0] - 1.5) > 0.1
+
+
+def test_momentum_conserved_with_pair_strategy():
+    sim = two_body(strategy="pair")
+    p0 = (sim.masses[:, None] * sim.velocities).sum(axis=0)
+    sim.run(2500)
+    p = (sim.masses[:, None] * sim.velocities).sum(axis=0)
+    np.testing.assert_allclose(p, p0, rtol=0, atol=1e-13 * np.abs(p0).max())
+    assert abs(sim.velocities[0, 0] - 1.5) > 0.1
+
+
+def _elastic_energy_error(dt):
+    # e = 1 -> betaeff = 0 (no damping); mu = 0 -> no friction; no spin
+    sim = two_body(e=1.0, mu=0.0, dt=dt, w1=(0, 0, 0), w2=(0, 0, 0))
+    ke0 = sim.kinetic_energy()
+    nsteps = int(round(1.2e-3 / dt))  # approach + contact (~0.37 ms) + separation
+    sim.run(nsteps)
+    assert np.all(sim.forces == 0.0), "contact must be over"
+    assert abs(sim.velocities[0, 0] - 1.5) > 0.1, "the spheres must have collided"
+    return abs(sim.kinetic_energy() - ke0) / ke0
+
+
+def test_kinetic_energy_conserved_in_elastic_frictionless_impact():
+    err_coarse = _elastic_energy_error(1e-6)
+    err_fine = _elastic_energy_error(5e-7)
+    print("relative KE error after the impact:", err_coarse, err_fine)
+    # velocity Verlet is symplectic: once the spheres separate the energy error is the
+    # O(dt^2) integration error of the contact (~1e-7 here at dt = tc/370), not a drift;
+    # a damping or friction term left switched on would cost > 1e-3
+    assert err_coarse < 1e-5
+    # second order: halving dt must cut the error by about 4 (accept >= 2.5)
+    assert err_fine < err_coarse / 2.5 or err_fine < 1e-12
+
+
+@pytest.mark.parametrize("e", [0.3, 0.6, 0.9])
+def test_normal_restitution_matches_coefficient(e):
+    sim = Simulation(5e-7, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001, [2e8], [0.3], [[e]], [[0.5]])
+    sim.add_particles([[-0.00505, 0, 0], [0.00505, 0, 0]], [[0.5, 0, 0], [-0.5, 0, 0]], zeros(2),
+                      [0.005, 0.005], [2500, 2500], [0, 0])
+    sim.run(2000)
+    v = sim.velocities
+    measured = (v[1, 0] - v[0, 0]) / 1.0
+    # LIGGGHTS' Hertz damping (betaeff with the sqrt(5/6) factor) is calibrated to give
+    # e; at dt = 1/300 of the contact time the discretisation adds < 0.1 % (1 % allowed)
+    assert measured == pytest.approx(e, rel=0.01)
+
+
+def test_rolling_friction_none_equals_zero_coefficients():
+    # the rolling-free kernel and the rolling kernel with rmu = 0 give the same bits
+    a = load_bed(rolling=False, mesh_floor=False)
+    b = load_bed(rolling=False, mesh_floor=False)
+    b._roll = np.zeros_like(b.table[:, :, 0])
+    a.run(40)
+    b.run(40)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.omegas, b.omegas)
+
+
+def test_rolling_friction_decelerates_rolling_sphere():
+    def final_spin(rmu):
+        roll = None if rmu is None else [[rmu, rmu], [rmu, rmu]]
+        sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.01], [0.1, 0.05, 0.05], 0.001,
+                         [5e7, 1e9], [0.3, 0.25], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]],
+                         rolling_friction=roll)
+        sim.add_particles([[0, 0, 0.004998]], [[0.3, 0, 0]], [[0, 60.0, 0]], [0.005], [2500], [0])
+        sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+        sim.run(3000)
+        return sim.omegas[0, 1], sim.velocities[0, 0]
+    w0, v0 = final_spin(None)
+    w1, v1 = final_spin(0.1)
+    # pure rolling without rolling friction keeps its speed; CDT torque mu_r*Fn*R slows it:
+    # dv ~ (5/7) mu_r g t = 0.0021 m/s after 3 ms
+    assert v0 == pytest.approx(0.3, abs=2e-4)
+    assert 0.3 - v1 == pytest.approx(5 / 7 * 0.1 * 9.81 * 3e-3, rel=0.3)
+    assert w1 < w0
+
+
+# ----------------------------------------------------------------------------- parallel
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_owner_strategy_bit_identical_for_1_and_2_threads():
+    one = load_bed(strategy="owner", threads=1)
+    two = load_bed(strategy="owner", threads=2)
+    one.run(150)
+    two.run(150)
+    assert one.neigh_builds > 1  # lists were rebuilt and particles re-sorted on the way
+    np.testing.assert_array_equal(one.ids, two.ids)
+    np.testing.assert_array_equal(one.positions, two.positions)
+    np.testing.assert_array_equal(one.velocities, two.velocities)
+    np.testing.assert_array_equal(one.omegas, two.omegas)
+    np.testing.assert_array_equal(one.forces, two.forces)
+    np.testing.assert_array_equal(one.torques, two.torques)
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_pair_strategy_agrees_with_owner_to_rounding():
+    owner = load_bed(strategy="owner", threads=1)
+    pair2 = load_bed(strategy="pair", threads=2)
+    owner.run(150)
+    pair2.run(150)
+    rmin = owner.radii.min()
+    dx = np.abs(owner.positions - pair2.positions).max()
+    dv = np.abs(owner.velocities - pair2.velocities).max()
+    scale_v = np.abs(owner.velocities).max()
+    print("pair vs owner after 150 steps: max |dx| / rmin =", dx / rmin, " max |dv| / vmax =", dv / scale_v)
+    # only the order of the force sums differs (~1e-16 relative per step); over 150
+    # steps of a dense bed this stays far below 1e-9 of a radius / of the velocity scale
+    assert dx < 1e-9 * rmin
+    assert dv < 1e-7 * scale_v
+    # ... and the two runs really differ in rounding (the test is not vacuous)
+    assert dv > 0.0
+
+
+def test_history_survives_rebuilds_and_resorting():
+    """A sticking, sliding-on-a-wall pair translating fast (lists rebuilt every few
+    steps, particles re-sorted) must give the same bits as with a skin so large that
+    the lists are never rebuilt."""
+    def run(skin):
+        sim = Simulation(1e-6, [0, 0, -9.81], [-1, -1, -0.05], [1, 1, 0.05], skin,
+                         [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.6, 0.4], [0.4, 0.4]],
+                         rolling_friction=[[0.05, 0.05], [0.05, 0.05]])
+        sim.add_particles([[0.0, 0.0, 0.004998], [0.009999, 0.0, 0.004998]],
+                          [[20.0, 0.3, 0.0], [20.0, -0.3, 0.0]],
+                          [[0.0, 50.0, 10.0], [0.0, 40.0, -10.0]], [0.005, 0.005], [2500, 2500], [0, 0])
+        sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+        sim.add_mesh(np.array([[[-1, -1, 0.0], [1, -1, 0.0], [1, 1, 0.0]],
+                               [[-1, -1, 0.0], [1, 1, 0.0], [-1, 1, 0.0]]]), 1)
+        sim.run(800)
+        return sim
+    small, large = run(2e-4), run(0.5)
+    assert small.neigh_builds > 50 and large.neigh_builds == 1
+    assert np.all(small.forces[:, 0] != 0.0)  # contacts carry tangential forces
+    np.testing.assert_array_equal(small.positions, large.positions)
+    np.testing.assert_array_equal(small.omegas, large.omegas)
+    np.testing.assert_array_equal(small.forces, large.forces)
+
+
+# ----------------------------------------------------------------------------- walls
+
+def test_no_leak_through_closed_box_mesh():
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([0.03, 0.03, 0.03])
+    sim = Simulation(2e-6, [0, 0, -9.81], lo - 0.01, hi + 0.01, 0.5e-3,
+                     [5e7, 1e9], [0.3, 0.3], [[0.9, 0.9], [0.9, 0.9]], [[0.3, 0.3], [0.3, 0.3]],
+                     overlap_fraction=0.2)
+    rng = np.random.default_rng(3)
+    g = (np.arange(4) + 0.5) * 0.0075
+    x = np.array([[a, b, c] for a in g for b in g for c in g])
+    n = len(x)
+    r = rng.uniform(1.5e-3, 2.5e-3, n)
+    v = rng.normal(0, 1.5, (n, 3))
+    # a few fast particles aimed straight at an edge and at a corner of the box
+    v[0] = [-3.0, -3.0, 0.0]
+    v[-1] = [3.0, 3.0, 3.0]
+    sim.add_particles(x, v, rng.normal(0, 100, (n, 3)), r, np.full(n, 2500.0), np.zeros(n, int))
+    sim.add_mesh(box_mesh(lo, hi), 1)
+    hits = 0
+    for _ in range(30):
+        sim.run(100, setup=False)
+        p = sim.positions
+        assert np.all(p > lo) and np.all(p < hi)
+        # centres stay at least ~a radius inside (wall overlap << radius)
+        depth = np.minimum(p - lo, hi - p).min(axis=1)
+        assert np.all(depth > 0.8 * sim.radii)
+        hits += int(np.sum(depth < sim.radii))
+    assert hits > 0  # particles did hit the walls
+    assert sim.n == n
+
+
+def test_shared_edge_and_corner_push_once():
+    """A sphere resting exactly on the shared diagonal / shared corner of two coplanar
+    triangles feels the same force as on a single plane (pushed once, not twice)."""
+    square = np.array([[[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.1, 0.1, 0.0]],
+                       [[-0.1, -0.1, 0.0], [0.1, 0.1, 0.0], [-0.1, 0.1, 0.0]]])
+    for where in ([0.0, 0.0], [0.05, 0.05], [-0.1, -0.1]):
+        forces = []
+        for use_mesh in (False, True):
+            sim = Simulation(1e-6, [0, 0, -9.81], [-0.2, -0.2, -0.05], [0.2, 0.2, 0.05], 0.001,
+                             [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]])
+            sim.add_particles([[where[0], where[1], 0.00499]], [[0.2, 0.1, 0.0]], [[0, 0, 5.0]],
+                              [0.005], [2500], [0])
+            if use_mesh:
+                sim.add_mesh(square, 1)
+            else:
+                sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+            sim.run(50)
+            forces.append(sim.forces[0])
+        # the corner case is a vertex contact (the plane continues beyond it), so only
+        # compare the normal force there; elsewhere the whole force vector agrees
+        if where == [-0.1, -0.1]:
+            assert forces[1][2] == pytest.approx(forces[0][2], rel=1e-3)
+        else:
+            np.testing.assert_allclose(forces[1], forces[0], rtol=1e-9)
+
+
+def test_remove_wall_and_outlet_discharge():
+    """Particles rest on a plug; removing it lets them fall through an outlet where they
+    are counted (mass, count) and deleted."""
+    sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
+                     [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]])
+    x = np.array([[i * 0.011, 0.0, 0.005] for i in range(-3, 4)])
+    ids = sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
+    plug = sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+    sim.set_outlet(-0.05)
+    sim.run(2000)
+    assert sim.n == 7 and sim.discharged == (0.0, 0)
+    assert np.all(sim.positions[:, 2] > 0.004)
+    sim.remove_wall(plug)
+    sim.run(20000)
+    mass_out, count_out = sim.discharged
+    assert count_out == 7 and sim.n == 0
+    assert mass_out == pytest.approx(7 * 4 / 3 * np.pi * 0.005 ** 3 * 2500, rel=1e-12)
+    t_fall = np.sqrt(2 * 0.055 / 9.81)  # centres fall from z = 0.005 to the outlet at -0.05 m
+    times = [t for t, _, _ in sim.discharge_log]
+    # plug removed at t = 0.02 s; free fall (air-free, contacts between the row's
+    # spheres do not act vertically), so the first crossing time is known to ~1 step
+    assert times[0] == pytest.approx(0.02 + t_fall, abs=2e-4)
+    assert len(ids) == 7
+
+
+# ----------------------------------------------------------------------------- errors
+
+def test_nan_raises_simulation_error_with_particle_id():
+    sim = two_body()
+    sim.run(5)
+    sim._v[1, 0] = np.nan  # corrupt one particle's state
+    with pytest.raises(SimulationError) as info:
+        sim.run(1, setup=False)
+    err = info.value
+    assert err.code == E.NONFINITE
+    assert err.particle_id == int(sim._pid[1])
+    assert err.step == 6 and err.time == pytest.approx(6 * 2e-7)
+    with pytest.raises(SimulationError):  # a failed simulation stays failed
+        sim.run(1)
+
+
+def test_too_large_dt_raises_overlap_error():
+    sim = Simulation(2e-4, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.01, [5e7], [0.3], [[0.6]], [[0.5]])
+    # 3 m/s each at dt = 2e-4 s: 1.2 mm closer per step, i.e. >= 5 % overlap at once
+    sim.add_particles([[-0.0051, 0, 0], [0.0051, 0, 0]], [[3.0, 0, 0], [-3.0, 0, 0]], zeros(2),
+                      [0.005, 0.005], [2500, 2500], [0, 0])
+    with pytest.raises(SimulationError) as info:
+        sim.run(100)
+    assert info.value.code == E.OVERLAP_PAIR
+    assert info.value.particle_id in (1, 2)
+    assert info.value.detail > 0.05
+
+
+def test_overlap_fraction_is_a_parameter():
+    def run(frac):
+        sim = Simulation(2e-4, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.01, [5e7], [0.3], [[0.6]], [[0.5]],
+                         overlap_fraction=frac)
+        sim.add_particles([[-0.0051, 0, 0], [0.0051, 0, 0]], [[0.3, 0, 0], [-0.3, 0, 0]], zeros(2),
+                          [0.005, 0.005], [2500, 2500], [0, 0])
+        sim.run(20)
+    run(0.5)  # a generous limit lets the coarse impact through
+    with pytest.raises(SimulationError):
+        run(0.01)
+
+
+def test_wall_overlap_and_leaving_domain_raise():
+    sim = Simulation(1e-4, [0, 0, -9.81], [-0.05] * 3, [0.05] * 3, 0.02, [5e7, 1e9], [0.3, 0.3],
+                     [[0.6, 0.6], [0.6, 0.6]], [[0.5, 0.5], [0.5, 0.5]])
+    sim.add_particles([[0, 0, 0.0052]], [[0, 0, -5.0]], zeros(1), [0.005], [2500], [0])
+    sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+    with pytest.raises(SimulationError) as info:
+        sim.run(50)
+    assert info.value.code == E.OVERLAP_WALL and info.value.particle_id == 1
+
+    sim = Simulation(1e-4, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.01, [5e7], [0.3], [[0.6]], [[0.5]])
+    sim.add_particles([[0.04025, 0, 0]], [[5.0, 0, 0]], zeros(1), [0.005], [2500], [0])
+    with pytest.raises(SimulationError) as info:
+        sim.run(100)
+    assert info.value.code == E.LEFT_DOMAIN and info.value.step == 20  # x = 0.05025 > 0.05
+
+
+def test_crossing_a_mesh_raises():
+    # huge skin so that the per-step displacement guard does not fire first
+    sim = Simulation(1e-4, [0, 0, 0], [-0.5] * 3, [0.5] * 3, 0.5, [5e7, 1e9], [0.3, 0.3],
+                     [[0.6, 0.6], [0.6, 0.6]], [[0.5, 0.5], [0.5, 0.5]], overlap_fraction=10.0)
+    sim.add_particles([[0, 0, 0.02]], [[0, 0, -300.0]], zeros(1), [0.005], [2500], [0])
+    sim.add_mesh(np.array([[[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]]]), 1)
+    with pytest.raises(SimulationError) as info:
+        sim.run(5)
+    assert info.value.code == E.CROSSED_WALL and info.value.particle_id == 1
+
+
+def test_moving_too_far_in_one_step_raises():
+    sim = Simulation(1e-4, [0, 0, 0], [-0.5] * 3, [0.5] * 3, 0.001, [5e7], [0.3], [[0.6]], [[0.5]])
+    sim.add_particles([[0, 0, 0]], [[30.0, 0, 0]], zeros(1), [0.005], [2500], [0])
+    with pytest.raises(SimulationError) as info:
+        sim.run(2)
+    assert info.value.code == E.MOVED_TOO_FAR
+
+
+def test_invalid_input_is_rejected():
+    args = (1e-6, [0, 0, 0], [-1] * 3, [1] * 3, 0.001)
+    with pytest.raises(ValueError, match="youngs"):
+        Simulation(*args, [1e6], [0.3], [[0.5]], [[0.5]])
+    with pytest.raises(ValueError, match="restitution"):
+        Simulation(*args, [5e6], [0.3], [[0.01]], [[0.5]])
+    with pytest.raises(ValueError, match="strategy"):
+        Simulation(*args, [5e6], [0.3], [[0.5]], [[0.5]], strategy="magic")
+    sim = Simulation(*args, [5e6], [0.3], [[0.5]], [[0.5]])
+    with pytest.raises(ValueError, match="ptype"):
+        sim.add_particles([[0, 0, 0]], zeros(1), zeros(1), [0.001], [1000], [1])
+    with pytest.raises(ValueError, match="axis-aligned"):
+        sim.add_plane([0, 0, 0], [1, 1, 0], 0)
+
+
+def test_api_surface():
+    sim = two_body()
+    sim.run(10)
+    assert set(sim.timers) == {"pair", "walls", "neigh", "integrate", "output", "other"}
+    assert sim.compile_seconds >= 0.0
+    assert sim.step_count == 10 and sim.time == pytest.approx(10 * 2e-7)
+    assert sim.n == 2 and list(sim.ids) == [1, 2]
+    assert sim.positions.shape == (2, 3) and sim.torques.shape == (2, 3)
+    assert sim.types.tolist() == [0, 1]
+    assert sim.masses[0] == pytest.approx(4 / 3 * np.pi * 0.004 ** 3 * 2500)
+    ke = 0.5 * np.sum(sim.masses * np.sum(sim.velocities ** 2, axis=1))
+    assert sim.kinetic_energy() == pytest.approx(ke, rel=1e-14)

@@ -1,0 +1,272 @@
+"""The reference solver against the real LIGGGHTS-PUBLIC 3.8 binary, step by step.
+
+Each case runs a hand-made deck from ``tests/data/reference/`` with
+``/usr/bin/liggghts`` in a temporary directory; the deck dumps
+``id x y z vx vy vz fx fy fz omegax omegay omegaz`` every step with
+``%.17g`` (exact doubles).  The same scene is built with
+:class:`reference_solver.Simulation` and compared after every step.
+
+Tolerance: both engines evaluate the same formulas in (nearly) the same
+floating-point order, and the dumps are exact, so the only differences are
+rounding from a different order of sums (several contacts on one particle,
+gravity vs wall forces) or from a different closest-point algorithm on
+triangles.  Such differences start at ~1e-16 relative and grow at most
+linearly-to-mildly-exponentially over the few thousand steps of a case; we
+allow ``1e-9`` of the largest magnitude of each quantity over the run.  A
+modelling difference (wrong lever arm, missing damping term, wrong history
+rescaling, wrong restitution mapping...) shows up at >= 1e-4 relative, so the
+tests can fail for any real discrepancy.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from reference_solver import Simulation
+
+DATA = Path(__file__).parent / "data" / "reference"
+LIGGGHTS = shutil.which("liggghts") or "/usr/bin/liggghts"
+HAVE_LIGGGHTS = Path(LIGGGHTS).exists()
+
+#: relative tolerance (of the run's largest magnitude per quantity), see module docstring
+RTOL = 1e-9
+
+QUANTITIES = {"x": slice(1, 4), "v": slice(4, 7), "f": slice(7, 10), "omega": slice(10, 13)}
+
+needs_liggghts = pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS binary not installed")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def read_dump(path):
+    """Frames of a LIGGGHTS ``dump custom`` file: {step: (n, ncol) array sorted by id}."""
+    frames = {}
+    lines = Path(path).read_text().splitlines()
+    i = 0
+    while i < len(lines):
+        if lines[i].startswith("ITEM: TIMESTEP"):
+            step = int(lines[i + 1])
+            n = int(lines[i + 3])
+            rows = [lines[i + 9 + k].split() for k in range(n)]
+            frames[step] = np.array(rows, dtype=float)
+            i += 9 + n
+        else:
+            i += 1
+    return frames
+
+
+def run_liggghts(deck, tmp_path, extra_files=()):
+    """Run ``deck`` from tests/data/reference in ``tmp_path``; returns the dump frames."""
+    shutil.copy(DATA / deck, tmp_path / deck)
+    for name, text in extra_files:
+        (tmp_path / name).write_text(text)
+    proc = subprocess.run([LIGGGHTS, "-in", deck, "-log", "log.liggghts", "-echo", "none"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return read_dump(tmp_path / "traj.dump")
+
+
+def state(sim):
+    return np.hstack([sim.ids[:, None].astype(float), sim.positions, sim.velocities,
+                      sim.forces, sim.omegas])
+
+
+def compare_trajectory(sim, frames, nsteps):
+    """Advance ``sim`` step by step against LIGGGHTS frames 0..nsteps.
+
+    Returns {quantity: max relative error} (error / largest magnitude of the
+    quantity over the run) and asserts them below ``RTOL``.
+    """
+    sim.run(0)  # LIGGGHTS setup: lists and forces at step 0
+    ours = [state(sim)]
+    for _ in range(nsteps):
+        sim.run(1, setup=False)
+        ours.append(state(sim))
+    ours = np.array(ours)
+    ref = np.array([frames[s] for s in range(nsteps + 1)])
+    assert ours.shape == ref.shape
+    np.testing.assert_array_equal(ours[:, :, 0], ref[:, :, 0])
+    errors = {}
+    for name, cols in QUANTITIES.items():
+        scale = np.max(np.abs(ref[:, :, cols]))
+        diff = float(np.max(np.abs(ours[:, :, cols] - ref[:, :, cols])))
+        # a quantity that stays exactly zero (no spin in a head-on impact) must stay zero
+        errors[name] = diff / scale if scale > 0 else (0.0 if diff == 0 else math.inf)
+    print("max relative error per quantity:", {k: f"{v:.2e}" for k, v in errors.items()})
+    for name, err in errors.items():
+        assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
+    return errors
+
+
+def write_ascii_stl(triangles, name="mesh"):
+    """Plain ASCII STL text of (m,3,3) triangles, vertices printed exactly (%.17g)."""
+    out = [f"solid {name}"]
+    for tri in np.asarray(triangles, dtype=float):
+        n = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        n /= np.linalg.norm(n)
+        out.append("facet normal " + " ".join(f"{c:.17g}" for c in n))
+        out.append("  outer loop")
+        for v in tri:
+            out.append("    vertex " + " ".join(f"{c:.17g}" for c in v))
+        out.append("  endloop")
+        out.append("endfacet")
+    out.append(f"endsolid {name}")
+    return "\n".join(out) + "\n"
+
+
+def zeros(n):
+    return np.zeros((n, 3))
+
+
+# ----------------------------------------------------------------------------- scenes
+# Each builder mirrors its deck line by line (types are the deck's minus one).
+
+def scene_two_sphere_normal(strategy="owner", threads=1):
+    # E = 5e6 Pa (LIGGGHTS' SI minimum) is soft: the peak overlap of this 1 m/s
+    # impact is ~9 % of the radius, so the overlap guard is widened to 15 %
+    sim = Simulation(5e-6, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
+                     [5e6], [0.3], [[0.6]], [[0.5]], strategy=strategy, threads=threads,
+                     overlap_fraction=0.15)
+    sim.add_particles([[-0.0051, 0, 0], [0.0051, 0, 0]], [[0.5, 0, 0], [-0.5, 0, 0]], zeros(2),
+                      [0.005, 0.005], [2500, 2500], [0, 0])
+    return sim
+
+
+def scene_two_sphere_oblique(strategy="owner", threads=1):
+    sim = Simulation(5e-7, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
+                     [5e7, 2e8], [0.25, 0.35], [[0.8, 0.7], [0.7, 0.9]], [[0.4, 0.3], [0.3, 0.2]],
+                     strategy=strategy, threads=threads,
+                     overlap_fraction=0.1)  # soft type 1 at 2.3 m/s: peak overlap ~6 %
+    sim.add_particles([[-0.0046, 0.0012, -0.0008], [0.0051, -0.0012, 0.0009]],
+                      [[1.5, -0.4, 0.2], [-0.8, 0.3, 0.0]],
+                      [[30.0, 0.0, -80.0], [0.0, 50.0, 0.0]],
+                      [0.004, 0.006], [2500, 7800], [0, 1])
+    return sim
+
+
+def scene_sphere_walls(strategy="owner", threads=1):
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.01], [0.08, 0.05, 0.05], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.4], [0.4, 0.5]],
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[-0.01, 0.0, 0.0051], [0.0398, 0.0, 0.02]],
+                      [[0.5, 0.2, -0.8], [0.6, 0.3, 0.1]],
+                      [[10.0, -20.0, 5.0], [0.0, 0.0, 30.0]],
+                      [0.005, 0.005], [2500, 2500], [0, 0])
+    sim.add_plane([0, 0, 0.0], [0, 0, 1], 1)
+    sim.add_cylinder("z", [0.03, 0.0], 0.015, 1)
+    return sim
+
+
+MESH_TRIANGLES = np.array([
+    # convex ridge along y at x = 0, z = 0 (two triangles sharing the ridge edge)
+    [[0.0, -0.02, 0.0], [0.0, 0.02, 0.0], [-0.03, 0.0, -0.015]],
+    [[0.0, -0.02, 0.0], [0.03, 0.0, -0.015], [0.0, 0.02, 0.0]],
+    # flat square 0.1..0.14 x -0.02..0.02 at z = 0, split along its diagonal
+    [[0.1, -0.02, 0.0], [0.14, -0.02, 0.0], [0.14, 0.02, 0.0]],
+    [[0.1, -0.02, 0.0], [0.14, 0.02, 0.0], [0.1, 0.02, 0.0]],
+])
+
+
+def scene_mesh_edge(strategy="owner", threads=1):
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.03], [0.2, 0.05, 0.05], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.4], [0.4, 0.5]],
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[0.0, 0.003, 0.0052], [0.11995, 0.00005, 0.004998], [0.1438, 0.0, 0.0038],
+                       [0.0968, -0.0232, 0.0032], [0.1319, 0.0122, 0.004998]],
+                      [[0.1, 0.0, -0.5], [0.5, -0.5, 0.0], [-0.3, 0.0, -0.3], [0.3, 0.3, -0.3],
+                       [0.3, -0.3, 0.0]],
+                      [[0.0, 15.0, 0.0], [0.0, 0.0, 20.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
+                       [60.0, 59.6, 0.0]],
+                      [0.005] * 5, [2500] * 5, [0] * 5)
+    sim.add_mesh(MESH_TRIANGLES, 1)
+    return sim
+
+
+def scene_rolling(strategy="owner", threads=1):
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.01], [0.08, 0.05, 0.05], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.4], [0.4, 0.5]],
+                     rolling_friction=[[0.1, 0.05], [0.05, 0.1]],
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[0.0, 0.0, 0.00499], [0.02, 0.0, 0.00499], [0.02998, 0.0, 0.00499]],
+                      [[0.3, 0, 0], [0, 0, 0], [0, 0, 0]],
+                      [[0.0, 50.0, 0.0], [0, 0, 0], [20.0, 0.0, 25.0]],
+                      [0.005] * 3, [2500] * 3, [0] * 3)
+    sim.add_plane([0, 0, 0.0], [0, 0, 1], 1)
+    return sim
+
+
+def scene_restitution(strategy="owner", threads=1):
+    e = [[0.3, 0.5, 0.5], [0.5, 0.6, 0.5], [0.5, 0.5, 0.9]]
+    sim = Simulation(5e-7, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
+                     [2e8] * 3, [0.3] * 3, e, np.full((3, 3), 0.5),
+                     strategy=strategy, threads=threads)
+    x = [[-0.00505, -0.03, 0], [0.00505, -0.03, 0], [-0.00505, 0, 0], [0.00505, 0, 0],
+         [-0.00505, 0.03, 0], [0.00505, 0.03, 0]]
+    v = [[0.5, 0, 0], [-0.5, 0, 0]] * 3
+    sim.add_particles(x, v, zeros(6), [0.005] * 6, [2500] * 6, [0, 0, 1, 1, 2, 2])
+    return sim
+
+
+CASES = {
+    "two_sphere_normal": ("in.two_sphere_normal", scene_two_sphere_normal, 400, ()),
+    "two_sphere_oblique": ("in.two_sphere_oblique", scene_two_sphere_oblique, 1200, ()),
+    "sphere_walls": ("in.sphere_walls", scene_sphere_walls, 1500, ()),
+    "mesh_edge": ("in.mesh_edge", scene_mesh_edge, 2000,
+                  (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),)),
+    "rolling": ("in.rolling", scene_rolling, 3000, ()),
+}
+
+
+# ----------------------------------------------------------------------------- tests
+
+@pytest.mark.liggghts
+@needs_liggghts
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_trajectory_matches_liggghts(case, tmp_path):
+    deck, builder, nsteps, extra = CASES[case]
+    frames = run_liggghts(deck, tmp_path, extra)
+    assert max(frames) == nsteps
+    compare_trajectory(builder(), frames, nsteps)
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+def test_trajectory_matches_liggghts_pair_strategy(tmp_path):
+    # the pair-once kernel must reproduce LIGGGHTS just as well (one contact per particle:
+    # the summation order is the same, so this is as tight as the owner kernel)
+    deck, builder, nsteps, extra = CASES["two_sphere_oblique"]
+    frames = run_liggghts(deck, tmp_path, extra)
+    compare_trajectory(builder(strategy="pair"), frames, nsteps)
+
+
+def _measured_restitution(frame):
+    """-(relative normal velocity after) / (before) of the three x-aligned pairs."""
+    out = []
+    for a in (0, 2, 4):
+        v1, v2 = frame[a, 4], frame[a + 1, 4]
+        out.append(-(v2 - v1) / (-0.5 - 0.5))
+    return np.array(out)
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+def test_restitution_matches_liggghts(tmp_path):
+    frames = run_liggghts("in.restitution", tmp_path)
+    sim = scene_restitution()
+    sim.run(2000)
+    ours = state(sim)
+    e_ours = _measured_restitution(ours)
+    e_lig = _measured_restitution(frames[2000])
+    print("restitution ours", e_ours, "LIGGGHTS", e_lig)
+    # same formulas and operation order: the separation velocities agree to rounding
+    np.testing.assert_allclose(e_ours, e_lig, rtol=1e-12, atol=0)
+    # and the damping model of LIGGGHTS' Hertz law (gamma from betaeff with the
+    # sqrt(5/6) factor) reproduces the nominal e: measured within 1 % at
+    # dt = 5e-7 s (about 1/300 of the contact time, so discretisation adds < 0.1 %);
+    # a wrong betaeff mapping would be off by > 10 %
+    np.testing.assert_allclose(e_ours, [0.3, 0.6, 0.9], rtol=0.01)
