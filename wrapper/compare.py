@@ -1,20 +1,24 @@
 """Run one scene on both engines and compare what they measured.
 
 Writes ``comparison.csv`` (metric, engine_a, engine_b, value_a, value_b,
-rel_err, tolerance, passed, reason), ``discharge.png``, ``report.md`` and a
-self-contained ``report.html`` (plots embedded) into the output directory.
+rel_err, tolerance, passed, reason), ``discharge.png``, ``thermo.png``,
+``timings.png``, ``comparison.png``, ``render/montage.png`` (slab pictures,
+when the scene dumps particles), ``report.md`` and a self-contained
+``report.html`` (every figure embedded as base64) into the output directory.
 """
 from __future__ import annotations
 
 import base64
 import html
 import math
+import os
 from pathlib import Path
 
 import pandas as pd
 
 from .analysis import open_time, steady_rate
-from .plots import discharge_plot
+from .errors import LghError
+from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import Scene
@@ -31,6 +35,15 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
         "reference": run_scene(scene, "reference", out=out / "runs", threads=threads,
                                strategy=strategy, force=force, progress=progress),
     }
+    return write_report(scene, results, out, progress=progress)
+
+
+def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = True,
+                 progress: bool | None = None) -> Path:
+    """Tables, figures and the report of ``results`` ({"liggghts": Result, "reference": Result})
+    in ``out``; returns the report.html path.  Reads Results only, runs nothing."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     rates = {}
     for k, r in results.items():
         try:
@@ -42,14 +55,63 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
     write_csv_atomic(table, out / "comparison.csv")
     png = None
     if any(len(r.discharge) for r in results.values()):
-        png = discharge_plot([(f"{k} ({r.meta.get('workers')} worker)", r, rates[k])
+        png = discharge_plot([(_run_label(k, r), r, rates[k])
                               for k, r in results.items() if len(r.discharge)],
                              out / "discharge.png", f"{scene.name}: discharged mass")
-    md = _markdown(scene, results, rates, table, png)
+    figures = _figures(scene, results, table, out, pictures=pictures, progress=progress)
+    md = _markdown(scene, results, rates, table, png, figures, out)
     (out / "report.md").write_text(md)
     path = out / "report.html"
-    path.write_text(_html(scene, md, table, png))
+    path.write_text(_html(scene, md, table, png, figures))
     return path
+
+
+def _run_label(k: str, r) -> str:
+    return f"{k} ({r.meta.get('workers')} worker)"
+
+
+def _figures(scene, results, table, out: Path, *, pictures: bool,
+             progress) -> list[tuple[str, Path | None, str]]:
+    """(heading, png or None, caption) of every figure after the discharge curve."""
+    figs = []
+    with_thermo = [(_run_label(k, r), r) for k, r in results.items() if len(r.thermo)]
+    if with_thermo:
+        figs.append(("Kinetic energy and particles per stage",
+                     thermo_plot(with_thermo, out / "thermo.png", f"{scene.name}: thermo output"),
+                     "thermo.csv: translational (solid) and rotational (dashed) kinetic energy, "
+                     "particles in the domain; dotted lines mark where each stage starts"))
+    with_timings = [(_run_label(k, r), r) for k, r in results.items() if len(r.timings)]
+    if with_timings:
+        figs.append(("Where the loop time goes",
+                     timings_plot(with_timings, out / "timings.png", f"{scene.name}: loop time by phase"),
+                     "timings.csv: seconds per phase of the time-stepping loop; labels are shares "
+                     "of each run's loop time"))
+    cmp_png = comparison_plot(table, out / "comparison.png",
+                              f"{scene.name}: LIGGGHTS against the reference")
+    if cmp_png is not None:
+        figs.append(("Relative differences", cmp_png,
+                     "comparison.csv: relative difference of each metric with its tolerance"))
+    if pictures and scene.measure.dump_interval is not None:
+        figs.append(_montage(scene, results, out, progress))
+    return figs
+
+
+def _montage(scene, results, out: Path, progress) -> tuple[str, Path | None, str]:
+    """Slab pictures of the finished runs' dumps (both engines, one row each), or why not."""
+    from .pictures import render_pictures, slab_text
+
+    run_dirs = [Path(r.meta["run_dir"]) for r in results.values() if r.ok and r.meta.get("run_dir")]
+    stage = "discharge" if "discharge" in scene.stage_names() else None
+    heading = "Slab cross-sections over time"
+    try:
+        if not run_dirs:
+            raise LghError("no run finished")
+        pics = render_pictures(run_dirs, out / "render", count=6, stage=stage, progress=progress)
+    except LghError as err:
+        return heading, None, f"pictures not drawn: {err}"
+    return heading, pics.montage, (
+        f"particles with {slab_text(pics.y0, pics.half_width)} at their true radius, coloured by "
+        f"radius; walls where the slab cuts them (`lgh render {out}` draws others)")
 
 
 def _metrics(results, rates) -> list[dict]:
@@ -98,7 +160,7 @@ def _fmt(v):
     return str(v)
 
 
-def _markdown(scene, results, rates, table, png) -> str:
+def _markdown(scene, results, rates, table, png, figures=(), out=None) -> str:
     lines = [f"# {scene.name}: LIGGGHTS against the reference solver", "", scene.description, ""]
     lines += ["| engine | status | workers | wall (s) | loop (s) | compile (s) | run directory |",
               "|---|---|---|---|---|---|---|"]
@@ -122,16 +184,31 @@ def _markdown(scene, results, rates, table, png) -> str:
                      f"{_fmt(row.tolerance)} | {_fmt(row.passed)} | {row.reason} |")
     if png:
         lines += ["", f"![discharged mass]({Path(png).name})"]
+    for heading, fig, caption in figures:
+        lines += ["", f"## {heading}", ""]
+        if fig is not None:
+            rel = os.path.relpath(fig, out) if out is not None else Path(fig).name
+            lines += [f"![{heading}]({rel})", ""]
+        lines.append(caption)
     return "\n".join(lines) + "\n"
 
 
-def _html(scene, md, table, png) -> str:
-    img = ""
-    if png:
-        data = base64.b64encode(Path(png).read_bytes()).decode()
-        img = f'<img alt="discharged mass" src="data:image/png;base64,{data}" style="max-width:100%">'
+def _img(path, alt: str) -> str:
+    data = base64.b64encode(Path(path).read_bytes()).decode()
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}" style="max-width:100%">'
+
+
+def _html(scene, md, table, png, figures=()) -> str:
+    img = _img(png, "discharged mass") if png else ""
     body = html.escape(md.split("## Comparison")[0])
+    extra = ""
+    for heading, fig, caption in figures:
+        extra += f"<h2>{html.escape(heading)}</h2>"
+        if fig is not None:
+            extra += _img(fig, heading)
+        extra += f"<p>{html.escape(caption)}</p>"
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(scene.name)} report</title>"
             "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
             "td,th{border:1px solid #aaa;padding:2px 6px}pre{white-space:pre-wrap}</style></head><body>"
-            f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}</body></html>\n")
+            f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}"
+            f"{extra}</body></html>\n")

@@ -114,3 +114,153 @@ def verify_plots(measured, out: Path) -> list[Path]:
         fig.savefig(paths[-1])
         plt.close(fig)
     return paths
+
+
+def _engine_style(res) -> dict:
+    return ENGINE_STYLE.get(res.meta.get("engine", ""), {})
+
+
+def _stage_starts(thermo) -> list[tuple[str, float]]:
+    """(stage, start time s) in order: a stage starts at the last record before its first."""
+    out, prev_t, prev_stage = [], None, None
+    for stage, t in zip(thermo["stage"].astype(str), thermo["time"].astype(float)):
+        if stage != prev_stage:
+            out.append((stage, prev_t if prev_t is not None else t))
+            prev_stage = stage
+        prev_t = t
+    return out
+
+
+def thermo_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:
+    """Kinetic energy (J, log scale: translational solid, rotational dashed) and particles in
+    the domain against simulated time, one colour per (label, Result); the start of each stage
+    is a dotted line in the run's colour, named at the top."""
+    fig, (ax, ax_n) = plt.subplots(2, 1, figsize=(7, 5.6), dpi=120, sharex=True,
+                                   gridspec_kw={"height_ratios": [2.2, 1]})
+    tmax = 0.0
+    for k, (label, res) in enumerate(runs):
+        th = res.thermo
+        if not len(th):
+            continue
+        style = _engine_style(res)
+        color = style.get("color", f"C{k}")
+        t = th["time"].astype(float)
+        tmax = max(tmax, float(t.max()))
+        # Log axes cannot show zeros (before the fill, or a frozen bed); mask them.
+        ke = th["ke"].astype(float).where(th["ke"] > 0)
+        ax.plot(t, ke, color=color, lw=1.4, label=f"{label}: translational")
+        if "rke" in th:
+            rke = th["rke"].astype(float).where(th["rke"] > 0)
+            ax.plot(t, rke, color=color, lw=1.0, ls="--", label=f"{label}: rotational")
+        ax_n.plot(t, th["atoms"], color=color, lw=1.4, label=label)
+        for i, (stage, t0) in enumerate(_stage_starts(th)):
+            if i == 0:
+                continue  # the first stage starts at t = 0
+            for a in (ax, ax_n):
+                a.axvline(t0, color=color, ls=":", lw=1.0)
+            if k == 0:
+                ax.annotate(stage, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
+                            textcoords="offset points", va="top", fontsize=8, color="0.25")
+    ax.set_yscale("log")
+    lo, hi = ax.get_ylim()
+    # Seven decades below the peak show settling and flow; the first step after an
+    # insertion (KE ~ 0) would otherwise stretch the axis over many empty decades.
+    ax.set_ylim(max(lo, hi * 1e-7), hi)
+    ax.set_ylabel("kinetic energy (J)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    ax_n.set_xlabel("simulated time t (s)")
+    ax_n.set_ylabel("particles in domain")
+    ax_n.grid(alpha=0.3)
+    ax_n.set_xlim(0, tmax or 1.0)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+PHASE_COLORS = {"pair": "tab:red", "walls": "tab:purple", "neigh": "tab:green", "integrate": "tab:cyan",
+                "comm": "tab:olive", "output": "tab:brown", "other": "tab:gray"}
+
+
+def timings_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:
+    """Loop time (s) per phase, one horizontal stacked bar per (label, Result), each
+    segment labelled with its share of that run's loop time."""
+    fig, ax = plt.subplots(figsize=(7, 1.9 + 0.6 * len(runs)), dpi=120)
+    phases = []
+    for _, res in runs:
+        phases += [p for p in res.timings["phase"].astype(str) if p not in phases]
+    order = [p for p in PHASE_COLORS if p in phases] + [p for p in phases if p not in PHASE_COLORS]
+    labels = []
+    for y, (label, res) in enumerate(runs):
+        labels.append(label)
+        t = res.timings.set_index(res.timings["phase"].astype(str))
+        left = 0.0
+        for p in order:
+            if p not in t.index:
+                continue
+            sec = float(t.loc[p, "seconds"])
+            ax.barh(y, sec, left=left, color=PHASE_COLORS.get(p, None), edgecolor="white",
+                    label=p if y == 0 or p not in phases[: order.index(p)] else None)
+            frac = float(t.loc[p, "fraction"])
+            if frac >= 0.06:  # narrower segments have no room for a label
+                ax.text(left + sec / 2, y, f"{100 * frac:.0f} %", ha="center", va="center", fontsize=7,
+                        color="white")
+            left += sec
+    handles, names = ax.get_legend_handles_labels()
+    uniq = dict(zip(names, handles))
+    ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5),
+              frameon=False, title="phase", title_fontsize=7)
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("loop time (s)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def comparison_plot(table, path: Path, title: str) -> Path | None:
+    """Relative error |b - a| / |a| of each compared metric (log scale) against its tolerance
+    (black tick; none for informative metrics); green passed, red failed, grey informative.
+    Returns None when no metric has a finite relative error."""
+    import math
+
+    rows = [r for _, r in table.iterrows()
+            if r["rel_err"] is not None and not math.isnan(float(r["rel_err"]))]
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 1.4 + 0.42 * len(rows)), dpi=120)
+    floor = 1e-6  # a log axis cannot show 0; exact agreement is drawn at this floor and said so
+    for y, r in enumerate(rows):
+        rel = max(float(r["rel_err"]), floor)
+        passed = r["passed"]
+        color = "0.6" if passed is None or (isinstance(passed, float) and math.isnan(passed)) else (
+            "tab:green" if bool(passed) else "tab:red")
+        ax.barh(y, rel, color=color, left=floor * 0.5)
+        tol = r["tolerance"]
+        if tol is not None and not (isinstance(tol, float) and math.isnan(tol)):
+            ax.plot([max(float(tol), floor)] * 2, [y - 0.4, y + 0.4], color="k", lw=2)
+        ax.text(rel * 1.15, y, f"{float(r['rel_err']):.3g}", va="center", fontsize=7)
+    ax.set_xscale("log")
+    ax.set_xlim(floor * 0.5, max(1.0, max(float(r["rel_err"]) for r in rows) * 10))
+    ax.set_yticks(range(len(rows)), [str(r["metric"]) for r in rows], fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel("relative difference |reference - liggghts| / |liggghts| (log; 0 drawn at 1e-6)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="x")
+    from matplotlib.patches import Patch
+    from matplotlib.lines import Line2D
+
+    ax.legend([Patch(color="tab:green"), Patch(color="tab:red"), Patch(color="0.6"),
+               Line2D([], [], color="k", lw=2)], ["passed", "failed", "informative", "tolerance"],
+              fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -56,3 +56,38 @@ class Progress:
         if self._shown:
             self.stream.write("\n")
             self.stream.flush()
+
+
+class TaskProgress:
+    """Reports ``label: frame K/TOTAL (P %) WHAT, ETA E s`` for a known number of like tasks.
+
+    Same rules as :class:`Progress`: one refreshed line on stderr when it is a
+    terminal, silent otherwise.  Call :meth:`start` before each task (it shows what
+    is being worked on) and :meth:`close` at the end.
+    """
+
+    def __init__(self, label: str, total: int, noun: str = "frame", stream=None,
+                 enabled: bool | None = None):
+        self.label, self.total, self.noun = label, max(1, total), noun
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.t0 = time.monotonic()
+        self.done = 0
+        self._shown = False
+
+    def start(self, what: str) -> None:
+        """Task number ``done + 1`` begins; ``what`` says what it is."""
+        if self.enabled:
+            elapsed = time.monotonic() - self.t0
+            eta = f"{elapsed / self.done * (self.total - self.done):.0f} s" if self.done else "?"
+            self.stream.write(f"\r{self.label}: {self.noun} {self.done + 1}/{self.total} "
+                              f"({100 * self.done / self.total:4.1f} %) {what}, ETA {eta}\033[K")
+            self.stream.flush()
+            self._shown = True
+        self.done += 1
+
+    def close(self) -> None:
+        if self._shown:
+            self.stream.write(f"\r{self.label}: {self.total} {self.noun}s in "
+                              f"{time.monotonic() - self.t0:.1f} s\033[K\n")
+            self.stream.flush()

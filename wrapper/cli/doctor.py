@@ -54,5 +54,14 @@ def main(args) -> int:
     except ImportError:
         ok = False
         print("numba            MISSING")
+    try:  # informational: runs and reports need no pictures, so this does not change the status
+        from ..pictures import offscreen_backend
+
+        print(f"pictures         off-screen {offscreen_backend()}")
+    except Exception as err:
+        print(f"pictures         unavailable ({err}); `lgh render RUN_DIR` needs Mesa EGL "
+              "(libegl1 libegl-mesa0) or OSMesa (libosmesa6)")
+    chrome = shutil.which("chromium") or shutil.which("chromium-browser")
+    print(f"chromium         {chrome or 'missing (only the report screenshot test needs it: make engine)'}")
     print("status           " + ("ok" if ok else "incomplete"))
     return 0 if ok else 1
