@@ -65,7 +65,8 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
                      np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
                      scene.skin, youngs, poisson, rest, fric,
                      rolling_friction=roll if scene.rolling_friction else None,
-                     threads=threads, strategy=strategy)
+                     threads=threads, strategy=strategy,
+                     overlap_fraction=scene.numerics.max_overlap)
     mtype = {m: i for i, m in enumerate(order)}
     walls = {}
     for w in scene.walls:

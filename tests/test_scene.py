@@ -49,6 +49,8 @@ BAD = [
     ("stages.2.remove", ["lid"], ["stages[2].remove", "no wall named 'lid'"]),
     ("measure.outlet.z", 1.0, ["measure.outlet.z", "inside the domain"]),
     ("domain.lo", [0.1, 0.0, 0.0], ["domain", "lo must be below hi"]),
+    # Beads this soft overlap ~20 % of their radius in a worst-case impact.
+    ("materials.glass.youngs_modulus", 6e6, ["numerics.max_overlap", "raise youngs_modulus"]),
 ]
 
 

@@ -423,6 +423,9 @@ class Numerics(Strict):
     timestep_rayleigh_fraction: Annotated[float, Field(gt=0, le=1.0)] | None = None
     skin: PositiveFloat | None = None  # m; default: the largest particle radius
     seed: Annotated[int, Field(ge=1)] = 12345
+    # The reference solver stops when an overlap exceeds this fraction of the
+    # smaller radius (a blow-up detector; LIGGGHTS has none).
+    max_overlap: Annotated[float, Field(gt=0, le=0.5)] = 0.1
 
     @model_validator(mode="after")
     def _one(self):
@@ -519,6 +522,16 @@ class Scene(Strict):
         yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
         v = speed if speed is not None else self.max_impact_speed()
         return 2.87 * (meff**2 / (reff * yeff**2 * v)) ** 0.2
+
+    def hertz_overlap(self, speed: float | None = None) -> float:
+        """Hertz maximum overlap (m) of two smallest particles colliding at ``speed`` (m/s)."""
+        m = self.particle_material
+        r = self.min_radius
+        mass = m.density * 4.0 / 3.0 * math.pi * r**3
+        meff, reff = mass / 2, r / 2
+        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
+        v = speed if speed is not None else self.max_impact_speed()
+        return (15 * meff * v**2 / (16 * yeff * math.sqrt(reff))) ** 0.4
 
     @property
     def timestep(self) -> float:
@@ -719,6 +732,12 @@ class Scene(Strict):
         elif dt > 0.3 * tr:
             warnings.warn(f"numerics: time step is {dt / tr:.2f} of the Rayleigh time (0.1-0.3 is usual)",
                           stacklevel=2)
+        d_over_r = self.hertz_overlap() / self.min_radius
+        if d_over_r > self.numerics.max_overlap:
+            problems.append(
+                f"numerics.max_overlap: a Hertz impact at {self.max_impact_speed():.2g} m/s overlaps "
+                f"{d_over_r:.1%} of the smallest radius, above the limit {self.numerics.max_overlap:.0%}: "
+                "raise youngs_modulus or numerics.max_overlap")
         if self.measure.thermo_interval < dt:
             problems.append("measure.thermo_interval: shorter than the time step")
         if problems:
