@@ -43,3 +43,15 @@ def test_noisy_rate_within_its_error():
 def test_nothing_discharged_is_an_error():
     with pytest.raises(ValueError):
         steady_rate(curve(rate=0.0))
+
+
+def test_seed_mean_tolerance_from_spread():
+    from wrapper.compare import seed_mean_row
+
+    same = seed_mean_row({"liggghts": [1.0, 1.1, 0.9], "reference": [1.05, 0.95, 1.0], "seeds": [1, 2, 3]})
+    # sigma = 0.1 and 0.05 over 3 seeds: 2 * sqrt(0.01/3 + 0.0025/3) = 0.129 (relative to 1.0).
+    assert same["tolerance"] == pytest.approx(2 * np.sqrt(0.01 / 3 + 0.0025 / 3), rel=1e-12)
+    assert same["passed"] is True
+    apart = seed_mean_row({"liggghts": [1.0, 1.01, 0.99], "reference": [1.2, 1.21, 1.19], "seeds": [1, 2, 3]})
+    assert apart["passed"] is False  # 20 % apart with a 1 % spread must not pass
+    assert seed_mean_row({"liggghts": [1.0, None], "reference": [1.0, 1.1], "seeds": [1, 2]}) is None

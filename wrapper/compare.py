@@ -25,21 +25,61 @@ from .scene import Scene
 
 
 def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, strategy: str = "owner",
-                  force: bool = False, timeout: float | None = None, progress: bool | None = None) -> Path:
-    """Run both engines on ``scene`` and write the report; returns the report.html path."""
+                  force: bool = False, timeout: float | None = None, progress: bool | None = None,
+                  seeds: list[int] | None = None) -> Path:
+    """Run both engines on ``scene`` and write the report; returns the report.html path.
+
+    With ``seeds`` (two or more), each engine runs once per insertion seed and
+    the discharge rates are compared as seed means, with a tolerance from the
+    seed-to-seed spread; figures show the first seed.
+    """
+    from .sweep import with_seed
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = {
-        "liggghts": run_scene(scene, "liggghts", out=out / "runs", np=np, force=force,
-                              timeout=timeout, progress=progress),
-        "reference": run_scene(scene, "reference", out=out / "runs", threads=threads,
-                               strategy=strategy, force=force, progress=progress),
-    }
-    return write_report(scene, results, out, progress=progress)
+    per_seed = []
+    for seed in seeds or [None]:
+        sc = scene if seed is None else with_seed(scene, seed)
+        per_seed.append({
+            "liggghts": run_scene(sc, "liggghts", out=out / "runs", np=np, force=force,
+                                  timeout=timeout, progress=progress),
+            "reference": run_scene(sc, "reference", out=out / "runs", threads=threads,
+                                   strategy=strategy, force=force, progress=progress),
+        })
+    seed_rates = None
+    if seeds and len(seeds) > 1:
+        seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
+        seed_rates["seeds"] = list(seeds)
+    return write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates)
+
+
+def _rate_or_none(r):
+    try:
+        return steady_rate(r.discharge).rate if r.ok and len(r.discharge) else None
+    except ValueError:
+        return None
+
+
+def seed_mean_row(seed_rates: dict) -> dict | None:
+    """Seed means of the two engines' rates; tolerance = 2 sigma of their difference."""
+    a = [x for x in seed_rates["liggghts"] if x is not None]
+    b = [x for x in seed_rates["reference"] if x is not None]
+    if len(a) < 2 or len(b) < 2:
+        return None
+    ma, mb = sum(a) / len(a), sum(b) / len(b)
+    va = sum((x - ma) ** 2 for x in a) / (len(a) - 1)
+    vb = sum((x - mb) ** 2 for x in b) / (len(b) - 1)
+    tol = 2 * math.sqrt(va / len(a) + vb / len(b)) / ma
+    rel = abs(mb - ma) / ma
+    return dict(metric="discharge_rate_seed_mean_kg_s", engine_a="liggghts", engine_b="reference",
+                value_a=ma, value_b=mb, rel_err=rel, tolerance=tol, passed=bool(rel <= tol),
+                reason=f"2 sigma of the difference of the seed means ({len(a)} and {len(b)} seeds); "
+                       f"seed-to-seed spread {math.sqrt(va) / ma:.1%} (LIGGGHTS), "
+                       f"{math.sqrt(vb) / mb:.1%} (reference)")
 
 
 def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = True,
-                 progress: bool | None = None) -> Path:
+                 progress: bool | None = None, seed_rates: dict | None = None) -> Path:
     """Tables, figures and the report of ``results`` ({"liggghts": Result, "reference": Result})
     in ``out``; returns the report.html path.  Reads Results only, runs nothing."""
     out = Path(out)
@@ -51,6 +91,10 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
         except ValueError:
             rates[k] = None
     rows = _metrics(results, rates)
+    if seed_rates:
+        row = seed_mean_row(seed_rates)
+        if row:
+            rows.insert(3, row)
     table = pd.DataFrame(rows)
     write_csv_atomic(table, out / "comparison.csv")
     png = None
@@ -59,7 +103,7 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
                               for k, r in results.items() if len(r.discharge)],
                              out / "discharge.png", f"{scene.name}: discharged mass")
     figures = _figures(scene, results, table, out, pictures=pictures, progress=progress)
-    md = _markdown(scene, results, rates, table, png, figures, out)
+    md = _markdown(scene, results, rates, table, png, figures, out, seed_rates)
     (out / "report.md").write_text(md)
     path = out / "report.html"
     path.write_text(_html(scene, md, table, png, figures))
@@ -160,7 +204,7 @@ def _fmt(v):
     return str(v)
 
 
-def _markdown(scene, results, rates, table, png, figures=(), out=None) -> str:
+def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rates=None) -> str:
     lines = [f"# {scene.name}: LIGGGHTS against the reference solver", "", scene.description, ""]
     lines += ["| engine | status | workers | wall (s) | loop (s) | compile (s) | run directory |",
               "|---|---|---|---|---|---|---|"]
@@ -177,6 +221,11 @@ def _markdown(scene, results, rates, table, png, figures=(), out=None) -> str:
                          f"t = {rt.t_start:.3f}-{rt.t_end:.3f} s ({'emptied' if rt.emptied else 'still flowing'})")
         else:
             lines.append(f"- {k}: no steady window (run failed or nothing discharged)")
+    if seed_rates:
+        lines += ["", "Steady rate per insertion seed (g/s):", "", "| seed | liggghts | reference |", "|---|---|---|"]
+        for i, seed in enumerate(seed_rates["seeds"]):
+            a, b = seed_rates["liggghts"][i], seed_rates["reference"][i]
+            lines.append(f"| {seed} | {_fmt(a * 1e3 if a else None)} | {_fmt(b * 1e3 if b else None)} |")
     lines += ["", "## Comparison", "", "| metric | liggghts | reference | rel. error | tolerance | passed | reason |",
               "|---|---|---|---|---|---|---|"]
     for _, row in table.iterrows():

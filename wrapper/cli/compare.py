@@ -18,13 +18,17 @@ def add_arguments(p):
     p.add_argument("--out", default=None, help="output directory (default runs/compare-<scene>)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit per run (s)")
     p.add_argument("--force", action="store_true", help="rerun finished runs")
+    p.add_argument("--seeds", default=None,
+                   help="insertion seeds, e.g. 1,2,3: rates compared as seed means with a tolerance "
+                        "from the seed-to-seed spread")
 
 
 def main(args) -> int:
     scene = load_scene(args.case)
     out = Path(args.out or f"runs/compare-{scene.name}")
     report = compare_scene(scene, out, np=args.np, threads=args.threads, strategy=args.strategy,
-                           force=args.force, timeout=args.timeout)
+                           force=args.force, timeout=args.timeout,
+                           seeds=[int(x) for x in args.seeds.split(",")] if args.seeds else None)
     table = pd.read_csv(out / "comparison.csv")
     for _, r in table.iterrows():
         verdict = "" if pd.isna(r.passed) else ("  ok" if r.passed else "  DIFFERS")
