@@ -55,3 +55,30 @@ def test_seed_mean_tolerance_from_spread():
     apart = seed_mean_row({"liggghts": [1.0, 1.01, 0.99], "reference": [1.2, 1.21, 1.19], "seeds": [1, 2, 3]})
     assert apart["passed"] is False  # 20 % apart with a 1 % spread must not pass
     assert seed_mean_row({"liggghts": [1.0, None], "reference": [1.0, 1.1], "seeds": [1, 2]}) is None
+
+
+def test_beverloo_formula_and_fit():
+    from wrapper.analysis import beverloo_rate, fit_beverloo_c
+
+    d, rho = 0.003, 1500.0
+    # Hand value: 0.58 * 1500 * sqrt(9.81) * (0.018 - 1.4 * 0.003)^2.5
+    assert beverloo_rate(0.018, d, rho) == pytest.approx(0.58 * 1500 * 9.81**0.5 * 0.0138**2.5, rel=1e-12)
+    assert beverloo_rate(0.004, d, rho) == 0.0  # under k diameters: no flow
+    orifices = [0.012, 0.015, 0.018, 0.021]
+    rates = [beverloo_rate(o, d, rho, c=0.63) for o in orifices]
+    # Noise-free data generated with C = 0.63: the least-squares C is exact to rounding.
+    assert fit_beverloo_c(orifices, rates, d, rho) == pytest.approx(0.63, rel=1e-12)
+
+
+def test_bulk_density_of_a_lattice():
+    from wrapper.analysis import bed_bulk_density
+    from wrapper.bedgen import lattice_bed
+
+    pos, lo, hi = lattice_bed(16 * 16 * 31, 0.001, overlap=0.0)  # 31 complete 16 x 16 layers
+    radii = np.full(len(pos), 0.001)
+    area = (hi[0] - lo[0]) * (hi[1] - lo[1])
+    rho_b = bed_bulk_density(1.0, pos, radii, 2500.0, area, 0.0)
+    # A simple-cubic packing has solid fraction pi/6 = 0.5236; 1e-2: the lateral
+    # jitter (0.1 % of a spacing) and the box edge at half a spacing beyond the
+    # last centres change it by well under that.
+    assert rho_b / 2500.0 == pytest.approx(np.pi / 6, rel=1e-2)

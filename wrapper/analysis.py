@@ -69,3 +69,34 @@ def open_time(thermo: pd.DataFrame) -> float | None:
     """Simulated time (s) at which the discharge stage began, if there is one."""
     rows = thermo[thermo["stage"].astype(str).str.startswith("discharge")]
     return float(rows["time"].min()) if len(rows) else None
+
+
+def beverloo_rate(orifice: float, d: float, bulk_density: float, c: float = 0.58, k: float = 1.4,
+                  g: float = 9.81) -> float:
+    """Beverloo's law W = C rho_b sqrt(g) (D0 - k d)^2.5 (kg/s) for a flat-bottomed silo.
+
+    ``orifice`` D0 and particle diameter ``d`` in m, bulk density in kg/m^3.
+    Zero when the orifice is under k particle diameters.
+    """
+    eff = orifice - k * d
+    return c * bulk_density * np.sqrt(g) * eff**2.5 if eff > 0 else 0.0
+
+
+def fit_beverloo_c(orifices, rates, d: float, bulk_density: float, k: float = 1.4, g: float = 9.81) -> float:
+    """Least-squares C of Beverloo's law for measured (orifice m, rate kg/s) pairs at fixed k."""
+    x = np.array([bulk_density * np.sqrt(g) * max(o - k * d, 0.0) ** 2.5 for o in orifices])
+    y = np.asarray(rates, float)
+    return float((x @ y) / (x @ x))
+
+
+def bed_bulk_density(z_top_frac: float, positions, radii, density: float, area: float,
+                     z_floor: float) -> float:
+    """Bulk density (kg/m^3) of a settled bed: its mass over floor area x bed height.
+
+    The bed height is taken at the ``z_top_frac`` quantile of particle tops
+    (so a few particles resting high do not inflate it), measured from the floor.
+    """
+    tops = np.asarray(positions)[:, 2] + np.asarray(radii)
+    height = float(np.quantile(tops, z_top_frac)) - z_floor
+    mass = float(np.sum(density * 4.0 / 3.0 * np.pi * np.asarray(radii) ** 3))
+    return mass / (area * height)

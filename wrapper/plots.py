@@ -264,3 +264,32 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def beverloo_plot(table, d: float, c: float, k: float, g: float, path: Path, title: str) -> Path:
+    """Measured discharge rate against orifice diameter, with Beverloo's curve."""
+    from .analysis import beverloo_rate
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), dpi=120)
+    ok = table.dropna(subset=["rate_kg_s"]) if "rate_kg_s" in table else table.iloc[0:0]
+    if len(ok):
+        dd = np.linspace(max(k * d * 1.01, ok.orifice_m.min() * 0.8), ok.orifice_m.max() * 1.1, 100)
+        rho_b = ok.bulk_density.mean()
+        ax.plot(dd * 1e3, [beverloo_rate(x, d, rho_b, c, k, g) * 1e3 for x in dd], "k--", lw=1,
+                label=f"Beverloo C = {c}, k = {k}, rho_b = {rho_b:.0f} kg/m3")
+        for e, grp in ok.groupby("engine"):
+            st = ENGINE_STYLE.get(e, {})
+            ax.errorbar(grp.orifice_m * 1e3, grp.rate_kg_s * 1e3, yerr=2 * grp.rate_stderr * 1e3, fmt="o",
+                        capsize=3, label=f"{e} (2 sigma of the steady window)", **st)
+            cf = grp.fitted_c.iloc[0]
+            ax.plot(dd * 1e3, [beverloo_rate(x, d, rho_b, cf, k, g) * 1e3 for x in dd], ls=":",
+                    color=st.get("color", "k"), label=f"{e}: fitted C = {cf:.3f}")
+    ax.set_xlabel("orifice diameter D0 (mm)")
+    ax.set_ylabel("discharge rate (g/s)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)

@@ -11,7 +11,7 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import (bench, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
+from . import (bench, beverloo, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
                scaling, submit, sweep, verify)
 
 COMMANDS = {
@@ -25,6 +25,7 @@ COMMANDS = {
     "verify": verify,
     "scaling": scaling,
     "bench": bench,
+    "beverloo": beverloo,
     "profiles": profiles,
     "submit": submit,
     "status": status,
