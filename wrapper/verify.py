@@ -239,6 +239,34 @@ def compare_one(imp: Impact, engine: str, m: dict[str, float]) -> list[dict]:
     return rows
 
 
+AGREE_QUANTITIES = ("max_overlap_m", "max_force_N", "contact_time_s", "restitution_out",
+                    "rebound_vt_m_s", "rebound_omega_rad_s")
+
+
+def engine_agreement(measured: pd.DataFrame) -> list[dict]:
+    """Reference against LIGGGHTS for every case and quantity, sticking regime included.
+
+    Tolerance 1e-9: both engines evaluate the same formulas in the same order
+    and both traces print 17 significant digits, so they agree to rounding
+    (measured: exactly) while theory is only met to the time-step error.
+    """
+    rows = []
+    if measured.empty or set(measured["engine"]) < {"liggghts", "reference"}:
+        return rows
+    a = measured[measured.engine == "liggghts"].set_index("case")
+    b = measured[measured.engine == "reference"].set_index("case")
+    for case in a.index.intersection(b.index):
+        for q in AGREE_QUANTITIES:
+            va, vb = float(a.loc[case, q]), float(b.loc[case, q])
+            if va == 0.0 and vb == 0.0:
+                continue
+            rel = abs(vb - va) / abs(va) if va else abs(vb)
+            rows.append(dict(test=int(a.loc[case, "test"]), case=case, engine="reference vs liggghts",
+                             quantity=q, measured=vb, expected=va, rel_err=rel, tolerance=1e-9,
+                             passed=bool(rel <= 1e-9), note="same physics, step for step"))
+    return rows
+
+
 def run_verify(out: Path, engines=("liggghts", "reference"), tests=(1, 2, 3, 4),
                progress: bool | None = None) -> pd.DataFrame:
     """Run the benchmarks on the engines; write verify.csv and plots into ``out``."""
@@ -261,6 +289,7 @@ def run_verify(out: Path, engines=("liggghts", "reference"), tests=(1, 2, 3, 4),
                                  restitution_out=m["restitution"],
                                  **{k: v for k, v in m.items() if k != "restitution"}))
             rows += compare_one(imp, engine, m)
+    rows += engine_agreement(pd.DataFrame(measured))
     table = pd.DataFrame(rows)
     write_csv_atomic(table, out / "verify.csv")
     write_csv_atomic(pd.DataFrame(measured), out / "verify_measured.csv")
