@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 LGH := $(VENV)/bin/lgh
 OUT ?= runs
 
-.PHONY: test test-all demo bench engine venv clean golden
+.PHONY: test test-all demo bench engine test-tools venv clean golden
 
 venv: $(VENV)/.installed
 
@@ -17,10 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $@
 
-# LIGGGHTS-PUBLIC 3.8.0 and Open MPI from Debian's packages, when missing; and
-# Chromium, which the report test uses to screenshot report.html headless
-# (without it, and not root, that one test is skipped and says why).
-# Slurm (slurm-wlm) and munge too, for the slurm tests' one-node cluster on localhost.
+# LIGGGHTS-PUBLIC 3.8.0 and Open MPI from Debian's packages, when missing.
 engine:
 	@if command -v liggghts >/dev/null && command -v mpirun >/dev/null && [ -d /usr/share/doc/liggghts/examples ]; then \
 	  echo "engine: $$(liggghts -h | head -n 1)"; \
@@ -32,6 +29,11 @@ engine:
 	  echo "engine: liggghts is missing and this is not root: run 'sudo apt-get install -y liggghts liggghts-doc openmpi-bin', then retry" >&2; \
 	  exit 1; \
 	fi
+
+# What only the tests need: Slurm (slurm-wlm) and munge for the slurm tests'
+# one-node cluster on localhost, and Chromium to screenshot report.html
+# headless (without them, and not root, those tests skip and say why).
+test-tools:
 	@# Slurm and munge for the slurm-marked tests (a one-node cluster on localhost);
 	@# without root a missing Slurm is no error: those tests skip and say why.
 	@if command -v sbatch >/dev/null && command -v slurmctld >/dev/null && command -v slurmd >/dev/null && command -v munged >/dev/null; then \
@@ -54,11 +56,11 @@ engine:
 	fi
 
 # Unit tests plus small real-engine tests (serial, mpirun -np 2, a one-node Slurm).
-test: venv engine
+test: venv engine test-tools
 	$(PY) -m pytest -q
 
 # Everything, including the slow validation tier.
-test-all: venv engine
+test-all: venv engine test-tools
 	$(PY) -m pytest -q -m ""
 
 # The main job: a small hopper discharge on both engines, with its report.
