@@ -56,7 +56,10 @@ def run_beverloo(scene: Scene, orifices: list[float], out: Path, *, engines=("li
                     sr = steady_rate(res.discharge)
                     row.update(rate_kg_s=sr.rate, rate_stderr=sr.stderr)
                 except ValueError as err:
-                    row.update(rate_kg_s=np.nan, rate_stderr=np.nan, error=str(err))
+                    n_out = int(res.discharge["count_out"].iloc[-1]) if len(res.discharge) else 0
+                    row.update(rate_kg_s=np.nan, rate_stderr=np.nan,
+                               error=f"no steady flow: {n_out} particles left, then it stopped "
+                                     f"(clogged; {err})")
                 row.update(bulk_density=rho_b, packing_fraction=rho_b / sc.particle_material.density,
                            beverloo_kg_s=beverloo_rate(o, d, rho_b, c, k, g))
             rows.append(row)
