@@ -83,6 +83,9 @@ thermo_interval = {steps * dt / 4!r}
 [numerics]
 timestep = {dt!r}
 skin = 0.00075
+# A resting bed: the worst-case free fall through this tall box that the check
+# assumes never happens here.
+max_overlap = 0.25
 '''
     path = folder / f"bench_{n}.toml"
     path.write_text(case)
