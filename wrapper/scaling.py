@@ -69,7 +69,7 @@ def timed_scene(scene: Scene, bed: Path, steps: int) -> Scene:
             rest.append(s.model_dump(mode="json"))
     rest.append({"kind": "discharge" if scene.measure.outlet else "run",
                  "duration": steps * scene.timestep})
-    data["stages"] = [{"kind": "load", "file": str(bed)}] + rest
+    data["stages"] = [{"kind": "load", "file": str(Path(bed).resolve())}] + rest
     data["name"] = f"{scene.name}_timed"
     # Thermo output at its usual interval; no dumps in timed runs.
     data["measure"] = {**data["measure"], "dump_interval": None, "trace_every": None}
