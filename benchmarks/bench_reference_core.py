@@ -159,17 +159,8 @@ def cold_compile_seconds():
     return cold, warm
 
 
-def memory_run(x, r, box, n_target, strategy):
-    """Peak RSS (bytes) of a tiled bed of ~n_target particles in a child process."""
-    code = f"""
-import sys, resource, numpy as np
-sys.path.insert(0, {str(ROOT)!r}); sys.path.insert(0, {str(Path(__file__).parent)!r})
-import bench_reference_core as B
-d = np.load({str(Path(tempfile.gettempdir()) / 'tile.npz')!r})
-sim = B.make_sim(d['x'], d['r'], d['box'], {strategy!r}, 1)
-sim.run(5)
-print(sim.n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
-"""
+def tile_bed(x, r, box, n_target):
+    """Tile the settled bed sideways (k x k copies) and keep the first ``n_target`` spheres."""
     lo, hi = box
     side = hi[0] - lo[0]
     reps = int(np.ceil(np.sqrt(n_target / len(r))))
@@ -181,6 +172,23 @@ print(sim.n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     xt = np.concatenate(xs)[:n_target]
     rt = np.concatenate(rs)[:n_target]
     boxt = np.array([lo, [lo[0] + reps * side, lo[1] + reps * side, hi[2]]])
+    return xt, rt, boxt
+
+
+def memory_run(x, r, box, n_target, strategy):
+    """Peak RSS (bytes) of a tiled bed of ~n_target particles in a child process."""
+    code = f"""
+import sys, resource, numpy as np
+sys.path.insert(0, {str(ROOT)!r}); sys.path.insert(0, {str(Path(__file__).parent)!r})
+import bench_reference_core as B
+d = np.load({str(Path(tempfile.gettempdir()) / 'tile.npz')!r})
+sim = B.make_sim(d['x'], d['r'], d['box'], {strategy!r}, 1)
+sim.run(5)
+sim._rebuild()  # a rebuild while the old lists are alive is the memory peak
+sim.run(5, setup=False)
+print(sim.n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+"""
+    xt, rt, boxt = tile_bed(x, r, box, n_target)
     np.savez(Path(tempfile.gettempdir()) / "tile.npz", x=xt, r=rt, box=boxt)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if out.returncode:
@@ -189,20 +197,88 @@ print(sim.n, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
     return int(n), int(rss)
 
 
+def liggghts_rate(x, r, box, steps, v=None, threads=1):
+    """Particle-steps/s of LIGGGHTS-PUBLIC on the same bed and materials (same machine,
+    same load): a read_data deck with the box of primitive planes, ``steps`` steps,
+    throughput from the log's ``Loop time``."""
+    import shutil
+    exe = shutil.which("liggghts") or "/usr/bin/liggghts"
+    lo, hi = box
+    n = len(r)
+    rng = np.random.default_rng(1)
+    v = rng.normal(0.0, 0.01, x.shape) if v is None else v
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        lines = ["bed for bench_reference_core.py", "", f"{n} atoms", "2 atom types", "",
+                 f"{lo[0] - 0.002:.17g} {hi[0] + 0.002:.17g} xlo xhi",
+                 f"{lo[1] - 0.002:.17g} {hi[1] + 0.002:.17g} ylo yhi",
+                 f"{lo[2] - 0.002:.17g} {hi[2] + 0.002:.17g} zlo zhi", "", "Atoms", ""]
+        lines += [f"{i + 1} 1 {2 * r[i]:.17g} 2500 {x[i, 0]:.17g} {x[i, 1]:.17g} {x[i, 2]:.17g}"
+                  for i in range(n)]
+        lines += ["", "Velocities", ""]
+        lines += [f"{i + 1} {v[i, 0]:.17g} {v[i, 1]:.17g} {v[i, 2]:.17g} 0 0 0" for i in range(n)]
+        (d / "bed.data").write_text("\n".join(lines) + "\n")
+        walls = "\n".join(
+            f"fix w{k} all wall/gran model hertz tangential history primitive type 2 {ax}plane {pos:.17g}"
+            for k, (ax, pos) in enumerate([("x", lo[0]), ("x", hi[0]), ("y", lo[1]), ("y", hi[1]),
+                                           ("z", lo[2])]))
+        deck = f"""atom_style granular
+atom_modify map array
+boundary f f f
+newton off
+communicate single vel yes
+units si
+read_data bed.data
+neighbor {SKIN} bin
+neigh_modify delay 0
+fix m1 all property/global youngsModulus peratomtype 5.e6 5.e6
+fix m2 all property/global poissonsRatio peratomtype 0.3 0.3
+fix m3 all property/global coefficientRestitution peratomtypepair 2 0.5 0.5 0.5 0.5
+fix m4 all property/global coefficientFriction peratomtypepair 2 0.5 0.5 0.5 0.5
+pair_style gran model hertz tangential history
+pair_coeff * *
+timestep {DT}
+fix integr all nve/sphere
+fix gravi all gravity 9.81 vector 0.0 0.0 -1.0
+{walls}
+thermo 1000
+thermo_modify lost ignore norm no
+run 50
+run {steps}
+"""
+        (d / "in.bench").write_text(deck)
+        cmd = [exe, "-in", "in.bench", "-log", "log.bench", "-echo", "none"]
+        if threads > 1:
+            cmd = ["mpirun", "--oversubscribe", "-np", str(threads)] + cmd
+        env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+        out = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=env)
+        log = (d / "log.bench").read_text() if (d / "log.bench").exists() else out.stdout
+        loops = [ln for ln in log.splitlines() if ln.startswith("Loop time of")]
+        if out.returncode or not loops:
+            raise RuntimeError(out.stdout[-1500:] + out.stderr[-1500:])
+        loop = float(loops[-1].split()[3])
+        return n * steps / loop
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--n", type=int, default=20000, help="spheres in the settled bed")
+    ap.add_argument("--tile", type=int, default=0,
+                    help="benchmark a bed of this many spheres tiled from the settled one")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--strategies", nargs="+", default=["owner", "pair"])
     ap.add_argument("--memory", type=int, default=0)
     ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--liggghts", action="store_true",
+                    help="also run LIGGGHTS-PUBLIC on the same bed (1 process; 2 MPI ranks with --threads 2)")
     args = ap.parse_args(argv)
 
     x, r, box = settled_bed(args.n)
+    bx, br, bbox = tile_bed(x, r, box, args.tile) if args.tile else (x, r, box)
     print(f"load average before: {os.getloadavg()}")
-    results = {"n": len(r)}
+    results = {"n": len(br), "load_before": os.getloadavg()}
     if not args.no_compile:
         cold, warm = cold_compile_seconds()
         results["compile_cold_s"] = cold
@@ -211,7 +287,7 @@ def main(argv=None):
     runs = []
     for strategy in args.strategies:
         for threads in args.threads:
-            s = measure(x, r, box, strategy, threads, args.steps, args.repeats)
+            s = measure(bx, br, bbox, strategy, threads, args.steps, args.repeats)
             runs.append(s)
             ph = ", ".join(f"{k} {v:.3f}" for k, v in s["phases_s"].items())
             print(f"{strategy:5s} threads={threads}: {s['median_psteps_per_s'] / 1e6:6.2f} M particle-steps/s "
@@ -219,6 +295,18 @@ def main(argv=None):
                   f"{s['contacts_per_particle']:.2f}, list entries/particle {s['list_entries_per_particle']:.1f}; "
                   f"phases [s]: {ph}", flush=True)
     results["runs"] = runs
+    import numba
+    from reference_solver import _jit
+    results["threading_layer"] = numba.threading_layer()
+    results["omp_wait_policy"] = _jit.OMP_WAIT_POLICY_CHOICE
+    print(f"threading layer {results['threading_layer']}, OpenMP wait policy: {results['omp_wait_policy']}")
+    if args.liggghts:
+        for threads in args.threads:
+            rate = statistics.median(liggghts_rate(bx, br, bbox, args.steps, threads=threads)
+                                     for _ in range(max(1, min(args.repeats, 3))))
+            results[f"liggghts_{threads}"] = rate
+            print(f"LIGGGHTS np={threads}: {rate / 1e6:6.2f} M particle-steps/s (same bed, same load)",
+                  flush=True)
     for strategy in args.strategies:
         one = [s for s in runs if s["strategy"] == strategy and s["threads"] == 1]
         two = [s for s in runs if s["strategy"] == strategy and s["threads"] == 2]

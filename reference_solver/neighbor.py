@@ -10,7 +10,9 @@ order.
 A pair (i, j) is listed when ``|x_i - x_j| < R_i + R_j + skin`` (LIGGGHTS'
 granular list criterion).  Lists are CSR arrays: ``start`` (n+1,) int64 and
 ``idx`` (E,) int32.  ``half=True`` keeps each pair once, in the list of the
-lower index; ``half=False`` keeps it in both lists.  The building order of
+lower index (both force strategies use this; ``owner`` adds the reverse
+lists of :func:`reference_solver.pair.reverse_list`); ``half=False`` keeps it
+in both lists.  The building order of
 entries depends only on positions and the particle order, never on the
 thread count.
 

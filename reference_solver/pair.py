@@ -10,8 +10,9 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
     of), in a fixed order.  No particle is written by two threads, there are
     no per-thread buffers and no reduction, both owners get exactly opposite
     forces, and the result is bit-identical for any thread count.  (The
-    literal variant that evaluates every contact twice, once per owner, was
-    measured 1.8x slower and dropped; see benchmarks/bench_reference_core.py.)
+    literal variant that evaluates every contact twice, once per owner, from
+    a full neighbour list took 1.4x longer in the pair phase -- 2.43 against
+    1.73 ms per step on a 16k-sphere bed, one thread -- and was dropped.)
 
 ``pair`` (pair-once, the method of the OpenMP report)
     Half list (each pair once).  Each chunk of particles (one per thread)
@@ -55,8 +56,8 @@ from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .errors import OVERLAP_PAIR
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 
-#: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, ~43 kB)
-BATCH = 128
+#: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, 20 kB: stays in L1)
+BATCH = 64
 
 # rows of the per-chunk scratch (each row BATCH doubles): inputs ...
 R_DX, R_DY, R_DZ, R_RSQ = 0, 1, 2, 3
@@ -289,29 +290,33 @@ def _check_overlap(S, m, c, i, overlap_fraction, err):
 
 @njit
 def _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
-                 hist, table, roll, dt, update, res, slot_swap, overlap_fraction, err):
-    """Evaluate a batch and store each pair's result in its slot ``res[k]``:
-    force on the first (smaller-id) particle, torque on it, torque on the second."""
+                 hist, table, roll, dt, update, res, row_of, slot_swap, row, overlap_fraction, err):
+    """Evaluate a batch; store each pair's result in the next free row of ``res``
+    (force on the first, smaller-id particle, torque on it, torque on the second)
+    and the row number in ``row_of[k]``.  Returns the next free row."""
     B = _B
     _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
             table, roll, swap)
     _compute(S, dt, update, roll)
     for m in range(nb):
         k = kk[m]
-        res[k, 0] = S[R_FX * B + m]
-        res[k, 1] = S[R_FY * B + m]
-        res[k, 2] = S[R_FZ * B + m]
-        res[k, 3] = S[R_TPX * B + m]
-        res[k, 4] = S[R_TPY * B + m]
-        res[k, 5] = S[R_TPZ * B + m]
-        res[k, 6] = S[R_TQX * B + m]
-        res[k, 7] = S[R_TQY * B + m]
-        res[k, 8] = S[R_TQZ * B + m]
+        res[row, 0] = S[R_FX * B + m]
+        res[row, 1] = S[R_FY * B + m]
+        res[row, 2] = S[R_FZ * B + m]
+        res[row, 3] = S[R_TPX * B + m]
+        res[row, 4] = S[R_TPY * B + m]
+        res[row, 5] = S[R_TPZ * B + m]
+        res[row, 6] = S[R_TQX * B + m]
+        res[row, 7] = S[R_TQY * B + m]
+        res[row, 8] = S[R_TQZ * B + m]
+        row_of[k] = row
+        row += 1
         slot_swap[k] = swap[m]
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
         _check_overlap(S, m, c, ii[m], overlap_fraction, err)
+    return row
 
 
 @njit
@@ -360,12 +365,14 @@ def make_scratch(nchunk):
 def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                       nb_start, nb_idx, hist, touch, table, roll,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, slot_swap, rev_start, rev_idx):
+                      overlap_fraction, err, scratch, res, row_of, slot_swap, rev_start, rev_idx):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
-    Pass 1 evaluates every touching entry of the half list ``nb_start/nb_idx``
-    once and stores its result in ``res[k]`` (E, 9) with ``slot_swap[k] = 1``
-    when the list owner is the second (larger-id) particle of the pair.
+    Pass 1 evaluates every touching entry k of the half list ``nb_start/nb_idx``
+    once and stores its result in a row of ``res`` (E+1, 9), ``row_of[k]``
+    (row 0 is all zeros and stands for "not touching"), with
+    ``slot_swap[k] = 1`` when the list owner is the second (larger-id)
+    particle of the pair.
     Pass 2 sets, for each particle i, ``f[i]`` = sum over its contacts -- first
     the entries of its own list, then those of ``rev_start/rev_idx`` (entries
     of other lists that name i) -- of +F or -F, plus ``m_i * gravity`` (added
@@ -387,6 +394,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
         fresh = fr_all[c]
         swap = sw_all[c]
         nb = 0
+        # rows of this chunk: one per list entry of the chunk at most, after row 0
+        row = nb_start[bounds[c]] + 1
         for i in range(bounds[c], bounds[c + 1]):
             xi = x[i, 0]
             yi = x[i, 1]
@@ -403,15 +412,16 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                 ii[nb] = i
                 fresh[nb] = 1 if touch[k] == 0 else 0
                 touch[k] = 1 if hit else 0
+                row_of[k] = 0
                 nb += 1 if hit else 0
                 if nb == BATCH:
-                    _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
-                                 ptype, pid, nb_idx, hist, table, roll, dt, update, res,
-                                 slot_swap, overlap_fraction, err)
+                    row = _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
+                                       ptype, pid, nb_idx, hist, table, roll, dt, update, res,
+                                       row_of, slot_swap, row, overlap_fraction, err)
                     nb = 0
         if nb:
             _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
-                         nb_idx, hist, table, roll, dt, update, res, slot_swap,
+                         nb_idx, hist, table, roll, dt, update, res, row_of, slot_swap, row,
                          overlap_fraction, err)
     gx = gravity[0]
     gy = gravity[1]
@@ -424,35 +434,32 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
             tx = 0.0
             ty = 0.0
             tz = 0.0
-            # branch-free: a slot that is not touching contributes exactly +0.0
-            # (its stale contents are finite: res starts zeroed at each rebuild)
+            # branch-free: an entry that is not touching reads row 0 (zeros) and adds +0.0
             for k in range(nb_start[i], nb_start[i + 1]):
-                # i owns slot k: it is the first particle unless the slot is swapped
-                on = touch[k] != 0
+                # i owns entry k: it is the first particle unless the slot is swapped
+                rw = row_of[k]
                 second = slot_swap[k] != 0
-                sgn = (-1.0 if second else 1.0) if on else 0.0
-                tsc = 1.0 if on else 0.0
+                sgn = -1.0 if second else 1.0
                 off = 6 if second else 3
-                fx += sgn * res[k, 0]
-                fy += sgn * res[k, 1]
-                fz += sgn * res[k, 2]
-                tx += tsc * res[k, off]
-                ty += tsc * res[k, off + 1]
-                tz += tsc * res[k, off + 2]
+                fx += sgn * res[rw, 0]
+                fy += sgn * res[rw, 1]
+                fz += sgn * res[rw, 2]
+                tx += res[rw, off]
+                ty += res[rw, off + 1]
+                tz += res[rw, off + 2]
             for r in range(rev_start[i], rev_start[i + 1]):
                 k = rev_idx[r]
-                # i is the partner of slot k: the second particle unless swapped
-                on = touch[k] != 0
+                # i is the partner of entry k: the second particle unless swapped
+                rw = row_of[k]
                 second = slot_swap[k] == 0
-                sgn = (-1.0 if second else 1.0) if on else 0.0
-                tsc = 1.0 if on else 0.0
+                sgn = -1.0 if second else 1.0
                 off = 6 if second else 3
-                fx += sgn * res[k, 0]
-                fy += sgn * res[k, 1]
-                fz += sgn * res[k, 2]
-                tx += tsc * res[k, off]
-                ty += tsc * res[k, off + 1]
-                tz += tsc * res[k, off + 2]
+                fx += sgn * res[rw, 0]
+                fy += sgn * res[rw, 1]
+                fz += sgn * res[rw, 2]
+                tx += res[rw, off]
+                ty += res[rw, off + 1]
+                tz += res[rw, off + 2]
             m = mass[i]
             f[i, 0] = fx + m * gx
             f[i, 1] = fy + m * gy

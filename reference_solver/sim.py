@@ -15,6 +15,11 @@ One time step, as LAMMPS' ``Verlet::run`` orders it:
 4. ``final_integrate`` (half kick) and checks -- *integrate*;
 5. outlet counting/deletion and error reporting -- *other*.
 
+Inside a run, step n's ``final_integrate`` and step n+1's
+``initial_integrate`` are done in one fused pass over the particles (nothing
+happens between them; same bits, half the memory traffic), except where the
+state after the step is observed (last step, callback).
+
 Every :meth:`Simulation.run` starts with LIGGGHTS' *setup*: a neighbour
 build and a force evaluation in which the shear history is not advanced
 (``shearupdate = 0`` while ``update->setupflag``).  A run split in two is
@@ -33,7 +38,8 @@ import numpy as np
 
 from . import errors as _err
 from .errors import SimulationError
-from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
+from .integrate import (final_integrate, final_then_initial, initial_integrate,
+                        integration_factors, kinetic_energy)
 from .materials import pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -93,9 +99,11 @@ class Simulation:
     threads : int
         Worker threads (numba prange).
     strategy : {"owner", "pair"}
-        ``"owner"``: owner-computes from a full list, no reduction,
-        bit-identical results for any thread count.  ``"pair"``: pair-once
-        from a half list with one force buffer per thread and a reduction.
+        ``"owner"``: every pair evaluated once (canonical orientation), each
+        particle sums its own contacts from its full contact list -- no
+        reduction, bit-identical results for any thread count.  ``"pair"``:
+        pair-once from a half list with one force buffer per thread and a
+        parallel reduction (the report's OpenMP method).
     overlap_fraction : float
         Largest allowed overlap as a fraction of the smaller radius (walls:
         of the particle radius) before :class:`SimulationError` is raised.
@@ -184,6 +192,7 @@ class Simulation:
         self._maxdisp = np.zeros(nchunk)
         self._nexit = np.zeros(nchunk, np.int64)
         self._err = np.zeros((nchunk, 3))
+        self._err_next = np.zeros((nchunk, 3))
         self._outlet = np.array([-1.0, 0.0, -1.0])
 
         self.step_count = 0
@@ -422,19 +431,76 @@ class Simulation:
         if self._failed is not None:
             raise self._failed
         numba.set_num_threads(self.threads)
-        if not self._warm:
+        if not self._warm and self._features() not in _WARM_FEATURES:
             self._warmup()
         t0 = _time.perf_counter()
         if setup or self._dirty:
             self._setup()
         self.setup_seconds += _time.perf_counter() - t0
+        if nsteps == 0:
+            return
         timers = self.timers
-        for _ in range(nsteps):
-            self._step(timers)
-            if callback is not None and every and self.step_count % every == 0:
-                t = _time.perf_counter()
-                callback(self)
-                timers["output"] += _time.perf_counter() - t
+        perf = _time.perf_counter
+        self._initial(timers)
+        for s in range(nsteps):
+            t0 = perf()
+            if self._maxdisp.max() > 0.25 * self.skin * self.skin:
+                self._rebuild()
+            t1 = perf()
+            timers["neigh"] += t1 - t0
+            self._forces(update=True, timers=timers)
+            last = s == nsteps - 1
+            due = callback is not None and every and self.step_count % every == 0
+            t2 = perf()
+            if last or due:
+                self._final(timers)
+                if due:
+                    t = perf()
+                    callback(self)
+                    timers["output"] += perf() - t
+                if not last:
+                    self._initial(timers)
+            else:
+                # final_integrate of this step and initial_integrate of the next in one pass
+                numba.set_num_threads(self.threads)
+                final_then_initial(self._x, self._x_old, self._v, self._omega, self._f,
+                                   self._torque, self._dtfm, self._dtirot, self._dead,
+                                   self.domain_lo, self.domain_hi, self._outlet, self._exit,
+                                   self._bounds, self._nexit, self._err, self.dt, self._x_build,
+                                   self.skin, self._maxdisp, self._err_next)
+                t3 = perf()
+                timers["integrate"] += t3 - t2
+                self._check_errors()
+                if self._outlet[0] >= 0 and self._nexit.any():
+                    self._discharge()
+                self.step_count += 1
+                self._check_errors(self._err_next)
+                timers["other"] += perf() - t3
+
+    def _initial(self, timers):
+        """Begin a step: ``initial_integrate`` (half kick + drift)."""
+        t0 = _time.perf_counter()
+        numba.set_num_threads(self.threads)
+        self.step_count += 1
+        initial_integrate(self._x, self._v, self._omega, self._f, self._torque, self._dtfm,
+                          self._dtirot, self.dt, self._x_old, self._x_build, self.skin,
+                          self._bounds, self._maxdisp, self._err)
+        timers["integrate"] += _time.perf_counter() - t0
+        self._check_errors()
+
+    def _final(self, timers):
+        """End a step: ``final_integrate`` (half kick), checks, outlet."""
+        t0 = _time.perf_counter()
+        numba.set_num_threads(self.threads)
+        final_integrate(self._x, self._x_old, self._v, self._omega, self._f, self._torque,
+                        self._dtfm, self._dtirot, self._dead, self.domain_lo, self.domain_hi,
+                        self._outlet, self._exit, self._bounds, self._nexit, self._err)
+        t1 = _time.perf_counter()
+        timers["integrate"] += t1 - t0
+        self._check_errors()
+        if self._outlet[0] >= 0 and self._nexit.any():
+            self._discharge()
+        timers["other"] += _time.perf_counter() - t1
 
     def _setup(self):
         numba.set_num_threads(self.threads)
@@ -442,32 +508,6 @@ class Simulation:
         self._forces(update=False)
         self._check_errors()
         self._dirty = False
-
-    def _step(self, timers):
-        perf = _time.perf_counter
-        numba.set_num_threads(self.threads)
-        t0 = perf()
-        self.step_count += 1
-        initial_integrate(self._x, self._v, self._omega, self._f, self._torque, self._dtfm,
-                          self._dtirot, self.dt, self._x_old, self._x_build, self.skin,
-                          self._bounds, self._maxdisp, self._err)
-        t1 = perf()
-        timers["integrate"] += t1 - t0
-        if self._maxdisp.max() > 0.25 * self.skin * self.skin:
-            self._rebuild()
-        t2 = perf()
-        timers["neigh"] += t2 - t1
-        self._forces(update=True, timers=timers)
-        t3 = perf()
-        final_integrate(self._x, self._x_old, self._v, self._omega, self._f, self._torque,
-                        self._dtfm, self._dtirot, self._dead, self.domain_lo, self.domain_hi,
-                        self._outlet, self._exit, self._bounds, self._nexit, self._err)
-        t4 = perf()
-        timers["integrate"] += t4 - t3
-        self._check_errors()
-        if self._outlet[0] >= 0 and self._nexit.any():
-            self._discharge()
-        timers["other"] += perf() - t4
 
     def _forces(self, update, timers=None):
         perf = _time.perf_counter
@@ -477,8 +517,8 @@ class Simulation:
                               self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
                               self.table, self._roll, self.dt, update, self.gravity,
                               self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
-                              self._pair_scratch, self._res, self._slot_swap, self._rev_start,
-                              self._rev_idx)
+                              self._pair_scratch, self._res, self._row_of, self._slot_swap,
+                              self._rev_start, self._rev_idx)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
@@ -505,8 +545,9 @@ class Simulation:
             timers["pair"] += t1 - t0
             timers["walls"] += t2 - t1
 
-    def _check_errors(self):
-        err = self._err
+    def _check_errors(self, err=None):
+        if err is None:
+            err = self._err
         if not err[:, 0].any():
             return
         c = int(np.nonzero(err[:, 0])[0][0])
@@ -559,7 +600,8 @@ class Simulation:
         self._nb_idx = np.zeros(0, np.int32)
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
-        self._res = np.zeros((0, 9))
+        self._res = np.zeros((1, 9))
+        self._row_of = np.zeros(0, np.int64)
         self._slot_swap = np.zeros(0, np.uint8)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
@@ -620,7 +662,11 @@ class Simulation:
         self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
         if self.strategy == "owner":
             self._rev_start, self._rev_idx = reverse_list(start, idx, n)
-            self._res = np.zeros((idx.size, 9))
+            # rows are written before they are read in every evaluation; row 0 stays
+            # zero and stands for "no contact"
+            self._res = np.empty((idx.size + 1, 9))
+            self._res[0] = 0.0
+            self._row_of = np.zeros(idx.size, np.int64)
             self._slot_swap = np.zeros(idx.size, np.uint8)
 
         # primitive wall candidates
@@ -705,42 +751,38 @@ class Simulation:
 
     def _warmup(self):
         """Compile (or load from numba's cache) every kernel this scene needs, on a tiny
-        copy of it, so that compile time is reported apart (``compile_seconds``)."""
-        self._warm = True
+        copy of it, so that compile time is reported apart (``compile_seconds``).
+        Done again whenever the scene gains a feature (e.g. a first mesh)."""
         key = self._features()
-        if key in _WARM_FEATURES:
-            return
         t0 = _time.perf_counter()
         y, nu, e, mu, rmu = self._material_args
-        w = Simulation(self.dt, self.gravity, self.domain_lo, self.domain_hi, self.skin,
+        c = 0.5 * (self.domain_lo + self.domain_hi)
+        s = 0.01 * float(np.min(self.domain_hi - self.domain_lo))
+        # A motionless tiny copy: no gravity, nothing touching, but a skin so large
+        # that every pair and wall element is a list candidate, so that every
+        # kernel of this feature set is called (compiled) without any physics.
+        w = Simulation(self.dt, np.zeros(3), self.domain_lo, self.domain_hi, 4.0 * s,
                        y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy,
                        overlap_fraction=1e9)
         w._warm = True
         w._pkind = self._pkind.copy()
         w._paxis = self._paxis.copy()
-        w._pparam = self._pparam.copy()
         w._pwtype = self._pwtype.copy()
-        w._pactive = np.zeros_like(self._pactive)
-        c = 0.5 * (self.domain_lo + self.domain_hi)
-        s = 0.01 * float(np.min(self.domain_hi - self.domain_lo))
+        w._pactive = np.ones_like(self._pactive)
+        w._pparam = self._pparam.copy()
+        for k in range(w._pkind.size):
+            a = int(w._paxis[k])
+            if w._pkind[k] == PLANE:
+                w._pparam[k] = [c[a] - 0.6 * s, 0.0, 0.0]
+            else:
+                w._pparam[k] = [0.65 * s, c[(a + 1) % 3] + 0.1 * s, c[(a + 2) % 3]]
         if self._tri.shape[0]:
-            h = -0.45 * s
+            h = -0.6 * s
             w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
         if self._outlet[0] >= 0:
-            w._outlet = self._outlet.copy()
-        w.add_particles([c, c + [0.9 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
+            w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
+        w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
                         [0.5 * s, 0.5 * s], [1000.0, 1000.0], [0, 0])
-        if w._pkind.size:
-            # park every primitive so that it touches the tiny scene and its kernel runs
-            w._pactive[:] = 1
-            w._pparam = w._pparam.copy()
-            for k in range(w._pkind.size):
-                a = int(w._paxis[k])
-                if w._pkind[k] == PLANE:
-                    w._pparam[k] = [c[a] - 0.45 * s, 0.0, 0.0]
-                else:
-                    w._pparam[k] = [0.55 * s, c[(a + 1) % 3] + 0.1 * s, c[(a + 2) % 3]]
-        w.gravity = np.zeros(3)
         try:
             w.run(2)
             w.kinetic_energy()

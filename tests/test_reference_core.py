@@ -171,9 +171,12 @@ def test_rolling_friction_decelerates_rolling_sphere():
         return sim.omegas[0, 1], sim.velocities[0, 0]
     w0, v0 = final_spin(None)
     w1, v1 = final_spin(0.1)
-    # pure rolling without rolling friction keeps its speed; CDT torque mu_r*Fn*R slows it:
-    # dv ~ (5/7) mu_r g t = 0.0021 m/s after 3 ms
+    # pure rolling without rolling friction keeps its speed (2e-4 m/s: the sphere settles
+    # 2 um into the plane at the start, which exchanges a little energy with the contact)
     assert v0 == pytest.approx(0.3, abs=2e-4)
+    # the CDT torque rmu*kn*deltan*R slows it: dv = (5/7) rmu g t = 0.0021 m/s after 3 ms
+    # with kn*deltan = m g on average; 30 %: the normal force oscillates about m g while
+    # the sphere settles (no rolling torque would give dv ~ 0, far outside)
     assert 0.3 - v1 == pytest.approx(5 / 7 * 0.1 * 9.81 * 3e-3, rel=0.3)
     assert w1 < w0
 
@@ -212,6 +215,22 @@ def test_pair_strategy_agrees_with_owner_to_rounding():
     assert dv < 1e-7 * scale_v
     # ... and the two runs really differ in rounding (the test is not vacuous)
     assert dv > 0.0
+
+
+def test_one_run_equals_single_steps():
+    """run(n) (fused final/initial integration between steps) gives the same bits as
+    n calls of run(1, setup=False), for both strategies."""
+    for strategy in ("owner", "pair"):
+        a = load_bed(strategy=strategy)
+        b = load_bed(strategy=strategy)
+        a.run(60)
+        b.run(0)
+        for _ in range(60):
+            b.run(1, setup=False)
+        np.testing.assert_array_equal(a.positions, b.positions)
+        np.testing.assert_array_equal(a.velocities, b.velocities)
+        np.testing.assert_array_equal(a.omegas, b.omegas)
+        np.testing.assert_array_equal(a.forces, b.forces)
 
 
 def test_history_survives_rebuilds_and_resorting():
@@ -261,7 +280,8 @@ def test_no_leak_through_closed_box_mesh():
         sim.run(100, setup=False)
         p = sim.positions
         assert np.all(p > lo) and np.all(p < hi)
-        # centres stay at least ~a radius inside (wall overlap << radius)
+        # centres stay about a radius inside: overlaps with the stiff walls stay below
+        # ~5 % of the radius at these speeds, so 0.8 R catches any leak or tunnelling
         depth = np.minimum(p - lo, hi - p).min(axis=1)
         assert np.all(depth > 0.8 * sim.radii)
         hits += int(np.sum(depth < sim.radii))
@@ -287,8 +307,11 @@ def test_shared_edge_and_corner_push_once():
                 sim.add_plane([0, 0, 0], [0, 0, 1], 1)
             sim.run(50)
             forces.append(sim.forces[0])
-        # the corner case is a vertex contact (the plane continues beyond it), so only
-        # compare the normal force there; elsewhere the whole force vector agrees
+        # at the corner the mesh ends (vertex contact, the sphere centre sits over the
+        # corner point), so only the normal force is comparable, to 0.1 %: the contact
+        # normal tilts by < 1e-3 rad as the sphere drifts off the corner; a doubled
+        # contact would double it.  Elsewhere (face, shared diagonal) the mesh is a plane:
+        # same formulas, only the closest-point rounding differs (1e-9)
         if where == [-0.1, -0.1]:
             assert forces[1][2] == pytest.approx(forces[0][2], rel=1e-3)
         else:
@@ -311,6 +334,7 @@ def test_remove_wall_and_outlet_discharge():
     sim.run(20000)
     mass_out, count_out = sim.discharged
     assert count_out == 7 and sim.n == 0
+    # a sum of 7 identical masses: exact up to the rounding of the sum
     assert mass_out == pytest.approx(7 * 4 / 3 * np.pi * 0.005 ** 3 * 2500, rel=1e-12)
     t_fall = np.sqrt(2 * 0.055 / 9.81)  # centres fall from z = 0.005 to the outlet at -0.05 m
     times = [t for t, _, _ in sim.discharge_log]
@@ -331,7 +355,7 @@ def test_nan_raises_simulation_error_with_particle_id():
     err = info.value
     assert err.code == E.NONFINITE
     assert err.particle_id == int(sim._pid[1])
-    assert err.step == 6 and err.time == pytest.approx(6 * 2e-7)
+    assert err.step == 6 and err.time == pytest.approx(6 * 2e-7)  # time = step * dt
     with pytest.raises(SimulationError):  # a failed simulation stays failed
         sim.run(1)
 
@@ -415,10 +439,75 @@ def test_api_surface():
     sim.run(10)
     assert set(sim.timers) == {"pair", "walls", "neigh", "integrate", "output", "other"}
     assert sim.compile_seconds >= 0.0
-    assert sim.step_count == 10 and sim.time == pytest.approx(10 * 2e-7)
+    assert sim.step_count == 10 and sim.time == pytest.approx(10 * 2e-7)  # step * dt
     assert sim.n == 2 and list(sim.ids) == [1, 2]
     assert sim.positions.shape == (2, 3) and sim.torques.shape == (2, 3)
     assert sim.types.tolist() == [0, 1]
-    assert sim.masses[0] == pytest.approx(4 / 3 * np.pi * 0.004 ** 3 * 2500)
+    # 4 pi/3 r^3 rho; only the operation order differs from LIGGGHTS' set.cpp (1e-15)
+    assert sim.masses[0] == pytest.approx(4 / 3 * np.pi * 0.004 ** 3 * 2500, rel=1e-14)
     ke = 0.5 * np.sum(sim.masses * np.sum(sim.velocities ** 2, axis=1))
-    assert sim.kinetic_energy() == pytest.approx(ke, rel=1e-14)
+    assert sim.kinetic_energy() == pytest.approx(ke, rel=1e-14)  # summation order only
+
+
+# ----------------------------------------------------------------------------- kernels
+
+@pytest.mark.parametrize("update", [True, False])
+def test_simd_batch_equals_scalar_contact_law(update):
+    """The vectorised batch evaluation (pair kernels) gives exactly the bits of the
+    scalar, line-by-line LIGGGHTS transcription in contact.hertz_history_pair,
+    including sliding (Coulomb-capped), sticking and zero-shear contacts, and the
+    CDT rolling torque."""
+    from reference_solver import pair as P
+    from reference_solver.contact import cdt_rolling_torque_pair, hertz_history_pair
+    rng = np.random.default_rng(5)
+    B = P.BATCH
+    S = np.zeros(P.NROW * B)
+    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
+    ri = rng.uniform(1e-3, 2e-3, B)
+    rj = rng.uniform(1e-3, 2e-3, B)
+    d = rng.normal(size=(B, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    d *= ((ri + rj) * rng.uniform(0.95, 0.9999, B))[:, None]
+    S[row(P.R_DX)], S[row(P.R_DY)], S[row(P.R_DZ)] = d.T
+    S[row(P.R_RSQ)] = (d * d).sum(axis=1)
+    S[row(P.R_RI)], S[row(P.R_RJ)] = ri, rj
+    S[row(P.R_MI)], S[row(P.R_MJ)] = rng.uniform(1e-5, 1e-4, (2, B))
+    vel = rng.normal(0, 0.5, (B, 3))
+    S[row(P.R_VR1)], S[row(P.R_VR2)], S[row(P.R_VR3)] = vel.T
+    w = rng.normal(0, 50, (B, 6))
+    w[:8] = 0.0  # no relative spin: the rolling term must vanish exactly
+    for col, r in enumerate((P.R_WIX, P.R_WIY, P.R_WIZ, P.R_WJX, P.R_WJY, P.R_WJZ)):
+        S[row(r)] = w[:, col]
+    S[row(P.R_KN)], S[row(P.R_SN)], S[row(P.R_ST)] = 1e7, 2e7, 1.5e7
+    S[row(P.R_G)] = rng.uniform(0.0, 0.5, B)
+    S[row(P.R_MU)] = rng.uniform(0.0, 0.8, B)
+    S[row(P.R_RMU)] = rng.uniform(0.0, 0.2, B)
+    shear = rng.normal(0, 2e-5, (B, 3))
+    shear[8:16] = 0.0  # zero history (Coulomb test with |s| = 0)
+    S[row(P.R_S0)], S[row(P.R_S1)], S[row(P.R_S2)] = shear.T
+    for rolling in (False, True):
+        T = S.copy()
+        (P.compute_batch_rolling if rolling else P.compute_batch_plain)(T, 1e-6, update)
+        for m in range(B):
+            hist = shear[m:m + 1].copy()
+            res = hertz_history_pair(*d[m], S[P.R_RSQ * B + m], ri[m], rj[m],
+                                     S[P.R_MI * B + m], S[P.R_MJ * B + m], *vel[m], 0.0, 0.0, 0.0,
+                                     *w[m], 1e7, 2e7, 1.5e7, S[P.R_G * B + m], S[P.R_MU * B + m],
+                                     hist, 0, update, 1e-6)
+            tp = np.array(res[3:6])
+            tq = np.array(res[6:9])
+            if rolling:
+                a = np.array(cdt_rolling_torque_pair(*w[m], S[P.R_RMU * B + m], res[10], res[9],
+                                                     ri[m], rj[m], res[11], res[12], res[13]))
+                tp, tq = tp - a, tq + a
+            got = [T[r * B + m] for r in (P.R_FX, P.R_FY, P.R_FZ)]
+            assert got == list(res[0:3])
+            assert [T[r * B + m] for r in (P.R_TPX, P.R_TPY, P.R_TPZ)] == list(tp)
+            assert [T[r * B + m] for r in (P.R_TQX, P.R_TQY, P.R_TQZ)] == list(tq)
+            assert [T[r * B + m] for r in (P.R_N0, P.R_N1, P.R_N2)] == list(hist[0])
+    # the inputs cover both Coulomb branches (elastic-force proxy of the cap test)
+    rsq = (d * d).sum(axis=1)
+    deltan = ri + rj - np.sqrt(rsq)
+    sq = np.sqrt(ri * rj / (ri + rj) * deltan)
+    sliding = 1.5e7 * sq * np.linalg.norm(shear, axis=1) > S[row(P.R_MU)] * 1e7 * sq * deltan
+    assert 0 < sliding.sum() < B - 8

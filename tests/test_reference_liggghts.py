@@ -232,6 +232,15 @@ def test_trajectory_matches_liggghts(case, tmp_path):
     frames = run_liggghts(deck, tmp_path, extra)
     assert max(frames) == nsteps
     compare_trajectory(builder(), frames, nsteps)
+    # one uninterrupted run (fused final/initial integration between steps) must end
+    # in the same state as the step-by-step comparison above
+    sim = builder()
+    sim.run(nsteps)
+    end = state(sim)
+    for name, cols in QUANTITIES.items():
+        scale = max(np.max(np.abs(frames[nsteps][:, cols])), 1e-300)
+        err = np.max(np.abs(end[:, cols] - frames[nsteps][:, cols])) / scale
+        assert err < RTOL, f"{name} after run({nsteps}): relative error {err:.3e}"
 
 
 @pytest.mark.liggghts
