@@ -82,3 +82,29 @@ def test_bulk_density_of_a_lattice():
     # jitter (0.1 % of a spacing) and the box edge at half a spacing beyond the
     # last centres change it by well under that.
     assert rho_b / 2500.0 == pytest.approx(np.pi / 6, rel=1e-2)
+
+
+def test_packing_fraction_counts_the_interior():
+    from wrapper.analysis import bed_packing_fraction
+    from wrapper.scene import scene_from_dict
+    from helpers import case_dict
+
+    scene = scene_from_dict(case_dict("packing_box"))  # plane walls only: the box estimate
+    rng = np.random.default_rng(7)
+    n, r, side = 40000, 0.0005, 0.1
+    pos = rng.uniform(0.0, side, size=(n, 3))  # uniform centres: any interior box holds a
+    phi = bed_packing_fraction(scene, pos, np.full(n, r))  # binomial share of them
+    expected = n * 4 / 3 * np.pi * r**3 / side**3
+    # 2 %: ~34,000 centres fall inside the measuring box, a binomial relative spread
+    # of 0.5 %; the free-surface cut at the 95th percentile moves it by less.
+    assert phi == pytest.approx(expected, rel=0.02)
+
+
+def test_time_to_empty():
+    from wrapper.analysis import time_to_empty
+
+    d = curve(total=0.06, t_end=3.0)
+    t = time_to_empty(d, 0.06, 0.3)
+    # 0.99 * 0.06 kg at 0.05 kg/s after a 0.025 s start-up loss, on a 5 ms grid.
+    assert t == pytest.approx(0.99 * 0.06 / 0.05 + 0.025, abs=0.006)
+    assert time_to_empty(curve(total=1.0, t_end=1.0), 1.0, 0.3) is None

@@ -100,3 +100,49 @@ def bed_bulk_density(z_top_frac: float, positions, radii, density: float, area: 
     height = float(np.quantile(tops, z_top_frac)) - z_floor
     mass = float(np.sum(density * 4.0 / 3.0 * np.pi * np.asarray(radii) ** 3))
     return mass / (area * height)
+
+
+def bed_packing_fraction(scene, positions, radii) -> float:
+    """Solid fraction of a settled bed, measured inside its interior.
+
+    The measuring volume keeps two largest diameters away from the walls, the
+    floor (or the top of a hopper's cone) and the free surface (taken at the 95th
+    percentile of particle tops), so wall ordering does not bias it; particles
+    count whole when their centre lies inside (a surface error of order d / L).
+    NaN when the bed is too shallow for such a volume.
+    """
+    from .scene import HopperWall
+
+    x = np.asarray(positions)
+    r = np.asarray(radii)
+    if len(r) == 0:
+        return float("nan")
+    d = 2 * float(r.max())
+    top = float(np.quantile(x[:, 2] + r, 0.95)) - 2 * d
+    hop = next((w for w in scene.walls if isinstance(w, HopperWall)), None)
+    if hop is not None:
+        cx, cy = hop.center
+        rad = hop.barrel_diameter / 2 - 2 * d
+        bottom = hop.z_orifice + hop.cone_height + 2 * d
+        if rad <= 0 or top <= bottom:
+            return float("nan")
+        inside = ((x[:, 0] - cx) ** 2 + (x[:, 1] - cy) ** 2 < rad**2) & (x[:, 2] > bottom) & (x[:, 2] < top)
+        volume = np.pi * rad**2 * (top - bottom)
+    else:
+        lo = x.min(axis=0) + 2 * d
+        hi = x.max(axis=0) - 2 * d
+        hi[2] = top
+        if np.any(hi <= lo):
+            return float("nan")
+        inside = np.all((x > lo) & (x < hi), axis=1)
+        volume = float(np.prod(hi - lo))
+    return float(np.sum(4.0 / 3.0 * np.pi * r[inside] ** 3) / volume)
+
+
+def time_to_empty(discharge: pd.DataFrame, inserted_mass: float, t_open: float | None,
+                  fraction: float = 0.99) -> float | None:
+    """Time (s) from opening until ``fraction`` of the inserted mass has left; None if it never did."""
+    d = discharge[discharge["mass_out"] >= fraction * inserted_mass]
+    if d.empty or t_open is None:
+        return None
+    return float(d["time"].iloc[0] - t_open)

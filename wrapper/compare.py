@@ -38,8 +38,9 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     per_seed = []
+    base = with_saved_bed(scene)
     for seed in seeds or [None]:
-        sc = scene if seed is None else with_seed(scene, seed)
+        sc = base if seed is None else with_seed(base, seed)
         per_seed.append({
             "liggghts": run_scene(sc, "liggghts", out=out / "runs", np=np, force=force,
                                   timeout=timeout, progress=progress),
@@ -51,6 +52,33 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
         seed_rates["seeds"] = list(seeds)
     return write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates)
+
+
+def with_saved_bed(scene: Scene) -> Scene:
+    """The scene with a ``save`` stage after its last settle, so the settled bed can be measured."""
+    from .scene import SaveStage, SettleStage, scene_from_dict
+
+    settles = [i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)]
+    if not settles or any(isinstance(s, SaveStage) for s in scene.stages):
+        return scene
+    data = scene.model_dump(mode="json")
+    data["stages"].insert(settles[-1] + 1, {"kind": "save"})
+    return scene_from_dict(data, source=scene.name, source_dir=scene.source_dir)
+
+
+def _bed_metrics(scene: Scene, r) -> dict:
+    """Packing fraction, bulk density (kg/m^3) and mass of the saved settled bed of run ``r``."""
+    from .analysis import bed_packing_fraction
+    from .bed import read_bed
+
+    path = Path(r.meta.get("run_dir", "")) / "bed.dump"
+    if not r.ok or not path.is_file():
+        return {}
+    bed = read_bed(path)
+    phi = bed_packing_fraction(scene, bed.x, bed.radius)
+    rho = scene.particle_material.density
+    return {"packing_fraction": phi, "bulk_density": phi * rho,
+            "mass": float(rho * (4.0 / 3.0 * math.pi * bed.radius**3).sum())}
 
 
 def _rate_or_none(r):
@@ -90,7 +118,7 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
             rates[k] = steady_rate(r.discharge) if r.ok and len(r.discharge) else None
         except ValueError:
             rates[k] = None
-    rows = _metrics(results, rates)
+    rows = _metrics(results, rates, scene)
     if seed_rates:
         row = seed_mean_row(seed_rates)
         if row:
@@ -158,7 +186,7 @@ def _montage(scene, results, out: Path, progress) -> tuple[str, Path | None, str
         f"radius; walls where the slab cuts them (`lgh render {out}` draws others)")
 
 
-def _metrics(results, rates) -> list[dict]:
+def _metrics(results, rates, scene=None) -> list[dict]:
     a, b = results["liggghts"], results["reference"]
     rows = []
 
@@ -178,11 +206,29 @@ def _metrics(results, rates) -> list[dict]:
         add("discharge_rate_kg_s", ra.rate, rb.rate, 2 * spread,
             "2 sigma of the combined steady-window uncertainty of one seed per engine; "
             "random insertion differs between engines, so only statistical agreement is expected")
+    ba, bb = (_bed_metrics(scene, a), _bed_metrics(scene, b)) if scene is not None else ({}, {})
+    if ba and bb:
+        # 3 %: the interior measuring volume holds a few hundred to thousands of
+        # beads; two random packings of the same beads differ by ~1-2 % in solid
+        # fraction at that size (seed-to-seed), more in small beds.
+        add("packing_fraction_settled", ba["packing_fraction"], bb["packing_fraction"], 0.03,
+            "solid fraction inside the settled bed, 2 d away from walls and surface; two random "
+            "packings of this size differ by ~1-2 %")
+        add("bulk_density_kg_m3", ba["bulk_density"], bb["bulk_density"], 0.03,
+            "packing fraction x particle density (same tolerance)")
+    ta, tb = open_time(a.thermo), open_time(b.thermo)
+    if ba and bb:
+        from .analysis import time_to_empty
+
+        ea = time_to_empty(a.discharge, ba["mass"], ta)
+        eb = time_to_empty(b.discharge, bb["mass"], tb)
+        add("time_to_empty_s", ea, eb, None,
+            "informative: from opening until 99 % of the bed has left ('–': not empty by the end "
+            "of the run)")
     da, db = a.discharge, b.discharge
     if len(da) and len(db):
         add("mass_out_final_kg", float(da["mass_out"].iloc[-1]), float(db["mass_out"].iloc[-1]), None,
             "informative: depends on when the flow started")
-    ta, tb = open_time(a.thermo), open_time(b.thermo)
     if ta is not None and tb is not None:
         add("settle_end_time_s", ta, tb, None,
             "informative: the settle stage ends when KE drops below its threshold")
