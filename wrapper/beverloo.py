@@ -73,5 +73,43 @@ def run_beverloo(scene: Scene, orifices: list[float], out: Path, *, engines=("li
     write_csv_atomic(table, out / "beverloo.csv")
     from .plots import beverloo_plot
 
-    beverloo_plot(table, d, c, k, g, out / "beverloo.png", title=f"{scene.name}: Beverloo's law")
+    png = beverloo_plot(table, d, c, k, g, out / "beverloo.png", title=f"{scene.name}: Beverloo's law")
+    write_report(scene, table, png, out, c=c, k=k)
     return table
+
+
+def _markdown_table(df: pd.DataFrame) -> str:
+    def cell(v):
+        if isinstance(v, float):
+            return "–" if v != v else f"{v:.4g}"
+        return "–" if v is None else str(v)
+
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines)
+
+
+def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: float, k: float) -> Path:
+    """report.md and a self-contained report.html (plot embedded) of a Beverloo sweep."""
+    import base64
+    import html
+
+    cols = ["engine", "orifice_m", "orifice_over_d", "rate_kg_s", "rate_stderr", "beverloo_kg_s",
+            "rel_err_vs_beverloo", "bulk_density", "packing_fraction", "fitted_c", "status", "error"]
+    shown = table[[x for x in cols if x in table]]
+    md = (f"# {scene.name}: discharge rate against orifice (Beverloo)\n\n"
+          f"W = C rho_b sqrt(g) (D0 - k d)^2.5 with C = {c}, k = {k}; rho_b from each run's settled bed; "
+          "rates from the steady window of each discharge curve (error: 1 sigma of 4 sub-windows).\n\n"
+          + _markdown_table(shown) + f"\n\n![Beverloo]({Path(png).name})\n")
+    (out / "report.md").write_text(md)
+    img = base64.b64encode(Path(png).read_bytes()).decode()
+    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(scene.name)} Beverloo</title>"
+            "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
+            "td,th{border:1px solid #aaa;padding:2px 6px}</style></head><body>"
+            f"<h1>{html.escape(scene.name)}: discharge rate against orifice (Beverloo)</h1>"
+            f"<p>C = {c}, k = {k}; bulk density measured from each settled bed.</p>"
+            f"{shown.to_html(index=False, na_rep='–')}"
+            f"<img alt='Beverloo' style='max-width:100%' src='data:image/png;base64,{img}'></body></html>\n")
+    path = out / "report.html"
+    path.write_text(page)
+    return path
