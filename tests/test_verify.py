@@ -46,3 +46,14 @@ def test_engines_agree_step_for_step(table):
     # every case (sticking regime included) and quantity is compared
     assert set(agree["case"]) == set(table.loc[table["test"].isin([1, 4]), "case"])
     assert (agree["passed"] == True).all(), agree[agree["passed"] != True].to_string()  # noqa: E712
+
+
+def test_report_lists_every_deviation(table, tmp_path_factory):
+    out = next(p for p in tmp_path_factory.getbasetemp().iterdir() if p.name.startswith("verify"))
+    md = (out / "report.md").read_text()
+    informative = table[table["passed"].isna()]
+    assert len(informative) > 0
+    # every informative row (sticking regime) appears with its reason
+    for case in informative["case"].unique():
+        assert case in md
+    assert "sticking regime" in md and (out / "report.html").stat().st_size > 10_000

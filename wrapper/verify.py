@@ -295,5 +295,49 @@ def run_verify(out: Path, engines=("liggghts", "reference"), tests=(1, 2, 3, 4),
     write_csv_atomic(pd.DataFrame(measured), out / "verify_measured.csv")
     from .plots import verify_plots
 
-    verify_plots(pd.DataFrame(measured), out)
+    pngs = verify_plots(pd.DataFrame(measured), out)
+    write_verify_report(table, pngs, out)
     return table
+
+
+def write_verify_report(table: pd.DataFrame, pngs: list[Path], out: Path) -> Path:
+    """report.md and a self-contained report.html: checks, every deviation explained, plots."""
+    import base64
+    import html
+
+    def fmt(v):
+        return "–" if v is None or (isinstance(v, float) and v != v) else (f"{v:.6g}" if isinstance(v, float) else str(v))
+
+    checked = table[table["passed"].notna()]
+    lines = ["# Impact benchmarks (Chung & Ooi 2011, tests 1-4)", "",
+             "| engine | analytic checks passed |", "|---|---|"]
+    for eng, g in checked.groupby("engine"):
+        lines.append(f"| {eng} | {int((g['passed'] == True).sum())} of {len(g)} |")  # noqa: E712
+    failed = checked[checked["passed"] != True]  # noqa: E712
+    lines += ["", "## Beyond tolerance", ""]
+    if failed.empty:
+        lines.append("None: every check with a tolerance passed.")
+    else:
+        for _, r in failed.iterrows():
+            lines.append(f"- {r.case} {r.engine} {r.quantity}: measured {fmt(r.measured)}, expected "
+                         f"{fmt(r.expected)} (rel {fmt(r.rel_err)} > {fmt(r.tolerance)}): {r.note}")
+    info = table[table["passed"].isna()]
+    lines += ["", "## Measured deviations without a pass/fail (explained)", "",
+              "| test | case | engine | quantity | measured | expected | rel. error | why |",
+              "|---|---|---|---|---|---|---|---|"]
+    for _, r in info.iterrows():
+        lines.append(f"| {r.test} | {r.case} | {r.engine} | {r.quantity} | {fmt(r.measured)} | "
+                     f"{fmt(r.expected)} | {fmt(r.rel_err)} | {r.note} |")
+    for p in pngs:
+        lines += ["", f"![{Path(p).stem}]({Path(p).name})"]
+    md = "\n".join(lines) + "\n"
+    (out / "report.md").write_text(md)
+    imgs = "".join(f"<img alt='{html.escape(Path(p).stem)}' style='max-width:100%' "
+                   f"src='data:image/png;base64,{base64.b64encode(Path(p).read_bytes()).decode()}'>"
+                   for p in pngs)
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>lgh verify</title>"
+            "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto}pre{white-space:pre-wrap}"
+            "</style></head><body><pre>" + html.escape(md) + "</pre>" + imgs + "</body></html>\n")
+    path = out / "report.html"
+    path.write_text(page)
+    return path
