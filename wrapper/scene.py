@@ -513,25 +513,25 @@ class Scene(Strict):
         v_fill = 2 * max(speeds, default=0.0)  # two bodies approaching head-on
         return math.sqrt(2 * g * h) + v_fill
 
-    def hertz_time(self, speed: float | None = None) -> float:
-        """Hertz contact time (s) of two smallest particles at ``speed``, as check/timestep/gran."""
+    def _smallest_pair(self, speed: float | None) -> tuple[float, float, float, float]:
+        """(E* Pa, R* m, m* kg, speed m/s) of two smallest particles colliding at ``speed``."""
         m = self.particle_material
         r = self.min_radius
         mass = m.density * 4.0 / 3.0 * math.pi * r**3
-        meff, reff = mass / 2, r / 2
         yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
         v = speed if speed is not None else self.max_impact_speed()
+        return yeff, r / 2, mass / 2, v
+
+    def hertz_time(self, speed: float | None = None) -> float:
+        """Hertz contact time (s) of two smallest particles at ``speed``, as check/timestep/gran."""
+        yeff, reff, meff, v = self._smallest_pair(speed)
         return 2.87 * (meff**2 / (reff * yeff**2 * v)) ** 0.2
 
     def hertz_overlap(self, speed: float | None = None) -> float:
         """Hertz maximum overlap (m) of two smallest particles colliding at ``speed`` (m/s)."""
-        m = self.particle_material
-        r = self.min_radius
-        mass = m.density * 4.0 / 3.0 * math.pi * r**3
-        meff, reff = mass / 2, r / 2
-        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
-        v = speed if speed is not None else self.max_impact_speed()
-        return (15 * meff * v**2 / (16 * yeff * math.sqrt(reff))) ** 0.4
+        from .hertz import hertz_impact
+
+        return hertz_impact(*self._smallest_pair(speed))["max_overlap_m"]
 
     @property
     def timestep(self) -> float:

@@ -66,12 +66,10 @@ def effective(imp: Impact) -> tuple[float, float, float]:
 
 def hertz(imp: Impact) -> dict[str, float]:
     """Hertz theory of an elastic normal impact at the normal speed of ``imp``."""
+    from .hertz import hertz_impact
+
     estar, rstar, mstar = effective(imp)
-    vn = imp.speed * math.cos(math.radians(imp.angle_deg))
-    dmax = (15 * mstar * vn**2 / (16 * estar * math.sqrt(rstar))) ** 0.4
-    fmax = 4.0 / 3.0 * estar * math.sqrt(rstar) * dmax**1.5
-    tc = 2.868 * (mstar**2 / (rstar * estar**2 * vn)) ** 0.2
-    return {"max_overlap_m": dmax, "max_force_N": fmax, "contact_time_s": tc}
+    return hertz_impact(estar, rstar, mstar, imp.speed * math.cos(math.radians(imp.angle_deg)))
 
 
 def rigid_body_oblique(imp: Impact) -> dict[str, float]:
