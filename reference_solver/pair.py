@@ -4,10 +4,10 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
 
 ``owner`` (owner-computes, no reduction)
     Every pair is evaluated once, in the orientation (smaller id, larger id),
-    and its result (force on the first particle, torques on both) is stored
-    in the pair's slot; then each particle sums *its own* contacts from its
-    full contact list (the pairs it owns plus the pairs it is the partner
-    of), in a fixed order.  No particle is written by two threads, there are
+    the list owner's share is added to it at once and the partner's share is
+    stored in the pair's slot; then each particle adds the slots of the
+    pairs it is the partner of, so that every particle sums *its own*
+    contacts from its full contact list in a fixed order.  No particle is written by two threads, there are
     no per-thread buffers and no reduction, both owners get exactly opposite
     forces, and the result is bit-identical for any thread count.  (The
     literal variant that evaluates every contact twice, once per owner, from
@@ -290,32 +290,45 @@ def _check_overlap(S, m, c, i, overlap_fraction, err):
 
 @njit
 def _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
-                 hist, table, roll, dt, update, res, row_of, slot_swap, row, overlap_fraction, err):
-    """Evaluate a batch; store each pair's result in the next free row of ``res``
-    (force on the first, smaller-id particle, torque on it, torque on the second)
-    and the row number in ``row_of[k]``.  Returns the next free row."""
+                 hist, table, roll, dt, update, f, torque, res, row_of, row, overlap_fraction,
+                 err):
+    """Evaluate a batch; add each contact's force and torque to its list owner
+    (``f``/``torque``, in list order) and store what the partner gets (force,
+    torque) in the next free row of ``res``, the row number in ``row_of[k]``.
+    Returns the next free row."""
     B = _B
     _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
             table, roll, swap)
     _compute(S, dt, update, roll)
     for m in range(nb):
         k = kk[m]
-        res[row, 0] = S[R_FX * B + m]
-        res[row, 1] = S[R_FY * B + m]
-        res[row, 2] = S[R_FZ * B + m]
-        res[row, 3] = S[R_TPX * B + m]
-        res[row, 4] = S[R_TPY * B + m]
-        res[row, 5] = S[R_TPZ * B + m]
-        res[row, 6] = S[R_TQX * B + m]
-        res[row, 7] = S[R_TQY * B + m]
-        res[row, 8] = S[R_TQZ * B + m]
+        i = ii[m]
+        # the list owner i is the first (smaller-id) particle unless swapped
+        sw = swap[m] != 0
+        sgn = -1.0 if sw else 1.0
+        fx = sgn * S[R_FX * B + m]
+        fy = sgn * S[R_FY * B + m]
+        fz = sgn * S[R_FZ * B + m]
+        mine = R_TQX if sw else R_TPX
+        other = R_TPX if sw else R_TQX
+        f[i, 0] += fx
+        f[i, 1] += fy
+        f[i, 2] += fz
+        torque[i, 0] += S[mine * B + m]
+        torque[i, 1] += S[(mine + 1) * B + m]
+        torque[i, 2] += S[(mine + 2) * B + m]
+        res[row, 0] = -fx
+        res[row, 1] = -fy
+        res[row, 2] = -fz
+        res[row, 3] = S[other * B + m]
+        res[row, 4] = S[(other + 1) * B + m]
+        res[row, 5] = S[(other + 2) * B + m]
         row_of[k] = row
         row += 1
-        slot_swap[k] = swap[m]
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
-        _check_overlap(S, m, c, ii[m], overlap_fraction, err)
+        _check_overlap(S, m, c, i, overlap_fraction, err)
     return row
 
 
@@ -365,25 +378,24 @@ def make_scratch(nchunk):
 def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                       nb_start, nb_idx, hist, touch, table, roll,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, row_of, slot_swap, rev_start, rev_idx):
+                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
     Pass 1 evaluates every touching entry k of the half list ``nb_start/nb_idx``
-    once and stores its result in a row of ``res`` (E+1, 9), ``row_of[k]``
-    (row 0 is all zeros and stands for "not touching"), with
-    ``slot_swap[k] = 1`` when the list owner is the second (larger-id)
-    particle of the pair.
-    Pass 2 sets, for each particle i, ``f[i]`` = sum over its contacts -- first
-    the entries of its own list, then those of ``rev_start/rev_idx`` (entries
-    of other lists that name i) -- of +F or -F, plus ``m_i * gravity`` (added
-    after the pair forces, as ``fix gravity`` does in ``post_force``), and
-    ``torque[i]`` likewise.  ``hist`` (E, 3) / ``touch`` (E,) are the shear
-    history and "was touching at the last evaluation" flag; a new contact
-    starts from zero history, a separated one is marked untouched (LIGGGHTS
-    ``surfacesClose``).  ``bounds`` (nchunk+1,) splits particles into chunks,
-    one per thread; ``scratch`` comes from :func:`make_scratch`.  ``err``
-    (nchunk, 3) receives ``(code, particle index, overlap/radius)`` of the
-    first overlap beyond ``overlap_fraction`` in each chunk.
+    once (canonical orientation): the list owner's force and torque are added
+    to ``f``/``torque`` in list order, the partner's are stored in a row of
+    ``res`` (E+1, 6), ``row_of[k]`` (row 0 is all zeros and stands for "not
+    touching").  Pass 2 adds to each particle i the rows of the entries of
+    other lists that name i (``rev_start/rev_idx``, in a fixed order), then
+    ``m_i * gravity`` (after the pair forces, as ``fix gravity`` does in
+    ``post_force``).  Every particle is written by one thread only.
+    ``hist`` (E, 3) / ``touch`` (E,) are the shear history and "was touching
+    at the last evaluation" flag; a new contact starts from zero history, a
+    separated one is marked untouched (LIGGGHTS ``surfacesClose``).
+    ``bounds`` (nchunk+1,) splits particles into chunks, one per thread;
+    ``scratch`` comes from :func:`make_scratch`.  ``err`` (nchunk, 3) receives
+    ``(code, particle index, overlap/radius)`` of the first overlap beyond
+    ``overlap_fraction`` in each chunk.
     """
     S_all, kk_all, ii_all, fr_all, sw_all = scratch
     nchunk = bounds.size - 1
@@ -396,6 +408,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
         nb = 0
         # rows of this chunk: one per list entry of the chunk at most, after row 0
         row = nb_start[bounds[c]] + 1
+        for i in range(bounds[c], bounds[c + 1]):
+            f[i, 0] = 0.0
+            f[i, 1] = 0.0
+            f[i, 2] = 0.0
+            torque[i, 0] = 0.0
+            torque[i, 1] = 0.0
+            torque[i, 2] = 0.0
         for i in range(bounds[c], bounds[c + 1]):
             xi = x[i, 0]
             yi = x[i, 1]
@@ -416,50 +435,33 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                 nb += 1 if hit else 0
                 if nb == BATCH:
                     row = _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
-                                       ptype, pid, nb_idx, hist, table, roll, dt, update, res,
-                                       row_of, slot_swap, row, overlap_fraction, err)
+                                       ptype, pid, nb_idx, hist, table, roll, dt, update, f,
+                                       torque, res, row_of, row, overlap_fraction, err)
                     nb = 0
         if nb:
             _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
-                         nb_idx, hist, table, roll, dt, update, res, row_of, slot_swap, row,
+                         nb_idx, hist, table, roll, dt, update, f, torque, res, row_of, row,
                          overlap_fraction, err)
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
     for c in prange(nchunk):
         for i in range(bounds[c], bounds[c + 1]):
-            fx = 0.0
-            fy = 0.0
-            fz = 0.0
-            tx = 0.0
-            ty = 0.0
-            tz = 0.0
+            fx = f[i, 0]
+            fy = f[i, 1]
+            fz = f[i, 2]
+            tx = torque[i, 0]
+            ty = torque[i, 1]
+            tz = torque[i, 2]
             # branch-free: an entry that is not touching reads row 0 (zeros) and adds +0.0
-            for k in range(nb_start[i], nb_start[i + 1]):
-                # i owns entry k: it is the first particle unless the slot is swapped
-                rw = row_of[k]
-                second = slot_swap[k] != 0
-                sgn = -1.0 if second else 1.0
-                off = 6 if second else 3
-                fx += sgn * res[rw, 0]
-                fy += sgn * res[rw, 1]
-                fz += sgn * res[rw, 2]
-                tx += res[rw, off]
-                ty += res[rw, off + 1]
-                tz += res[rw, off + 2]
             for r in range(rev_start[i], rev_start[i + 1]):
-                k = rev_idx[r]
-                # i is the partner of entry k: the second particle unless swapped
-                rw = row_of[k]
-                second = slot_swap[k] == 0
-                sgn = -1.0 if second else 1.0
-                off = 6 if second else 3
-                fx += sgn * res[rw, 0]
-                fy += sgn * res[rw, 1]
-                fz += sgn * res[rw, 2]
-                tx += res[rw, off]
-                ty += res[rw, off + 1]
-                tz += res[rw, off + 2]
+                rw = row_of[rev_idx[r]]
+                fx += res[rw, 0]
+                fy += res[rw, 1]
+                fz += res[rw, 2]
+                tx += res[rw, 3]
+                ty += res[rw, 4]
+                tz += res[rw, 5]
             m = mass[i]
             f[i, 0] = fx + m * gx
             f[i, 1] = fy + m * gy

@@ -517,7 +517,7 @@ class Simulation:
                               self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
                               self.table, self._roll, self.dt, update, self.gravity,
                               self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
-                              self._pair_scratch, self._res, self._row_of, self._slot_swap,
+                              self._pair_scratch, self._res, self._row_of,
                               self._rev_start, self._rev_idx)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
@@ -600,9 +600,8 @@ class Simulation:
         self._nb_idx = np.zeros(0, np.int32)
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
-        self._res = np.zeros((1, 9))
+        self._res = np.zeros((1, 6))
         self._row_of = np.zeros(0, np.int64)
-        self._slot_swap = np.zeros(0, np.uint8)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
         self._wp_start = np.zeros(1, np.int64)
@@ -664,10 +663,9 @@ class Simulation:
             self._rev_start, self._rev_idx = reverse_list(start, idx, n)
             # rows are written before they are read in every evaluation; row 0 stays
             # zero and stands for "no contact"
-            self._res = np.empty((idx.size + 1, 9))
+            self._res = np.empty((idx.size + 1, 6))
             self._res[0] = 0.0
             self._row_of = np.zeros(idx.size, np.int64)
-            self._slot_swap = np.zeros(idx.size, np.uint8)
 
         # primitive wall candidates
         if self._pkind.size and n:

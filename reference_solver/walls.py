@@ -45,7 +45,7 @@ import numpy as np
 from ._jit import njit, njit_inline, njit_parallel, prange
 from .contact import hertz_history_wall
 from .errors import CROSSED_WALL, OVERLAP_WALL
-from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
+from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 
 PLANE = 0
 CYLINDER = 1
