@@ -57,57 +57,25 @@ from __future__ import annotations
 
 import math
 
-from ._jit import njit_inline
+from ._jit import njit_always_inline, njit_inline
 
 
-@njit_inline
-def hertz_history_pair(dx, dy, dz, rsq, ri, rj, mi, mj,
-                       vix, viy, viz, vjx, vjy, vjz,
-                       wix, wiy, wiz, wjx, wjy, wjz,
-                       c_kn, c_sn, c_st, c_gamma, mu,
-                       hist, k, update, dt):
-    """Hertz + tangential-history force of one touching particle pair.
+@njit_always_inline
+def hertz_history_core(reff, meff, deltan, vn, vtr1, vtr2, vtr3, enx, eny, enz,
+                       c_kn, c_sn, c_st, c_gamma, mu, hist, k, update, dt):
+    """Hertz normal force and tangential history of one contact (pair or wall).
 
-    Parameters are scalars in SI units: ``dx, dy, dz`` = x_i - x_j (m),
-    ``rsq`` = |delta|^2 (m^2), radii (m), masses (kg), velocities (m/s),
-    angular velocities (rad/s), the type-pair constants of
-    :func:`reference_solver.materials.pair_table`, the history array
-    ``hist`` (m) with this contact's row ``k`` (updated in place), ``update``
-    (advance the history this call) and ``dt`` (s).
+    ``reff`` effective radius (m; a wall contact passes R_i), ``meff`` effective
+    mass (kg; a wall contact passes m_i), overlap ``deltan`` (m), normal relative
+    velocity ``vn`` and tangential slip velocity ``vtr`` (m/s), unit normal
+    ``en``; constants and history as for :func:`hertz_history_pair`.  Evaluated
+    in LIGGGHTS' operation order (normal_model_hertz.h, tangential_model_history.h).
 
-    Returns ``(Fx, Fy, Fz, Tix, Tiy, Tiz, Tjx, Tjy, Tjz, deltan, kn, enx, eny, enz)``:
-    the force on i (N; j gets the opposite), torques on i and j (N m), the
-    overlap (m), normal stiffness (N/m) and unit normal (for rolling friction).
+    Returns ``(Fx, Fy, Fz, (en x Ft)x, (en x Ft)y, (en x Ft)z, kn)``: the contact
+    force (N), the cross product that the lever arms turn into torques (N), and
+    the normal stiffness (N/m).
     """
-    # pair_gran_base.h: r, rinv, en, meff
-    r = math.sqrt(rsq)
-    rinv = 1.0 / r
-    enx = dx * rinv
-    eny = dy * rinv
-    enz = dz * rinv
-    meff = mi * mj / (mi + mj)
-    radsum = ri + rj
-
-    # surface_model_default.h: relative velocities at the contact point
-    vr1 = vix - vjx
-    vr2 = viy - vjy
-    vr3 = viz - vjz
-    vn = vr1 * enx + vr2 * eny + vr3 * enz
-    vt1 = vr1 - vn * enx
-    vt2 = vr2 - vn * eny
-    vt3 = vr3 - vn * enz
-    deltan = radsum - r
-    cri = ri - 0.5 * deltan
-    crj = rj - 0.5 * deltan
-    wr1 = (cri * wix + crj * wjx) * rinv
-    wr2 = (cri * wiy + crj * wjy) * rinv
-    wr3 = (cri * wiz + crj * wjz) * rinv
-    vtr1 = vt1 - (dz * wr2 - dy * wr3)
-    vtr2 = vt2 - (dx * wr3 - dz * wr1)
-    vtr3 = vt3 - (dy * wr1 - dx * wr2)
-
     # normal_model_hertz.h
-    reff = ri * rj / (ri + rj)
     sqrtval = math.sqrt(reff * deltan)
     sn = c_sn * sqrtval
     st = c_st * sqrtval
@@ -165,6 +133,59 @@ def hertz_history_pair(dx, dy, dz, rsq, ri, rj, mi, mj,
     fx = fn * enx + ft1
     fy = fn * eny + ft2
     fz = fn * enz + ft3
+    return fx, fy, fz, tor1, tor2, tor3, kn
+
+
+@njit_inline
+def hertz_history_pair(dx, dy, dz, rsq, ri, rj, mi, mj,
+                       vix, viy, viz, vjx, vjy, vjz,
+                       wix, wiy, wiz, wjx, wjy, wjz,
+                       c_kn, c_sn, c_st, c_gamma, mu,
+                       hist, k, update, dt):
+    """Hertz + tangential-history force of one touching particle pair.
+
+    Parameters are scalars in SI units: ``dx, dy, dz`` = x_i - x_j (m),
+    ``rsq`` = |delta|^2 (m^2), radii (m), masses (kg), velocities (m/s),
+    angular velocities (rad/s), the type-pair constants of
+    :func:`reference_solver.materials.pair_table`, the history array
+    ``hist`` (m) with this contact's row ``k`` (updated in place), ``update``
+    (advance the history this call) and ``dt`` (s).
+
+    Returns ``(Fx, Fy, Fz, Tix, Tiy, Tiz, Tjx, Tjy, Tjz, deltan, kn, enx, eny, enz)``:
+    the force on i (N; j gets the opposite), torques on i and j (N m), the
+    overlap (m), normal stiffness (N/m) and unit normal (for rolling friction).
+    """
+    # pair_gran_base.h: r, rinv, en, meff
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    enx = dx * rinv
+    eny = dy * rinv
+    enz = dz * rinv
+    meff = mi * mj / (mi + mj)
+    radsum = ri + rj
+
+    # surface_model_default.h: relative velocities at the contact point
+    vr1 = vix - vjx
+    vr2 = viy - vjy
+    vr3 = viz - vjz
+    vn = vr1 * enx + vr2 * eny + vr3 * enz
+    vt1 = vr1 - vn * enx
+    vt2 = vr2 - vn * eny
+    vt3 = vr3 - vn * enz
+    deltan = radsum - r
+    cri = ri - 0.5 * deltan
+    crj = rj - 0.5 * deltan
+    wr1 = (cri * wix + crj * wjx) * rinv
+    wr2 = (cri * wiy + crj * wjy) * rinv
+    wr3 = (cri * wiz + crj * wjz) * rinv
+    vtr1 = vt1 - (dz * wr2 - dy * wr3)
+    vtr2 = vt2 - (dx * wr3 - dz * wr1)
+    vtr3 = vt3 - (dy * wr1 - dx * wr2)
+
+    reff = ri * rj / (ri + rj)
+    fx, fy, fz, tor1, tor2, tor3, kn = hertz_history_core(
+        reff, meff, deltan, vn, vtr1, vtr2, vtr3, enx, eny, enz,
+        c_kn, c_sn, c_st, c_gamma, mu, hist, k, update, dt)
     return (fx, fy, fz,
             -cri * tor1, -cri * tor2, -cri * tor3,
             -crj * tor1, -crj * tor2, -crj * tor3,
@@ -234,63 +255,9 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
     vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
 
     # normal_model_hertz.h with reff = R_i, meff = m_i
-    sqrtval = math.sqrt(ri * deltan)
-    sn = c_sn * sqrtval
-    st = c_st * sqrtval
-    kn = c_kn * sqrtval
-    kt = st
-    gamman = c_gamma * math.sqrt(sn * mi)
-    gammat = c_gamma * math.sqrt(st * mi)
-    fn = -gamman * vn + kn * deltan
-
-    # tangential_model_history.h
-    if update:
-        s0 = hist[k, 0] + vtr1 * dt
-        s1 = hist[k, 1] + vtr2 * dt
-        s2 = hist[k, 2] + vtr3 * dt
-        rsht = s0 * enx + s1 * eny + s2 * enz
-        s0 -= rsht * enx
-        s1 -= rsht * eny
-        s2 -= rsht * enz
-    else:
-        s0 = hist[k, 0]
-        s1 = hist[k, 1]
-        s2 = hist[k, 2]
-    shrmag = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-    ft1 = -(kt * s0)
-    ft2 = -(kt * s1)
-    ft3 = -(kt * s2)
-    ft_shear = kt * shrmag
-    ft_friction = mu * abs(fn)
-    if ft_shear > ft_friction:
-        if shrmag != 0.0:
-            ratio = ft_friction / ft_shear
-            ft1 *= ratio
-            ft2 *= ratio
-            ft3 *= ratio
-            if update:
-                s0 = -ft1 / kt
-                s1 = -ft2 / kt
-                s2 = -ft3 / kt
-        else:
-            ft1 = 0.0
-            ft2 = 0.0
-            ft3 = 0.0
-    else:
-        ft1 -= gammat * vtr1
-        ft2 -= gammat * vtr2
-        ft3 -= gammat * vtr3
-    if update:
-        hist[k, 0] = s0
-        hist[k, 1] = s1
-        hist[k, 2] = s2
-
-    tor1 = eny * ft3 - enz * ft2
-    tor2 = enz * ft1 - enx * ft3
-    tor3 = enx * ft2 - eny * ft1
-    fx = fn * enx + ft1
-    fy = fn * eny + ft2
-    fz = fn * enz + ft3
+    fx, fy, fz, tor1, tor2, tor3, kn = hertz_history_core(
+        ri, mi, deltan, vn, vtr1, vtr2, vtr3, enx, eny, enz,
+        c_kn, c_sn, c_st, c_gamma, mu, hist, k, update, dt)
     tx = -cr * tor1
     ty = -cr * tor2
     tz = -cr * tor3
