@@ -91,8 +91,9 @@ def _markdown_table(df: pd.DataFrame) -> str:
 
 def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: float, k: float) -> Path:
     """report.md and a self-contained report.html (plot embedded) of a Beverloo sweep."""
-    import base64
     import html
+
+    from .htmlpage import img_tag, page
 
     cols = ["engine", "orifice_m", "orifice_over_d", "rate_kg_s", "rate_stderr", "beverloo_kg_s",
             "rel_err_vs_beverloo", "bulk_density", "packing_fraction", "fitted_c", "status", "error"]
@@ -102,14 +103,9 @@ def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: 
           "rates from the steady window of each discharge curve (error: 1 sigma of 4 sub-windows).\n\n"
           + _markdown_table(shown) + f"\n\n![Beverloo]({Path(png).name})\n")
     (out / "report.md").write_text(md)
-    img = base64.b64encode(Path(png).read_bytes()).decode()
-    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(scene.name)} Beverloo</title>"
-            "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
-            "td,th{border:1px solid #aaa;padding:2px 6px}</style></head><body>"
-            f"<h1>{html.escape(scene.name)}: discharge rate against orifice (Beverloo)</h1>"
+    body = (f"<h1>{html.escape(scene.name)}: discharge rate against orifice (Beverloo)</h1>"
             f"<p>C = {c}, k = {k}; bulk density measured from each settled bed.</p>"
-            f"{shown.to_html(index=False, na_rep='–')}"
-            f"<img alt='Beverloo' style='max-width:100%' src='data:image/png;base64,{img}'></body></html>\n")
+            f"{shown.to_html(index=False, na_rep='–')}{img_tag(png, 'Beverloo')}")
     path = out / "report.html"
-    path.write_text(page)
+    path.write_text(page(f"{scene.name} Beverloo", body))
     return path

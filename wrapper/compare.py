@@ -8,7 +8,6 @@ when the scene dumps particles), ``report.md`` and a self-contained
 """
 from __future__ import annotations
 
-import base64
 import html
 import math
 import os
@@ -18,6 +17,7 @@ import pandas as pd
 
 from .analysis import open_time, steady_rate
 from .errors import LghError
+from .htmlpage import img_tag, page
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import write_csv_atomic
 from .runs import run_scene
@@ -288,22 +288,14 @@ def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rate
     return "\n".join(lines) + "\n"
 
 
-def _img(path, alt: str) -> str:
-    data = base64.b64encode(Path(path).read_bytes()).decode()
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}" style="max-width:100%">'
-
-
 def _html(scene, md, table, png, figures=()) -> str:
-    img = _img(png, "discharged mass") if png else ""
+    img = img_tag(png, "discharged mass") if png else ""
     body = html.escape(md.split("## Comparison")[0])
     extra = ""
     for heading, fig, caption in figures:
         extra += f"<h2>{html.escape(heading)}</h2>"
         if fig is not None:
-            extra += _img(fig, heading)
+            extra += img_tag(fig, heading)
         extra += f"<p>{html.escape(caption)}</p>"
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(scene.name)} report</title>"
-            "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
-            "td,th{border:1px solid #aaa;padding:2px 6px}pre{white-space:pre-wrap}</style></head><body>"
-            f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}"
-            f"{extra}</body></html>\n")
+    return page(f"{scene.name} report",
+                f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}{extra}")

@@ -300,8 +300,9 @@ def run_verify(out: Path, engines=("liggghts", "reference"), tests=(1, 2, 3, 4),
 
 def write_verify_report(table: pd.DataFrame, pngs: list[Path], out: Path) -> Path:
     """report.md and a self-contained report.html: checks, every deviation explained, plots."""
-    import base64
     import html
+
+    from .htmlpage import img_tag, page
 
     def fmt(v):
         return "–" if v is None or (isinstance(v, float) and v != v) else (f"{v:.6g}" if isinstance(v, float) else str(v))
@@ -330,12 +331,7 @@ def write_verify_report(table: pd.DataFrame, pngs: list[Path], out: Path) -> Pat
         lines += ["", f"![{Path(p).stem}]({Path(p).name})"]
     md = "\n".join(lines) + "\n"
     (out / "report.md").write_text(md)
-    imgs = "".join(f"<img alt='{html.escape(Path(p).stem)}' style='max-width:100%' "
-                   f"src='data:image/png;base64,{base64.b64encode(Path(p).read_bytes()).decode()}'>"
-                   for p in pngs)
-    page = ("<!doctype html><html><head><meta charset='utf-8'><title>lgh verify</title>"
-            "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto}pre{white-space:pre-wrap}"
-            "</style></head><body><pre>" + html.escape(md) + "</pre>" + imgs + "</body></html>\n")
+    imgs = "".join(img_tag(p, Path(p).stem) for p in pngs)
     path = out / "report.html"
-    path.write_text(page)
+    path.write_text(page("lgh verify", "<pre>" + html.escape(md) + "</pre>" + imgs))
     return path
