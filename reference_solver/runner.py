@@ -285,7 +285,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
                 machine=f"{platform.machine()} {platform.processor() or ''}".strip(),
                 started=now_iso(), variables={}, warnings=[])
     t_wall = time.perf_counter()
-    planned = _planned_steps(scene)
+    planned = scene.planned_steps()
     bar = Progress(f"reference x{threads}", planned, scene.timestep, enabled=progress)
     error = None
     sim = None
@@ -332,18 +332,3 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
                  if len(thermo) and scene.measure.outlet is not None
                  else pd.DataFrame(columns=["time", "mass_out", "count_out"]))
     return Result(meta=meta, thermo=thermo, discharge=discharge, timings=timings)
-
-
-def _planned_steps(scene: Scene) -> int:
-    total = 0
-    for s in scene.stages:
-        if isinstance(s, FillStage):
-            total += 1
-        elif isinstance(s, RunStage):
-            total += scene.steps(s.duration)
-        elif isinstance(s, SettleStage):
-            total += scene.steps(s.check_interval) * max(1, math.ceil(s.max_time / s.check_interval))
-        elif isinstance(s, DischargeStage):
-            total += (scene.steps(s.duration) if s.duration is not None
-                      else scene.steps(s.check_interval) * math.ceil(s.max_time / s.check_interval))
-    return total

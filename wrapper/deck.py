@@ -237,8 +237,4 @@ def render_deck(scene: Scene, case_hash: str | None = None) -> Deck:
             data_files["bed.data"] = lambda path, bed=bed: write_data_file(
                 bed, path, ntypes=ctx["ntypes"], lo=scene.domain.lo, hi=scene.domain.hi,
                 density=scene.particle_material.density)
-    planned = 0
-    for st in ctx["stages"]:
-        planned += {"fill": 1}.get(st["kind"], 0) + st.get("steps", 0)
-        planned += st.get("chunk_steps", 0) * st.get("chunks", 0)
-    return Deck(text=text, meshes=meshes, planned_steps=planned, data_files=data_files)
+    return Deck(text=text, meshes=meshes, planned_steps=scene.planned_steps(), data_files=data_files)

@@ -548,6 +548,18 @@ class Scene(Strict):
         """Number of whole time steps covering ``seconds`` (at least 1)."""
         return max(1, int(round(seconds / self.timestep)))
 
+    def planned_steps(self) -> int:
+        """Time steps the stages take at most (settle and until_mass loops at their caps)."""
+        total = 0
+        for s in self.stages:
+            if isinstance(s, FillStage):
+                total += 1  # the insertion step
+            elif isinstance(s, RunStage) or (isinstance(s, DischargeStage) and s.duration is not None):
+                total += self.steps(s.duration)
+            elif isinstance(s, (SettleStage, DischargeStage)):
+                total += self.steps(s.check_interval) * max(1, math.ceil(s.max_time / s.check_interval))
+        return total
+
     def stage_names(self) -> list[str]:
         """Stage labels used by both engines: the kind, numbered only when repeated."""
         kinds = [s.kind for s in self.stages]
