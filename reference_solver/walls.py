@@ -486,6 +486,16 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                     err[c, 0] = CROSSED_WALL
                     err[c, 1] = i
                     err[c, 2] = t
+                # Cheap rejection: the distance to the triangle is at least the distance
+                # to its plane (unit normal), so a particle farther than its radius
+                # from the plane cannot touch it.  Most candidates (within the skin)
+                # end here; the margin (1e-9 of the radius, far above rounding of the
+                # closest-point distance) keeps every accepted contact exactly as
+                # before.  NaN positions fall through to the full test.
+                sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
+                      + nz * (pz - tri[t, 0, 2]))
+                if abs(sp) > ri * (1.0 + SHADOW_TOL):
+                    continue
                 cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz)
                 wdx = cx - px
                 wdy = cy - py
