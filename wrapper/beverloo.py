@@ -78,22 +78,11 @@ def run_beverloo(scene: Scene, orifices: list[float], out: Path, *, engines=("li
     return table
 
 
-def _markdown_table(df: pd.DataFrame) -> str:
-    def cell(v):
-        if isinstance(v, float):
-            return "–" if v != v else f"{v:.4g}"
-        return "–" if v is None else str(v)
-
-    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join(lines)
-
-
 def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: float, k: float) -> Path:
     """report.md and a self-contained report.html (plot embedded) of a Beverloo sweep."""
     import html
 
-    from .htmlpage import img_tag, page
+    from .htmlpage import img_tag, markdown_table, page
 
     cols = ["engine", "orifice_m", "orifice_over_d", "rate_kg_s", "rate_stderr", "beverloo_kg_s",
             "rel_err_vs_beverloo", "bulk_density", "packing_fraction", "fitted_c", "status", "error"]
@@ -101,7 +90,7 @@ def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: 
     md = (f"# {scene.name}: discharge rate against orifice (Beverloo)\n\n"
           f"W = C rho_b sqrt(g) (D0 - k d)^2.5 with C = {c}, k = {k}; rho_b from each run's settled bed; "
           "rates from the steady window of each discharge curve (error: 1 sigma of 4 sub-windows).\n\n"
-          + _markdown_table(shown) + f"\n\n![Beverloo]({Path(png).name})\n")
+          + markdown_table(shown) + f"\n\n![Beverloo]({Path(png).name})\n")
     (out / "report.md").write_text(md)
     body = (f"<h1>{html.escape(scene.name)}: discharge rate against orifice (Beverloo)</h1>"
             f"<p>C = {c}, k = {k}; bulk density measured from each settled bed.</p>"

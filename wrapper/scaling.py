@@ -114,7 +114,46 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     from .plots_scaling import speedup_plot
 
     speedup_plot(table, prof, out / "speedup.png", title=f"{scene.name}: speedup")
+    write_scaling_report(scene, table, out)
     return table
+
+
+def median_table(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per (engine, strategy, workers): medians of the ok repeats, and how many."""
+    ok = table[table.status == "ok"]
+    cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
+            "amdahl_speedup"]
+    g = ok.groupby(["engine", "strategy", "workers"])
+    med = g[cols].median()
+    med.insert(0, "repeats_ok", g.size())
+    return med.reset_index()
+
+
+def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path) -> Path:
+    """report.md and a self-contained report.html (speedup.png embedded) of a scaling study."""
+    import html
+
+    from .htmlpage import img_tag, markdown_table, page
+
+    med = median_table(table)
+    machine = table["machine"].iloc[0] if len(table) else ""
+    failed = table[table.status != "ok"]
+    note = (f"Machine: {machine}. Medians of the repeats, each from the same settled bed; "
+            "loop time excludes start-up and numba compile time (compile_s, apart). "
+            f"Serial phases assumed by the Amdahl prediction: "
+            + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
+    fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
+                    for r in failed.itertuples())
+    md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)
+          + (f"\n{fails}\n" if fails else "") + "\n\n![speedup](speedup.png)\n")
+    (out / "report.md").write_text(md)
+    body = (f"<h1>{html.escape(scene.name)}: speedup</h1><p>{html.escape(note)}</p>"
+            + med.to_html(index=False, float_format=lambda v: f"{v:.4g}", na_rep="–")
+            + "".join(f"<p><b>{html.escape(line.strip('- '))}</b></p>" for line in fails.splitlines() if line)
+            + img_tag(out / "speedup.png", "speedup, efficiency and phase profile"))
+    path = out / "report.html"
+    path.write_text(page(f"{scene.name} speedup", body))
+    return path
 
 
 def karp_flatt(speedup: float, n: int) -> float:

@@ -39,4 +39,5 @@ def main(args) -> int:
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
     print(out / "scaling.csv")
+    print(out / "report.html")
     return 1 if len(failed) else 0

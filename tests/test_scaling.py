@@ -1,0 +1,71 @@
+"""`lgh scaling` end to end with the real engines on a cut-down tiny hopper.
+
+One repeat of 1 and 2 workers on both engines, 60 timed steps: what is checked
+is the study's bookkeeping (same bed for every point, every column the issue
+names, speedup/efficiency/Karp-Flatt consistent with the measured loop times,
+the report), not the speed of a 100-bead scene, which means nothing.
+"""
+from __future__ import annotations
+
+import base64
+import math
+
+import pandas as pd
+import pytest
+
+from helpers import case_dict, mutate
+from wrapper.scaling import karp_flatt, run_scaling
+from wrapper.scene import scene_from_dict
+
+pytestmark = pytest.mark.liggghts
+
+COLUMNS = ["engine", "strategy", "workers", "repeat", "wall_s", "loop_s", "particle_steps_per_s",
+           "speedup", "efficiency", "karp_flatt", "amdahl_speedup", "compile_s", "machine"]
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    data = case_dict("tiny_hopper")
+    for path, value in (("stages.0.count", 100), ("stages.1.max_time", 0.04)):
+        data = mutate(data, path, value)
+    scene = scene_from_dict(data, source="mini_hopper")
+    out = tmp_path_factory.mktemp("scaling")
+    table = run_scaling(scene, out, engines={"liggghts": [1, 2], "reference": [1, 2]},
+                        strategies=("owner",), repeats=1, steps=60, progress=False)
+    return out, table
+
+
+def test_every_point_ran_from_the_same_bed(study):
+    out, table = study
+    assert list(table.status) == ["ok"] * 4, table[["engine", "workers", "error"]]
+    assert set(COLUMNS) <= set(table.columns)
+    assert set(table.steps) == {60}
+    disk = pd.read_csv(out / "scaling.csv")
+    assert len(disk) == 4 and set(COLUMNS) <= set(disk.columns)
+
+
+def test_speedup_efficiency_and_karp_flatt_follow_the_loop_times(study):
+    _, table = study
+    for (engine, strat), g in table.groupby(["engine", "strategy"]):
+        t = g.set_index("workers")["loop_s"]
+        s2 = t[1] / t[2]
+        two = g[g.workers == 2].iloc[0]
+        one = g[g.workers == 1].iloc[0]
+        # exact bookkeeping: only float rounding separates the two computations
+        assert one.speedup == 1.0 and one.efficiency == 1.0 and math.isnan(one.karp_flatt)
+        assert two.speedup == pytest.approx(s2, rel=1e-12)
+        assert two.efficiency == pytest.approx(s2 / 2, rel=1e-12)
+        assert two.karp_flatt == pytest.approx(karp_flatt(s2, 2), rel=1e-12)
+        # the Amdahl prediction from a measured profile lies between 1x and ideal
+        assert 1.0 <= two.amdahl_speedup <= 2.0
+
+
+def test_report_embeds_the_plot_and_names_the_machine(study):
+    out, table = study
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html
+    png = html.split("data:image/png;base64,")[1].split('"')[0]
+    assert base64.b64decode(png)[:8] == b"\x89PNG\r\n\x1a\n"
+    assert table.machine.iloc[0] in html
+    md = (out / "report.md").read_text()
+    assert md.count("\n| liggghts |") == 2 and md.count("\n| reference |") == 2
