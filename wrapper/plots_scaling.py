@@ -74,3 +74,40 @@ def speedup_plot(table, prof, path: Path, title: str) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def bench_plot(table, path: Path, title: str) -> Path:
+    """Throughput of every (engine, strategy, workers) at each bed size: medians as bars,
+    each repeat as a dot, the ratio to LIGGGHTS on 1 rank written above each bar."""
+    ok = table[table.status == "ok"]
+    sizes = sorted(ok.particles.unique())
+    configs = sorted({(r.engine, r.strategy, int(r.workers)) for r in ok.itertuples()},
+                     key=lambda c: (c[0] != "liggghts", c[1], c[2]))
+    fig, ax = plt.subplots(figsize=(min(14, max(7, 0.8 * len(sizes) * len(configs))), 4.6), dpi=110)
+    width = 0.8 / max(1, len(configs))
+    for j, (engine, strat, w) in enumerate(configs):
+        base = COLORS.get((engine, strat), "tab:grey")
+        label = f"{engine} {'MPI' if strat == 'mpi' else strat} x{w}"
+        for i, n in enumerate(sizes):
+            g = ok[(ok.particles == n) & (ok.engine == engine) & (ok.strategy == strat) & (ok.workers == w)]
+            if g.empty:
+                continue
+            xpos = i + (j - (len(configs) - 1) / 2) * width
+            med = g.particle_steps_per_s.median() / 1e6
+            ax.bar(xpos, med, width * 0.92, color=base, alpha=0.45 + 0.55 * (w == 1),
+                   hatch="" if w == 1 else "//", edgecolor="k", lw=0.5, label=label if i == 0 else None)
+            ax.plot([xpos] * len(g), g.particle_steps_per_s / 1e6, "k.", ms=3)
+            ref = ok[(ok.particles == n) & (ok.engine == "liggghts") & (ok.workers == 1)]
+            if len(ref):
+                ratio = g.particle_steps_per_s.median() / ref.particle_steps_per_s.median()
+                ax.text(xpos, med, f"{ratio:.2f}x", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(sizes)), [f"{n:,} particles" for n in sizes])
+    ax.set_ylabel("million particle-steps per second")
+    ax.set_title(f"{title}\n(bars: median of repeats, dots: each repeat; "
+                 "label: ratio to LIGGGHTS on 1 rank, same bed, same run)", fontsize=9)
+    ax.legend(fontsize=8, ncol=2, loc="upper right")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

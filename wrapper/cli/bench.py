@@ -21,6 +21,10 @@ def main(args) -> int:
                       engines=tuple(args.engine or ("liggghts", "reference")))
     md = f"Machine: {machine_line()}\n\n" + markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
+    from ..plots_scaling import bench_plot
+
+    png = bench_plot(table, Path(args.out) / "bench.png", title=f"lgh bench: dense lattice beds ({machine_line()})")
     print(md)
     print(Path(args.out) / "bench.csv")
+    print(png)
     return 0 if (table.status == "ok").all() else 1
