@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import shutil
+import re
 import subprocess
 from pathlib import Path
 
@@ -316,7 +317,7 @@ def test_report_html_renders_in_headless_chromium(dump_scene, dump_run, tmp_path
     text = report.read_text()
     for heading in ("Kinetic energy and particles per stage", "Where the loop time goes",
                     "Slab cross-sections over time"):
-        assert f"<h2>{heading}</h2><img" in text
+        assert re.search(rf"<h2>{heading}</h2>\s*<img", text), heading
     assert text.count("data:image/png;base64,") == 5  # discharge, thermo, timings, comparison, montage
     shot = tmp_path / "report.png"
     proc = subprocess.run(
@@ -332,3 +333,20 @@ def test_report_html_renders_in_headless_chromium(dump_scene, dump_run, tmp_path
     # The page is not just text on white: the embedded figures colour a real share of it.
     coloured = np.mean(np.ptp(img[..., :3], axis=2) > 0.1)  # 0.1: clearly saturated pixels only
     assert coloured > 0.01, coloured
+
+
+def test_report_markdown_becomes_escaped_html(tmp_path):
+    from wrapper.htmlpage import markdown_to_html
+
+    import matplotlib.pyplot as plt
+
+    plt.imsave(tmp_path / "a.png", np.zeros((2, 2, 3)))
+    md = ("# t <script>alert(1)</script>\n\nfirst line\nsame paragraph `code`\n\n- item one\n- item two\n\n"
+          "| a | b |\n|---|---|\n| 1 | <b>2</b> |\n\n![pic](a.png)\n![gone](missing.png)\n")
+    out = markdown_to_html(md, tmp_path)
+    # user text (a scene's description) is escaped, never markup
+    assert "<script>" not in out and "&lt;script&gt;" in out and "&lt;b&gt;2&lt;/b&gt;" in out
+    assert "<p>first line same paragraph <code>code</code></p>" in out
+    assert "<ul><li>item one</li><li>item two</li></ul>" in out
+    assert "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td>" in out and "---" not in out
+    assert out.count("data:image/png;base64,") == 1 and "(missing image missing.png)" in out

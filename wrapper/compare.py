@@ -8,7 +8,6 @@ when the scene dumps particles), ``report.md`` and a self-contained
 """
 from __future__ import annotations
 
-import html
 import math
 import os
 from pathlib import Path
@@ -17,7 +16,7 @@ import pandas as pd
 
 from .analysis import open_time, steady_rate
 from .errors import LghError
-from .htmlpage import img_tag, page
+from .htmlpage import markdown_to_html, page
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import write_csv_atomic
 from .runs import run_scene
@@ -134,12 +133,14 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
     md = _markdown(scene, results, rates, table, png, figures, out, seed_rates)
     (out / "report.md").write_text(md)
     path = out / "report.html"
-    path.write_text(_html(scene, md, table, png, figures))
+    path.write_text(page(f"{scene.name} report", markdown_to_html(md, out)))
     return path
 
 
 def _run_label(k: str, r) -> str:
-    return f"{k} ({r.meta.get('workers')} worker)"
+    w = r.meta.get("workers")
+    unit = ("rank" if k == "liggghts" else "thread") + ("" if w == 1 else "s")
+    return f"{k} ({w} {unit})"
 
 
 def _figures(scene, results, table, out: Path, *, pictures: bool,
@@ -286,16 +287,3 @@ def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rate
             lines += [f"![{heading}]({rel})", ""]
         lines.append(caption)
     return "\n".join(lines) + "\n"
-
-
-def _html(scene, md, table, png, figures=()) -> str:
-    img = img_tag(png, "discharged mass") if png else ""
-    body = html.escape(md.split("## Comparison")[0])
-    extra = ""
-    for heading, fig, caption in figures:
-        extra += f"<h2>{html.escape(heading)}</h2>"
-        if fig is not None:
-            extra += img_tag(fig, heading)
-        extra += f"<p>{html.escape(caption)}</p>"
-    return page(f"{scene.name} report",
-                f"<pre>{body}</pre><h2>Comparison</h2>{table.to_html(index=False, na_rep='–')}{img}{extra}")

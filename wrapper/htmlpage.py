@@ -33,3 +33,62 @@ def markdown_table(df: pd.DataFrame) -> str:
     lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines)
+
+
+def _inline(text: str) -> str:
+    """Escape ``text``; `code` spans become <code>."""
+    parts = html.escape(text).split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def markdown_to_html(md: str, base: Path) -> str:
+    """The HTML of the markdown our reports write (headings, paragraphs, ``-`` lists,
+    ``|`` tables, ``![alt](file)`` images, `code`), images embedded from ``base``.
+
+    One source for both report files: report.md is what this turns into report.html.
+    """
+    out, para, rows, items = [], [], [], []
+
+    def flush():
+        if para:
+            out.append(f"<p>{_inline(' '.join(para))}</p>")
+            para.clear()
+        if items:
+            out.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in items) + "</ul>")
+            items.clear()
+        if rows:
+            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in rows]
+            head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
+            body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
+                           for r in cells[1:] if not set("".join(r)) <= set("-: "))
+            out.append(f"<table><tr>{head}</tr>{body}</table>")
+            rows.clear()
+
+    for line in md.splitlines():
+        s = line.strip()
+        if s.startswith("|"):
+            if para or items:
+                flush()
+            rows.append(s)
+            continue
+        if rows:
+            flush()
+        if not s:
+            flush()
+        elif s.startswith("#"):
+            flush()
+            level = min(len(s) - len(s.lstrip("#")), 3)
+            out.append(f"<h{level}>{_inline(s.lstrip('#').strip())}</h{level}>")
+        elif s.startswith("![") and s.endswith(")") and "](" in s:
+            flush()
+            alt, src = s[2:-1].split("](", 1)
+            path = Path(base) / src
+            out.append(img_tag(path, alt) if path.is_file() else f"<p>(missing image {_inline(src)})</p>")
+        elif s.startswith("- "):
+            if para:
+                flush()
+            items.append(s[2:])
+        else:
+            para.append(s)
+    flush()
+    return "\n".join(out)
