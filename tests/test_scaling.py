@@ -69,3 +69,13 @@ def test_report_embeds_the_plot_and_names_the_machine(study):
     assert table.machine.iloc[0] in html
     md = (out / "report.md").read_text()
     assert md.count("\n| liggghts |") == 2 and md.count("\n| reference |") == 2
+
+
+def test_default_worker_counts_follow_the_machine():
+    from wrapper.cli.scaling import default_workers
+
+    # nothing assumes two cores: powers of two, then every core
+    assert default_workers(1) == [1]
+    assert default_workers(2) == [1, 2]
+    assert default_workers(12) == [1, 2, 4, 8, 12]
+    assert default_workers(16) == [1, 2, 4, 8, 16]

@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 from ..scaling import run_scaling
@@ -6,16 +7,31 @@ from ..scene import load_scene
 HELP = "speedup curves for a scene: LIGGGHTS MPI ranks and reference solver threads"
 
 
-def _ints(text: str) -> list[int]:
+def _ints(text: str | None) -> list[int]:
+    """``"1,2,4"`` -> [1, 2, 4]; None -> 1, 2, 4, ... up to this machine's core count (included)."""
+    if text is None:
+        return default_workers(os.cpu_count() or 1)
     return [int(x) for x in text.split(",") if x]
+
+
+def default_workers(cores: int) -> list[int]:
+    """Powers of two below ``cores``, then ``cores`` itself: 2 -> [1, 2]; 12 -> [1, 2, 4, 8, 12]."""
+    out = [1]
+    while out[-1] * 2 < cores:
+        out.append(out[-1] * 2)
+    if cores > 1:
+        out.append(cores)
+    return out
 
 
 def add_arguments(p):
     p.add_argument("case", help="scene file (TOML) with fill and settle stages")
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"],
                    help="engine(s) (default both)")
-    p.add_argument("--np", default="1,2", help="LIGGGHTS MPI ranks, e.g. 1,2,4 (default 1,2)")
-    p.add_argument("--threads", default="1,2", help="reference solver threads (default 1,2)")
+    p.add_argument("--np", default=None,
+                   help="LIGGGHTS MPI ranks, e.g. 1,2,4 (default 1, 2, 4, ... up to the core count)")
+    p.add_argument("--threads", default=None,
+                   help="reference solver threads (default 1, 2, 4, ... up to the core count)")
     p.add_argument("--strategy", action="append", choices=["owner", "pair"],
                    help="reference force strategies (default both)")
     p.add_argument("--repeats", type=int, default=3, help="runs per point (default 3)")
