@@ -325,9 +325,9 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         total = sum(t.values()) or 1.0
         timings = pd.DataFrame({"phase": list(t), "seconds": list(t.values()),
                                 "fraction": [v / total for v in t.values()]})
-        for key in ("neighbor_builds", "dangerous_builds"):
-            if hasattr(sim, key):
-                meta[key] = int(getattr(sim, key))
+        # Same names as the LIGGGHTS log's "Neighbor list builds" and "Dangerous builds".
+        meta["neighbor_builds"] = int(sim.neigh_builds)
+        meta["dangerous_builds"] = int(sim.dangerous_builds)
     discharge = (thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
                  if len(thermo) and scene.measure.outlet is not None
                  else pd.DataFrame(columns=["time", "mass_out", "count_out"]))

@@ -200,6 +200,11 @@ class Simulation:
         self.setup_seconds = 0.0
         self.compile_seconds = 0.0
         self.neigh_builds = 0
+        # LIGGGHTS' "Dangerous builds": a rebuild on the first step the check allows
+        # (one step after the previous build, with delay 0 every 1 check yes), a
+        # sign that the skin is too thin for the speeds: contacts may have been missed.
+        self.dangerous_builds = 0
+        self._last_build_step = -10
         self._mass_out = 0.0
         self._count_out = 0
         self.discharge_log = []  #: (time s, mass_out kg, count_out) after each step that discharged
@@ -445,6 +450,8 @@ class Simulation:
         for s in range(nsteps):
             t0 = perf()
             if self._maxdisp.max() > 0.25 * self.skin * self.skin:
+                if self.step_count - self._last_build_step == 1:
+                    self.dangerous_builds += 1
                 self._rebuild()
             t1 = perf()
             timers["neigh"] += t1 - t0
@@ -616,6 +623,7 @@ class Simulation:
     def _rebuild(self):
         """Drop deleted particles, re-sort by cell, rebuild all lists, carry histories over."""
         self.neigh_builds += 1
+        self._last_build_step = self.step_count
         nchunk = self._nchunk
         keep = self._dead == 0
         nkeep = int(keep.sum())

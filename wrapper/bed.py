@@ -59,3 +59,42 @@ def write_data_file(bed: Bed, path: Path, *, ntypes: int, lo, hi, density: float
         fh.write("\nVelocities\n\n")
         for i, (v, w) in enumerate(zip(bed.v.tolist(), bed.omega.tolist())):
             fh.write(f"{i + 1} {v[0]!r} {v[1]!r} {v[2]!r} {w[0]!r} {w[1]!r} {w[2]!r}\n")
+
+
+def worst_overlap(x: np.ndarray, radius: np.ndarray) -> tuple[float, int, int]:
+    """(overlap / smaller radius, i, j) of the most overlapping pair of spheres (0-based
+    indices; (0.0, -1, -1) when none touch).  Cell grid of the largest diameter, vectorised
+    over the 27 neighbour cells, so a 900k bed takes seconds, not minutes."""
+    n = len(radius)
+    if n < 2:
+        return 0.0, -1, -1
+    x = np.asarray(x, float)
+    r = np.asarray(radius, float)
+    cell = 2.0 * float(r.max())
+    keys = np.floor((x - x.min(axis=0)) / cell).astype(np.int64) + 1
+    dims = keys.max(axis=0) + 2
+    lin = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    order = np.argsort(lin, kind="stable")
+    slin = lin[order]
+    best = (0.0, -1, -1)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                target = lin + (dx * dims[1] + dy) * dims[2] + dz
+                lo = np.searchsorted(slin, target, "left")
+                counts = np.searchsorted(slin, target, "right") - lo
+                total = int(counts.sum())
+                if total == 0:
+                    continue
+                ii = np.repeat(np.arange(n), counts)
+                first = np.repeat(np.cumsum(counts) - counts, counts)
+                jj = order[np.repeat(lo, counts) + (np.arange(total) - first)]
+                keep = ii < jj
+                ii, jj = ii[keep], jj[keep]
+                d = np.sqrt(((x[ii] - x[jj]) ** 2).sum(axis=1))
+                frac = (r[ii] + r[jj] - d) / np.minimum(r[ii], r[jj])
+                if len(frac):
+                    k = int(np.argmax(frac))
+                    if frac[k] > best[0]:
+                        best = (float(frac[k]), int(ii[k]), int(jj[k]))
+    return best

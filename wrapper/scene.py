@@ -525,13 +525,18 @@ class Scene(Strict):
     def hertz_time(self, speed: float | None = None) -> float:
         """Hertz contact time (s) of two smallest particles at ``speed``, as check/timestep/gran."""
         yeff, reff, meff, v = self._smallest_pair(speed)
+        if v <= 0:  # nothing moves (no gravity, no initial speed): no impact to resolve
+            return math.inf
         return 2.87 * (meff**2 / (reff * yeff**2 * v)) ** 0.2
 
     def hertz_overlap(self, speed: float | None = None) -> float:
         """Hertz maximum overlap (m) of two smallest particles colliding at ``speed`` (m/s)."""
         from .hertz import hertz_impact
 
-        return hertz_impact(*self._smallest_pair(speed))["max_overlap_m"]
+        pair = self._smallest_pair(speed)
+        if pair[3] <= 0:
+            return 0.0
+        return hertz_impact(*pair)["max_overlap_m"]
 
     @property
     def timestep(self) -> float:
@@ -674,6 +679,15 @@ class Scene(Strict):
                 hi_ok = (b.x + b.radius[:, None] <= self.domain.hi).all()
                 if not (lo_ok and hi_ok):
                     problems.append(f"stages[{i}].file: bed particles lie outside the domain")
+                from .bed import worst_overlap
+
+                frac, a, c = worst_overlap(b.x, b.radius)
+                if frac > self.numerics.max_overlap:
+                    problems.append(
+                        f"stages[{i}].file: bed particles {a + 1} and {c + 1} (in id order) overlap by "
+                        f"{frac:.0%} of the smaller radius, above numerics.max_overlap "
+                        f"({self.numerics.max_overlap:.0%}): separate them or settle the bed with "
+                        "these radii first (or raise numerics.max_overlap)")
         for i, s in enumerate(self.stages):
             if isinstance(s, OpenStage):
                 for n in s.remove:

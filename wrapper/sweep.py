@@ -63,6 +63,11 @@ def liggghts_settings(np: int) -> dict:
     return {"engine": "liggghts", "np": int(np)}
 
 
+def reference_settings(threads: int = 1, strategy: str = "owner") -> dict:
+    """Engine settings of a reference-solver run (what run_scene hashes)."""
+    return {"engine": "reference", "threads": int(threads), "strategy": strategy}
+
+
 def with_seed(scene: Scene, seed: int) -> Scene:
     """``scene`` with numerics.seed = ``seed``, validated again (a new scene, a new hash)."""
     for i, s in enumerate(scene.stages):
@@ -228,6 +233,8 @@ def run_local(sweep: Sweep, *, mpi_args: tuple[str, ...] = (), timeout: float | 
         else:
             try:
                 res = run_scene(point.scene, point.settings["engine"], out=sweep.out, np=point.np,
+                                threads=int(point.settings.get("threads", 1)),
+                                strategy=point.settings.get("strategy", "owner"),
                                 force=force, timeout=timeout, progress=progress, mpi_args=mpi_args)
                 outcome.status = res.meta["status"]
                 outcome.error = res.meta.get("error")

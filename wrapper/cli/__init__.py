@@ -11,8 +11,8 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import (bench, beverloo, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
-               scaling, submit, sweep, verify)
+from . import (accuracy, bench, beverloo, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
+               scaling, stress, submit, sweep, verify)
 
 COMMANDS = {
     "check": check,
@@ -31,6 +31,8 @@ COMMANDS = {
     "status": status,
     "collect": collect,
     "sweep": sweep,
+    "accuracy": accuracy,
+    "stress": stress,
 }
 
 
