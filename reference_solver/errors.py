@@ -16,7 +16,7 @@ CAUSES = {
     3: "particle-wall overlap beyond the allowed fraction of the particle radius",
     4: "particle left the domain box",
     5: "particle centre crossed through a wall",
-    6: "particle moved more than the neighbour skin in one step (time step too large)",
+    6: "particle moved more than the neighbour skin in one step (time step too large or skin too small)",
 }
 
 NONFINITE = 1

@@ -79,13 +79,9 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
             normal[k] = 1.0
             walls[w.name] = sim.add_plane(point, normal, t)
         elif isinstance(w, CylinderWall):
-            k = AXES[w.axis]
-            center = np.zeros(3)
-            others = [i for i in range(3) if i != k]
-            center[others[0]], center[others[1]] = w.center
-            axis = np.zeros(3)
-            axis[k] = 1.0
-            walls[w.name] = sim.add_cylinder(axis, center, w.radius, t)
+            # the two centre coordinates in LIGGGHTS' argument order, exactly as the deck
+            # passes them (x: (y, z), y: (z, x), z: (x, y))
+            walls[w.name] = sim.add_cylinder(w.axis, tuple(w.center), w.radius, t)
         else:
             walls[w.name] = sim.add_mesh(geometry.wall_triangles(scene, w), t)
     if scene.measure.outlet is not None:

@@ -56,7 +56,7 @@ from .sweep import Point, Sweep, liggghts_settings, reference_settings, run_loca
 ENGINES = ("liggghts", "reference")
 DEFAULT_KNOBS = {
     "dt_fraction": (0.025, 0.05, 0.1, 0.2, 0.4, 0.6),
-    "skin": (0.02, 0.1, 0.25, 0.5, 1.0, 2.0),
+    "skin": (0.005, 0.02, 0.1, 0.25, 0.5, 1.0, 2.0),
     "youngs_scale": (1.0, 0.5, 0.2, 0.05),
     "strategy": ("owner", "pair"),
 }
@@ -221,7 +221,38 @@ def discharge_values(scene: Scene, res: Result) -> dict[str, float]:
     except ValueError:
         out["discharge_rate_kg_s"] = float("nan")
     out["packing_fraction"] = _bed_metrics(scene, res).get("packing_fraction", float("nan"))
+    if out["packing_fraction"] != out["packing_fraction"]:
+        out["packing_fraction"] = whole_bed_packing(scene, Path(res.meta["run_dir"]) / "bed.dump")
     return out
+
+
+def whole_bed_packing(scene: Scene, bed_path: Path) -> float:
+    """Solid fraction of a hopper's whole settled bed: bead volume with centres below the free
+    surface (95th percentile of bead tops) over the hopper's volume below it.
+
+    Used where the bed is too shallow for the interior measure of
+    :func:`wrapper.analysis.bed_packing_fraction` (a 200-bead hopper fills only its cone).
+    Wall layers lower it, so it is for comparing runs of one scene, not for absolute values.
+    NaN without a hopper wall or a saved bed."""
+    from .bed import read_bed
+    from .scene import HopperWall
+
+    hop = next((w for w in scene.walls if isinstance(w, HopperWall)), None)
+    if hop is None or not bed_path.is_file():
+        return float("nan")
+    bed = read_bed(bed_path)
+    top = float(np.quantile(bed.x[:, 2] + bed.radius, 0.95))
+    h = top - hop.z_orifice
+    r0, big, hc = hop.orifice_diameter / 2, hop.barrel_diameter / 2, hop.cone_height
+    if h <= 0:
+        return float("nan")
+    if h <= hc:
+        rh = r0 + (big - r0) * h / hc
+        volume = math.pi * h / 3 * (r0**2 + r0 * rh + rh**2)
+    else:
+        volume = math.pi * hc / 3 * (r0**2 + r0 * big + big**2) + math.pi * big**2 * (h - hc)
+    inside = (bed.x[:, 2] < top) & (bed.x[:, 2] > hop.z_orifice)
+    return float((4.0 / 3.0 * math.pi * bed.radius[inside] ** 3).sum() / volume)
 
 
 def _cost(meta: dict) -> float | None:
@@ -315,7 +346,9 @@ def headline(table: pd.DataFrame, kind: str) -> pd.DataFrame:
         h = g[g.metric.isin(HEADLINE[kind])]
         err = float(h.error.max()) if len(h) and h.error.notna().any() else np.nan
         noise = float(h.noise.max()) if len(h) and h.noise.notna().any() else np.nan
-        rows.append(dict(engine=engine, knob=knob, knob_value=value, wall_s=first.wall_s,
+        # the run the errors are measured against (error 0 by definition): not a candidate
+        is_ref = bool(kind == "discharge" and len(h) and (h.error == 0).all())
+        rows.append(dict(engine=engine, knob=knob, knob_value=value, wall_s=first.wall_s, is_reference=is_ref,
                          loop_s=first.loop_s, status=first.status,
                          error=err, noise=noise, dangerous_builds=first.dangerous_builds, warned=bool(first.warned),
                          note=first.note if first.status != "ok" else "", run_dir=first.run_dir))
@@ -324,7 +357,8 @@ def headline(table: pd.DataFrame, kind: str) -> pd.DataFrame:
 
 def pareto_front(points: pd.DataFrame) -> pd.DataFrame:
     """The runs no other run beats in both loop time and error (sorted by loop time)."""
-    ok = points[(points.status == "ok") & points.error.notna() & points.loop_s.notna()]
+    ok = points[(points.status == "ok") & points.error.notna() & points.loop_s.notna()
+                & (points.knob != "seed") & ~points.is_reference]
     ok = ok.sort_values(["loop_s", "error"])
     front, best = [], math.inf
     for idx, r in ok.iterrows():
@@ -339,7 +373,7 @@ def recommend(points: pd.DataFrame, max_error: float) -> dict[str, dict | None]:
     out = {}
     for engine, g in points.groupby("engine", sort=False):
         ok = g[(g.status == "ok") & (g.error <= max_error) & ~(g.dangerous_builds.fillna(0) > 0)]
-        ok = ok[ok.knob != "seed"]
+        ok = ok[(ok.knob != "seed") & ~ok.is_reference]
         out[engine] = ok.sort_values("loop_s").iloc[0].to_dict() if len(ok) else None
     return out
 
@@ -390,7 +424,7 @@ def run_accuracy(spec: str, out: Path, *, knobs: dict | None = None, engines=ENG
     from .plots_accuracy import pareto_plot
 
     png = pareto_plot(points, pareto_front, out / "pareto.png",
-                      title=f"{case.name}: error against wall time ({case.kind})", max_error=max_error)
+                      title=f"{case.name}: error against loop time ({case.kind}; {machine_line()})", max_error=max_error)
     write_report(case, table, points, lines, png, out, max_error)
     return {"table": table, "points": points, "recommendation": rec, "max_error": max_error,
             "lines": lines, "dir": out}

@@ -21,13 +21,24 @@ from .bedgen import count_contacts, lattice_bed, write_bed
 from .result import write_csv_atomic
 
 RADIUS = 0.0015  # m
+# Contact models of the same bed, from the full one to the leanest (what "modelling only
+# what a scene needs" saves): friction and rolling friction as the deck and the reference
+# solver get them.  "sliding" is the classic bench (the default).
+MODELS = {
+    "full": dict(friction=0.5, wall_friction=0.4, rolling=0.1),  # + rolling friction (cdt)
+    "sliding": dict(friction=0.5, wall_friction=0.4, rolling=None),
+    "frictionless": dict(friction=0.0, wall_friction=0.0, rolling=None),
+}
 MEM_WRAPPER = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:]); "
                "print('LGH_MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
                "sys.exit(p.returncode)")
 
 
-def bench_case(n: int, folder: Path, steps: int) -> Path:
-    """Write a bed of ``n`` spheres and a box scene that loads it and runs ``steps`` steps."""
+def bench_case(n: int, folder: Path, steps: int, model: str = "sliding") -> Path:
+    """Write a bed of ``n`` spheres and a box scene that loads it and runs ``steps`` steps,
+    with the contact model ``model`` (a key of MODELS)."""
+    mod = MODELS[model]
+    roll = "" if mod["rolling"] is None else f"rolling_friction = {mod['rolling']!r}\n"
     folder.mkdir(parents=True, exist_ok=True)
     pos, lo, hi = lattice_bed(n, RADIUS)
     write_bed(folder / "bed.dump", pos, RADIUS, lo, hi)
@@ -58,13 +69,13 @@ poisson_ratio = 0.3
 [[contacts]]
 materials = ["glass", "glass"]
 restitution = 0.6
-friction = 0.5
-
+friction = {mod["friction"]!r}
+{roll}
 [[contacts]]
 materials = ["glass", "steel"]
 restitution = 0.6
-friction = 0.4
-
+friction = {mod["wall_friction"]!r}
+{roll}
 [particles]
 material = "glass"
 size = {{ kind = "constant", radius = {RADIUS!r} }}
@@ -87,7 +98,7 @@ skin = 0.00075
 # assumes never happens here.
 max_overlap = 0.25
 '''
-    path = folder / f"bench_{n}.toml"
+    path = folder / (f"bench_{n}.toml" if model == "sliding" else f"bench_{n}_{model}.toml")
     path.write_text(case)
     return path
 
@@ -109,27 +120,30 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
 
 def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
               engines=("liggghts", "reference"), strategies=("owner", "pair"),
-              pstep_budget: float = 2e7) -> pd.DataFrame:
+              pstep_budget: float = 2e7, models=("sliding",)) -> pd.DataFrame:
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
     rows = []
     for n in sizes:
         steps = max(20, int(pstep_budget / n))
-        case = bench_case(n, out / f"bed_{n}", steps)
-        contacts = json.loads((case.parent / "contacts.json").read_text())["contacts"]
-        for engine in engines:
-            for strat in (strategies if engine == "reference" else ("mpi",)):
-                for w in workers:
-                    for r in range(repeats):
-                        res = run_point(case, engine, w, strat, out / "points" / f"{n}-{engine}-{strat}-{w}-r{r}")
-                        loop = res["loop_s"] or float("nan")
-                        rows.append(dict(particles=n, contacts=contacts, engine=engine, strategy=strat,
-                                         workers=w, repeat=r, **res,
-                                         particle_steps_per_s=n * (res["steps"] or 0) / loop,
-                                         contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
-                        print(f"bench {n:>7} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
-                              f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
-                        write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
+        for model in models:
+            case = bench_case(n, out / f"bed_{n}", steps, model)
+            contacts = json.loads((case.parent / "contacts.json").read_text())["contacts"]
+            for engine in engines:
+                for strat in (strategies if engine == "reference" else ("mpi",)):
+                    for w in workers:
+                        for r in range(repeats):
+                            tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \
+                                f"{n}-{engine}-{strat}-{w}-r{r}"
+                            res = run_point(case, engine, w, strat, out / "points" / tag)
+                            loop = res["loop_s"] or float("nan")
+                            rows.append(dict(particles=n, model=model, contacts=contacts, engine=engine,
+                                             strategy=strat, workers=w, repeat=r, **res,
+                                             particle_steps_per_s=n * (res["steps"] or 0) / loop,
+                                             contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
+                            print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
+                                  f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
+                            write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
     table = pd.DataFrame(rows)
     table["machine"] = machine_line()
     write_csv_atomic(table, out / "bench.csv")
@@ -149,19 +163,25 @@ def machine_line() -> str:
 
 
 def markdown_table(table: pd.DataFrame) -> str:
-    ok = table[table.status == "ok"]
-    med = ok.groupby(["particles", "engine", "strategy", "workers"]).agg(
+    ok = table[table.status == "ok"].copy()
+    if "model" not in ok:
+        ok["model"] = "sliding"
+    med = ok.groupby(["particles", "model", "engine", "strategy", "workers"], sort=False).agg(
         particle_steps_per_s=("particle_steps_per_s", "median"),
         contact_steps_per_s=("contact_steps_per_s", "median"),
         peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
         compile_s=("compile_s", "median")).reset_index()
-    lines = ["| particles | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
-             "ratio to LIGGGHTS 1 rank | peak RSS (MB) | runs | compile (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| particles | model | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
+             "ratio to LIGGGHTS 1 rank | gain over full model | peak RSS (MB) | runs | compile (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in med.iterrows():
-        base = med[(med.particles == r.particles) & (med.engine == "liggghts") & (med.workers == 1)]
+        base = med[(med.particles == r.particles) & (med.model == r.model) & (med.engine == "liggghts")
+                   & (med.workers == 1)]
         ratio = r.particle_steps_per_s / base.particle_steps_per_s.iloc[0] if len(base) else np.nan
-        lines.append(f"| {r.particles} | {r.engine} | {r.strategy} | {r.workers} | "
+        full = med[(med.particles == r.particles) & (med.model == "full") & (med.engine == r.engine)
+                   & (med.strategy == r.strategy) & (med.workers == r.workers)]
+        gain = r.particle_steps_per_s / full.particle_steps_per_s.iloc[0] if len(full) else np.nan
+        lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
                      f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | {ratio:.2f} | "
-                     f"{r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
+                     f"{gain:.2f} | {r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
     return "\n".join(lines)

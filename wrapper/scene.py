@@ -538,6 +538,21 @@ class Scene(Strict):
             return 0.0
         return hertz_impact(*pair)["max_overlap_m"]
 
+    def coarse_on_fine_overlap(self, speed: float | None = None) -> float:
+        """Hertz maximum overlap (m) of the largest particle landing at ``speed`` on the smallest
+        one held by the bed beneath it (effective mass = the large one's; 0 unless the radii
+        differ by 2x or more: then this, not a pair of smallest particles, is the worst case)."""
+        from .hertz import hertz_impact
+
+        rs, rl = self.min_radius, self.max_radius
+        v = speed if speed is not None else self.max_impact_speed()
+        if rl < 2 * rs or v <= 0:
+            return 0.0
+        m = self.particle_material
+        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
+        mass = m.density * 4.0 / 3.0 * math.pi * rl**3
+        return hertz_impact(yeff, rs * rl / (rs + rl), mass, v)["max_overlap_m"]
+
     @property
     def timestep(self) -> float:
         n = self.numerics
@@ -611,6 +626,16 @@ class Scene(Strict):
         """What the scene models and why, for ``lgh check``."""
         f = {}
         f["contact"] = "Hertz normal + tangential history (always)"
+        mus = sorted({c.friction for c in self.contacts})
+        if max(mus) == 0:
+            f["friction"] = ("off: every contact has friction = 0; both engines still evaluate the "
+                             "tangential history (no frictionless variant; lgh bench --models measures its cost)")
+        else:
+            f["friction"] = "Coulomb, mu = " + ", ".join(f"{c.friction:g} ({'-'.join(c.materials)})"
+                                                         for c in self.contacts)
+        elastic = all(c.restitution == 1.0 for c in self.contacts)
+        f["damping"] = ("off: every restitution is 1 (elastic)" if elastic
+                        else "viscous, from restitution " + ", ".join(f"{c.restitution:g}" for c in self.contacts))
         if self.rolling_friction:
             f["rolling friction"] = "cdt: set for " + ", ".join(
                 "-".join(c.materials) for c in self.contacts if c.rolling_friction)
@@ -618,6 +643,10 @@ class Scene(Strict):
             f["rolling friction"] = "off: no contact sets rolling_friction"
         meshes = [w.name for w in self.walls if isinstance(w, (HopperWall, StlWall))]
         f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no hopper or stl wall"
+        prims = [w.name for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
+        f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
+        g = math.sqrt(sum(x * x for x in self.domain.gravity))
+        f["gravity"] = f"{g:g} m/s^2" if g else "off: domain.gravity is zero"
         f["cohesion"] = "off: not supported in this version"
         f["outlet"] = (f"counting plane at z = {self.measure.outlet.z:g} m"
                        if self.measure.outlet else "none: no discharge measured")
@@ -764,6 +793,19 @@ class Scene(Strict):
                 f"numerics.max_overlap: a Hertz impact at {self.max_impact_speed():.2g} m/s overlaps "
                 f"{d_over_r:.1%} of the smallest radius, above the limit {self.numerics.max_overlap:.0%}: "
                 "raise youngs_modulus or numerics.max_overlap")
+        # Coarse on fine (polydisperse beds): the estimate is an upper bound (a fall over the
+        # whole domain height onto a fine particle that cannot give way), so beyond max_overlap
+        # it only warns (the reference solver stops if it happens; LIGGGHTS runs on silently);
+        # beyond half the small radius the spheres would interpenetrate and it refuses.
+        d_cf = self.coarse_on_fine_overlap() / self.min_radius
+        what = (f"a particle of r = {self.max_radius:g} m landing at {self.max_impact_speed():.2g} m/s "
+                f"on one of r = {self.min_radius:g} m held by the bed overlaps {d_cf:.1%} of the small radius")
+        if d_cf > max(0.5, self.numerics.max_overlap):
+            problems.append(f"numerics.max_overlap: {what}, beyond half of it: raise youngs_modulus, "
+                            "narrow the size range or lower the drop height")
+        elif d_cf > self.numerics.max_overlap:
+            warnings.warn(f"numerics.max_overlap: {what} (upper bound), above the limit "
+                          f"{self.numerics.max_overlap:.0%}: the reference solver may stop on it", stacklevel=2)
         if self.measure.thermo_interval < dt:
             problems.append("measure.thermo_interval: shorter than the time step")
         if problems:

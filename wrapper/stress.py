@@ -92,11 +92,15 @@ def check_size_ratio(scene: Scene, res: Result) -> tuple[bool, str]:
     bed = read_bed(_run_dir(res) / "bed.dump")
     half = scene.domain.hi[0]
     side = float(((np.abs(bed.x[:, :2]) + bed.radius[:, None]) - half).max() / bed.radius.min())
-    ke = float(res.thermo["ke"].iloc[-1])
+    total = res.thermo["ke"] + res.thermo.get("rke", 0.0)
+    ke, peak = float(total.iloc[-1]), float(total.max())
     fine = int((bed.radius < 0.001).sum())
-    held = lost_ok and pen <= PENETRATION_LIMIT and side <= PENETRATION_LIMIT and ke < 1e-6
+    # Stable and settling: 99 % of the fall's kinetic energy (translation + rotation)
+    # dissipated; an unstable integration gains energy instead.
+    held = lost_ok and pen <= PENETRATION_LIMIT and side <= PENETRATION_LIMIT and ke < 1e-2 * peak
     return held, (f"{lost}; {fine} fine + {bed.n - fine} coarse; deepest floor penetration "
-                  f"{pen:.2%} of r; side walls {max(side, 0):.2%} of r_fine; final KE {ke:.2e} J")
+                  f"{pen:.2%} of r; side walls {max(side, 0):.2%} of r_fine; final KE {ke:.2e} J = {ke / peak:.1e} "
+                  "of the peak")
 
 
 # Elastic frictionless gas: KE may dip while beads are in contact (elastic energy is not
@@ -150,22 +154,37 @@ def check_dense_bed(scene: Scene, res: Result) -> tuple[bool, str]:
     tr = read_dump(_run_dir(res) / "trace.dump")
     tr = tr[tr["step"] >= run_start]
     com = tr.groupby("step")["z"].mean()
+    low = tr.groupby("step")["z"].min()  # lowest centre per frame (one radius here)
     r = scene.particles.max_radius
+    span = (com.index[-1] - com.index[0]) * scene.timestep if len(com) >= 2 else 0.0
     creep = float((com.iloc[-1] - com.iloc[0]) / r) if len(com) >= 2 else float("nan")
-    # 1e-3 r over 0.3 s: a bed that is at rest moves by rounding only; a bed sinking through
-    # its floor at even 1 um per 0.3 s would show 7e-4 r.
-    held = lost_ok and pen <= PENETRATION_LIMIT and len(com) >= 2 and abs(creep) <= 1e-3
-    return held, (f"{lost}; deepest floor penetration {pen:.3%} of r; centre-of-mass drift "
-                  f"{creep:+.1e} r over the last {(com.index[-1] - com.index[0]) * scene.timestep:.2f} s "
-                  f"({len(com)} frames)")
+    sink = float((low.iloc[0] - low.iloc[-1]) / r) if len(low) >= 2 else float("nan")
+    # Creep through the floor shows as the lowest beads sinking: 1e-3 r over 0.3 s is far
+    # above rounding and the static overlap (3e-4 r) yet 1000x below a bead through the floor.
+    # The centre of mass may still drop a little as the bed compacts: reported, not judged.
+    held = lost_ok and pen <= PENETRATION_LIMIT and len(com) >= 2 and sink <= 1e-3
+    return held, (f"{lost}; deepest floor penetration {pen:.3%} of r; lowest beads sank {sink:+.1e} r, "
+                  f"centre of mass moved {creep:+.1e} r over the last {span:.2f} s ({len(com)} frames)")
 
 
 def check_plate(scene: Scene, res: Result) -> tuple[bool, str]:
+    from .dumpparse import read_dump
+
     lost_ok, lost = _none_lost(res)
     pen, zmin = _penetration(res)
-    held = lost_ok and zmin > 0 and pen <= PENETRATION_LIMIT
-    return held, (f"{lost}; lowest centre z = {zmin * 1e3:.4f} mm (plate at 0, r = 1 mm); "
-                  f"deepest penetration {pen:.2%} of r")
+    bed = read_dump(_run_dir(res) / "bed.dump")
+    bed = bed[bed["step"] == bed["step"].max()]
+    # Every bead hits the same flat plate at the same speed: a hit on a vertex, an edge or a
+    # diagonal must rebound exactly like one on a face.  1e-6 m (1e-3 r) spread of the
+    # heights at the end: rounding differences are ~1e-15 m, a mishandled vertex or edge
+    # contact gives millimetres.
+    spread = float(bed["z"].max() - bed["z"].min())
+    odd = bed[(bed["z"] - bed["z"].median()).abs() > 1e-6]
+    held = lost_ok and zmin > 0 and pen <= PENETRATION_LIMIT and spread <= 1e-6
+    odd_txt = "; ".join(f"bead {int(r.id)} at ({r.x * 1e3:g}, {r.y * 1e3:g}) mm ended at z = {r.z * 1e3:.4f} mm"
+                        for r in odd.itertuples())
+    return held, (f"{lost}; lowest centre z = {zmin * 1e3:.4f} mm (plate at 0, r = 1 mm); height spread "
+                  f"{spread:.1e} m (median {bed['z'].median() * 1e3:.4f} mm)" + (f"; {odd_txt}" if odd_txt else ""))
 
 
 def check_mass_exit(scene: Scene, res: Result) -> tuple[bool, str]:
@@ -187,7 +206,10 @@ def check_mass_exit(scene: Scene, res: Result) -> tuple[bool, str]:
 
 CHECKS: dict[str, HardCase] = {
     "dt_unstable": HardCase("refused", "time step 0.9 t_R: refused up front, naming the limit"),
-    "size_ratio10": HardCase("ok", "size ratio 10 bed settles: none lost, none through floor or side walls, at rest",
+    "size_ratio10_soft": HardCase("refused", "size ratio 10, soft: coarse-on-fine overlap ~70 % of r_fine: "
+                                  "refused, naming the fix"),
+    "size_ratio10": HardCase("ok", "size ratio 10 bed settles: none lost, none through floor or side walls "
+                             "(5 % of r), KE below 1e-2 of its peak",
                              check_size_ratio),
     "high_speed_impact": HardCase("ok", "40 m/s head-on, 9 steps per contact: Hertz overlap and force within 3 %, "
                                   "elastic restitution within 1 %, momentum exact", check_high_speed),
@@ -195,9 +217,10 @@ CHECKS: dict[str, HardCase] = {
     "elastic_long": HardCase("ok", "e = 1, mu = 0, 1 s in a closed box: kinetic energy never grows "
                              f"(limit {ENERGY_GROWTH_LIMIT:g} relative)", check_elastic),
     "dense_stiff_bed": HardCase("ok", "E = 1e9 bed settled, then 0.3 s: no floor penetration, no creep "
-                                "(centre of mass within 1e-3 r)", check_dense_bed),
+                                "(lowest beads sink under 1e-3 r)", check_dense_bed),
     "thin_mesh_plate": HardCase("ok", "zero-thickness mesh hit at 5 m/s on vertices, edges and diagonals: "
-                                "no leak, none lost", check_plate),
+                                "no leak, none lost, every bead rebounds alike (heights within 1e-6 m)",
+                                check_plate),
     "mass_exit": HardCase("ok", "100 beads through the outlet in one step: all counted once, mass exact",
                           check_mass_exit),
     "overlap_place": HardCase("refused", "beads placed overlapping: refused, naming them"),

@@ -1,7 +1,8 @@
 import os
 from pathlib import Path
 
-from ..bench import machine_line, markdown_table, run_bench
+from ..bench import MODELS, machine_line, markdown_table, run_bench
+from ..errors import LghError
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
@@ -11,14 +12,23 @@ def add_arguments(p):
     p.add_argument("--workers", default=None, help=f"worker counts (default 1,{os.cpu_count()})")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"])
+    p.add_argument("--models", default="sliding",
+                   help=f"contact models of the same bed, comma list of {', '.join(MODELS)} (default sliding); "
+                        "'full,sliding,frictionless' measures what modelling only what a scene needs saves")
+    p.add_argument("--strategies", default="owner,pair", help="reference force strategies (default owner,pair)")
     p.add_argument("--out", default="runs/bench")
 
 
 def main(args) -> int:
     sizes = [int(x) for x in args.sizes.split(",")]
     workers = [int(x) for x in args.workers.split(",")] if args.workers else None
+    models = tuple(m.strip() for m in args.models.split(",") if m.strip())
+    bad = [m for m in models if m not in MODELS]
+    if bad:
+        raise LghError(f"--models: unknown model {bad[0]!r}: use {', '.join(MODELS)}")
     table = run_bench(Path(args.out), sizes=sizes, workers=workers, repeats=args.repeats,
-                      engines=tuple(args.engine or ("liggghts", "reference")))
+                      engines=tuple(args.engine or ("liggghts", "reference")), models=models,
+                      strategies=tuple(s.strip() for s in args.strategies.split(",")))
     md = f"Machine: {machine_line()}\n\n" + markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
     print(md)
