@@ -3,7 +3,8 @@
 1. `lgh bench`: throughput of both engines on dense lattice beds of 10k, 100k
    and 900k particles, 1 and all workers, both reference force strategies,
    3 repeats (medians), peak memory, the machine recorded.
-2. `lgh scaling cases/hopper_small.toml`: speedup curves from the settled
+2. `lgh bench --models full,sliding,frictionless` on the 10k bed: what a lean contact model saves.
+3. `lgh scaling cases/hopper_small.toml`: speedup curves from the settled
    hopper bed, LIGGGHTS ranks and reference threads.
 Results land in runs/bench and runs/scaling-hopper_small; copy the tables
 into RESULTS.md with the machine line they print.
@@ -17,6 +18,8 @@ LGH = str(Path(sys.executable).parent / "lgh")
 
 def main() -> int:
     rc = subprocess.call([LGH, "bench", "--out", "runs/bench"])
+    rc |= subprocess.call([LGH, "bench", "--sizes", "10000", "--models", "full,sliding,frictionless",
+                           "--workers", "1", "--out", "runs/bench-models"])
     rc |= subprocess.call([LGH, "scaling", "cases/hopper_small.toml", "--out", "runs/scaling-hopper_small"])
     return rc
 

@@ -393,8 +393,8 @@ def recommendation_lines(rec: dict, max_error: float, kind: str, base: dict) -> 
             if r["noise"] >= max_error:
                 noise += (" (not smaller than the stated error: differences below the spread are noise, "
                           "so this choice is noise-limited; more seeds or a larger scene resolve it)")
-        lines.append(f"{engine}: {desc}: error {r['error']:.2%} <= {max_error:.1%} in {r['loop_s']:.2f} s loop "
-                     f"({r['wall_s']:.2f} s wall){noise}")
+        lines.append(f"{engine}: {desc}: error {r['error']:.2%} <= {max_error:.1%} in {r['loop_s']:.3g} s loop "
+                     f"({r['wall_s']:.3g} s wall){noise}")
     return lines
 
 

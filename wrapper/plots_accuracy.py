@@ -99,6 +99,8 @@ def pareto_plot(points, front_of, path: Path, title: str, max_error: float | Non
     h, lab = ax.get_legend_handles_labels()
     ax.legend(h + extra, lab + [e.get_label() for e in extra], fontsize=7, loc="upper left",
               bbox_to_anchor=(1.01, 1.0), frameon=False)
-    ax.text(0.01, 0.01, f"errors of 0 (the reference run itself) drawn at {global_floor:.2g}", transform=ax.transAxes, fontsize=6, color="grey")
+    if (ok.error == 0).any():
+        ax.text(0.01, 0.01, f"errors of 0 (the reference run itself) drawn at {global_floor:.2g}",
+                transform=ax.transAxes, fontsize=6, color="grey")
     fig.tight_layout()
     return _save(fig, path)
