@@ -40,8 +40,6 @@ from __future__ import annotations
 
 import html
 import math
-import os
-import platform
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,7 +48,7 @@ import pandas as pd
 
 from .errors import LghError, SceneError
 from .result import Result, write_csv_atomic
-from .scene import LIGGGHTS_MIN_YOUNGS, Scene, load_scene, scene_from_dict
+from .scene import Scene, load_scene, scene_from_dict
 from .sweep import Point, Sweep, liggghts_settings, reference_settings, run_local, with_seed
 
 ENGINES = ("liggghts", "reference")
@@ -148,8 +146,6 @@ def plan(case: Case, knobs: dict | None = None, engines=ENGINES, seeds=()) -> li
     """Every (engine, knob, value) with its point; the base setting appears under each knob."""
     knobs = {**DEFAULT_KNOBS, **(knobs or {})}
     base = base_setting(case.scene)
-    if case.kind == "discharge":
-        base["dt_fraction"] = float(base["dt_fraction"])
     planned = []
     scenes: dict = {}
 

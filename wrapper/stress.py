@@ -17,7 +17,6 @@ checked, figures, message, wall_s, run_dir), ``stress.md`` and ``report.html``.
 """
 from __future__ import annotations
 
-import html
 import math
 from dataclasses import dataclass
 from pathlib import Path
