@@ -90,7 +90,7 @@ def test_fast_hard_cases_run_correct_on_both_engines(tmp_path):
     fig = table.set_index(["case", "engine"]).figures
     for e in ("liggghts", "reference"):
         assert "100 of 100 counted" in fig[("mass_exit", e)]
-        assert "100 of them by that thermo row" in fig[("mass_exit", e)]
+        assert "100 of them by that thermo row (1 step after the one before)" in fig[("mass_exit", e)]
     assert pd.read_csv(tmp_path / "stress.csv").shape[0] == 4
 
 

@@ -196,11 +196,12 @@ def check_mass_exit(scene: Scene, res: Result) -> tuple[bool, str]:
     first = res.thermo[res.thermo["count_out"] > 0]
     t = first["time"]
     together = int(first["count_out"].iloc[0]) if len(first) else 0
+    every = scene.steps(scene.measure.thermo_interval)
     # 1e-6: LIGGGHTS prints thermo numbers with 6-8 significant digits.
     held = out == n and atoms == 0 and abs(mass / (n * m) - 1) <= 1e-6
     return held, (f"{out} of {n} counted, mass {mass:.6e} kg (expected {n * m:.6e}), {atoms} left; "
                   f"first counted at t = {float(t.min()) * 1e3 if len(t) else float('nan'):.3f} ms, "
-                  f"{together} of them by that thermo row")
+                  f"{together} of them by that thermo row ({every} step{'s' if every > 1 else ''} after the one before)")
 
 
 CHECKS: dict[str, HardCase] = {
