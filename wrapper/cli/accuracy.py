@@ -50,8 +50,8 @@ def main(args) -> int:
         if bad:
             raise LghError(f"--strategy: unknown strategy {bad[0]!r}: use owner and/or pair")
     seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip()) if args.seeds else ()
-    name = args.case.replace(":", "_").replace("/", "_").removesuffix(".toml")
-    out = Path(args.out or f"runs/accuracy-{Path(name).name}")
+    name = args.case.replace(":", "-") if args.case.startswith("impact:") else Path(args.case).stem
+    out = Path(args.out or f"runs/accuracy-{name}")
     res = run_accuracy(args.case, out, knobs=knobs, engines=tuple(args.engine or ENGINES), seeds=seeds,
                        max_error=args.max_error, timeout=args.timeout, force=args.force)
     pts = res["points"]
