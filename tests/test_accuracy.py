@@ -138,3 +138,15 @@ def test_whole_bed_packing_of_a_cone(tmp_path):
     inside = (pos[:, 2] < h).sum()
     assert h < hop.cone_height
     assert phi == pytest.approx(inside * 4 / 3 * math.pi * r**3 / vol, rel=1e-12)
+
+
+def test_cli_errors_are_one_line():
+    import subprocess
+
+    from helpers import lgh_command
+
+    for args, text in ((["accuracy", "impact:nope"], "no impact benchmark 'nope'"),
+                       (["accuracy", "impact:t1_glass", "--skin", "-1"], "--skin: values must be positive"),
+                       (["stress", "nope"], "nope: no such hard case")):
+        p = subprocess.run(lgh_command() + args, capture_output=True, text=True)
+        assert p.returncode == 2 and text in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
