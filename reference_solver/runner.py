@@ -79,13 +79,9 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
             normal[k] = 1.0
             walls[w.name] = sim.add_plane(point, normal, t)
         elif isinstance(w, CylinderWall):
-            k = AXES[w.axis]
-            center = np.zeros(3)
-            others = [i for i in range(3) if i != k]
-            center[others[0]], center[others[1]] = w.center
-            axis = np.zeros(3)
-            axis[k] = 1.0
-            walls[w.name] = sim.add_cylinder(axis, center, w.radius, t)
+            # the two centre coordinates in LIGGGHTS' argument order, exactly as the deck
+            # passes them (x: (y, z), y: (z, x), z: (x, y))
+            walls[w.name] = sim.add_cylinder(w.axis, tuple(w.center), w.radius, t)
         else:
             walls[w.name] = sim.add_mesh(geometry.wall_triangles(scene, w), t)
     if scene.measure.outlet is not None:
@@ -325,9 +321,9 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         total = sum(t.values()) or 1.0
         timings = pd.DataFrame({"phase": list(t), "seconds": list(t.values()),
                                 "fraction": [v / total for v in t.values()]})
-        for key in ("neighbor_builds", "dangerous_builds"):
-            if hasattr(sim, key):
-                meta[key] = int(getattr(sim, key))
+        # Same names as the LIGGGHTS log's "Neighbor list builds" and "Dangerous builds".
+        meta["neighbor_builds"] = int(sim.neigh_builds)
+        meta["dangerous_builds"] = int(sim.dangerous_builds)
     discharge = (thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
                  if len(thermo) and scene.measure.outlet is not None
                  else pd.DataFrame(columns=["time", "mass_out", "count_out"]))
