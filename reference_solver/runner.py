@@ -43,7 +43,7 @@ AXES = {"x": 0, "y": 1, "z": 2}
 PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
 
 
-def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
+def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner", chunks_per_thread: int = 1):
     """A Simulation with the scene's materials and walls (no particles yet); wall ids by name."""
     from .sim import Simulation
 
@@ -66,7 +66,7 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
                      scene.skin, youngs, poisson, rest, fric,
                      rolling_friction=roll if scene.rolling_friction else None,
                      threads=threads, strategy=strategy,
-                     overlap_fraction=scene.numerics.max_overlap)
+                     overlap_fraction=scene.numerics.max_overlap, chunks_per_thread=chunks_per_thread)
     mtype = {m: i for i, m in enumerate(order)}
     walls = {}
     for w in scene.walls:

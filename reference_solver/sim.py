@@ -107,12 +107,19 @@ class Simulation:
     overlap_fraction : float
         Largest allowed overlap as a fraction of the smaller radius (walls:
         of the particle radius) before :class:`SimulationError` is raised.
+    chunks_per_thread : int
+        1 (default): one chunk of particles per thread, balanced by the
+        number of list entries (static schedule).  k > 1: k chunks per thread,
+        handed out dynamically (``numba.set_parallel_chunksize(1)``, the
+        equivalent of OpenMP's ``schedule(dynamic)`` that the report used).
+        The owner strategy gives the same bits for any value; measured in
+        benchmarks/threading_study.py.
     """
 
     def __init__(self, dt, gravity, domain_lo, domain_hi, skin,
                  youngs, poisson, restitution, friction,
                  rolling_friction=None, threads=1, strategy="owner",
-                 overlap_fraction=0.05):
+                 overlap_fraction=0.05, chunks_per_thread=1):
         self.dt = float(dt)
         if not (self.dt > 0.0 and math.isfinite(self.dt)):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
@@ -143,8 +150,13 @@ class Simulation:
         self._roll = None if rolling_friction is None else np.ascontiguousarray(
             self.table[:, :, 5].copy())
 
-        nchunk = self.threads
+        chunks_per_thread = int(chunks_per_thread)
+        if chunks_per_thread < 1:
+            raise ValueError(f"chunks_per_thread: must be >= 1, got {chunks_per_thread}")
+        nchunk = self.threads * chunks_per_thread
         self._nchunk = nchunk
+        # 0: numba's static split of the chunks over the threads; 1: dynamic, one at a time
+        self._chunksize = 0 if chunks_per_thread == 1 else 1
         # per-particle state (structure of arrays, sorted by cell after each rebuild)
         self._x = np.zeros((0, 3))
         self._v = np.zeros((0, 3))
@@ -436,6 +448,7 @@ class Simulation:
         if self._failed is not None:
             raise self._failed
         numba.set_num_threads(self.threads)
+        numba.set_parallel_chunksize(self._chunksize)
         if not self._warm and self._features() not in _WARM_FEATURES:
             self._warmup()
         t0 = _time.perf_counter()

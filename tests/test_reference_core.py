@@ -34,7 +34,7 @@ def two_body(e=0.6, mu=0.5, dt=2e-7, v=(1.5, -0.4, 0.2), w1=(30.0, 0.0, -80.0),
     return sim
 
 
-def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7):
+def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7, chunks_per_thread=1):
     """The settled polydisperse bed of tests/data/reference/bed.npz, stirred with random
     velocities and spins so that contacts load, slide and open during the test."""
     data = np.load(BED)
@@ -51,7 +51,7 @@ def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7)
                      [[0.3, 0.4, 0.5], [0.4, 0.6, 0.5], [0.5, 0.5, 0.5]],
                      [[0.5, 0.4, 0.3], [0.4, 0.6, 0.3], [0.3, 0.3, 0.3]],
                      rolling_friction=roll, strategy=strategy, threads=threads,
-                     overlap_fraction=0.2)
+                     overlap_fraction=0.2, chunks_per_thread=chunks_per_thread)
     sim.add_particles(x, v, w, r, np.full(n, 2500.0), types)
     for axis in range(2):
         for pos in (lo[axis], hi[axis]):
@@ -196,6 +196,21 @@ def test_owner_strategy_bit_identical_for_1_and_2_threads():
     np.testing.assert_array_equal(one.omegas, two.omegas)
     np.testing.assert_array_equal(one.forces, two.forces)
     np.testing.assert_array_equal(one.torques, two.torques)
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_owner_strategy_bit_identical_with_dynamic_chunks():
+    # 8 chunks per thread handed out dynamically (schedule(dynamic)) change who computes
+    # what and when, never the bits
+    static = load_bed(strategy="owner", threads=1)
+    dynamic = load_bed(strategy="owner", threads=2, chunks_per_thread=8)
+    static.run(150)
+    dynamic.run(150)
+    assert dynamic._nchunk == 16 and dynamic.neigh_builds > 1
+    np.testing.assert_array_equal(static.positions, dynamic.positions)
+    np.testing.assert_array_equal(static.velocities, dynamic.velocities)
+    np.testing.assert_array_equal(static.omegas, dynamic.omegas)
+    np.testing.assert_array_equal(static.forces, dynamic.forces)
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
