@@ -47,7 +47,7 @@ from .pair import make_scratch, pair_forces_half, pair_forces_owner, reduce_buff
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
                     fill_primitive_candidates, fill_triangle_candidates, mesh_wall_forces,
-                    primitive_wall_forces, triangle_normals)
+                    primitive_wall_forces, triangle_edges, triangle_normals)
 
 TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
 STRATEGIES = ("owner", "pair")
@@ -179,6 +179,16 @@ class Simulation:
         self._tmesh = np.zeros(0, np.int64)
         self._tactive = np.zeros(0, np.uint8)
         self._copl = (np.zeros(1, np.int64), np.zeros(0, np.int64))
+        # moving meshes (fix move/mesh linear): per-triangle node velocity as LIGGGHTS'
+        # mesh property "v" holds it (m/s), edge vectors for the barycentric mix,
+        # node positions at the run's setup and at the last list build
+        self._tvel = np.zeros((0, 3))
+        self._tedge = np.zeros((0, 3, 3))
+        self._tlen = np.zeros((0, 3))
+        self._movers = {}          # wall id -> [velocity (3,), time since setup s]
+        self._torig = np.zeros((0, 3, 3))
+        self._tri_build = np.zeros((0, 3, 3))
+        self._mesh_rebuild = False
         self._bins = None
         self._bins_dirty = True
 
@@ -342,12 +352,71 @@ class Simulation:
         m = tri.shape[0]
         self._tri = np.ascontiguousarray(np.concatenate([self._tri, tri]))
         self._tnorm = np.ascontiguousarray(np.concatenate([self._tnorm, normals]))
+        edges, lengths = triangle_edges(tri)
+        self._tedge = np.ascontiguousarray(np.concatenate([self._tedge, edges]))
+        self._tlen = np.ascontiguousarray(np.concatenate([self._tlen, lengths]))
+        self._tvel = np.ascontiguousarray(np.concatenate([self._tvel, np.zeros((m, 3))]))
+        self._torig = self._tri.copy()
+        self._tri_build = self._tri.copy()
         self._ttype = np.append(self._ttype, np.full(m, wtype, np.int64))
         self._tmesh = np.append(self._tmesh, np.full(m, wid, np.int64))
         self._tactive = np.append(self._tactive, np.ones(m, np.uint8))
         self._copl = coplanar_neighbors(self._tri, self._tnorm, self._tmesh)
         self._bins_dirty = True
         return self._new_wall({"kind": "mesh", "first": first, "count": m, "active": True})
+
+    def set_mesh_velocity(self, wid, velocity):
+        """Translate mesh wall ``wid`` at ``velocity`` (3,) m/s, or stop it (``None``).
+
+        The same motion as ``fix move/mesh mesh M linear vx vy vz`` (``None``:
+        its ``unfix``): from the setup of the next :meth:`run`, the nodes sit at
+        ``X0 + v t`` with ``X0`` their position at that setup and ``t`` the time
+        since it (summed step by step, as LIGGGHTS does); the node velocity
+        enters every contact with the mesh (``v_i - v_wall``) from the first
+        step on (the setup evaluation still sees the velocity of before: zero
+        for a fresh motion, as LIGGGHTS' mesh property ``v``).  Stopping sets
+        the velocity to zero and leaves the mesh where it is.  When a node has
+        moved more than ``skin/2`` since the last list build, the lists are
+        rebuilt at the next step (LIGGGHTS ``FixMesh::pre_force`` /
+        ``decideRebuild``).
+        """
+        info = self._walls.get(wid)
+        if info is None or not info["active"] or info["kind"] != "mesh":
+            raise KeyError(f"no active mesh wall with id {wid}")
+        sl = slice(info["first"], info["first"] + info["count"])
+        self._movers.pop(wid, None)
+        self._tvel[sl] = 0.0
+        if velocity is not None:
+            vel = _vec3("velocity", velocity)
+            if np.any(vel != 0.0):
+                self._movers[wid] = [vel, 0.0]
+        self._dirty = True
+
+    def _move_meshes(self):
+        """Node positions and velocities of the moving meshes for the step just begun."""
+        for wid, mover in self._movers.items():
+            info = self._walls[wid]
+            sl = slice(info["first"], info["first"] + info["count"])
+            mover[1] += self.dt
+            vel = mover[0]
+            self._tri[sl] = self._torig[sl] + vel * mover[1]
+            self._tvel[sl] = vel
+
+    def _mesh_moved_far(self):
+        """True when a moving mesh node moved more than skin/2 since the last list build."""
+        for wid in self._movers:
+            info = self._walls[wid]
+            sl = slice(info["first"], info["first"] + info["count"])
+            d = self._tri[sl] - self._tri_build[sl]
+            if np.max(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]) \
+                    > 0.25 * self.skin * self.skin:
+                return True
+        return False
+
+    @property
+    def mesh_triangles(self):
+        """(m,3,3) current vertex positions (m) of all mesh triangles, in the order added."""
+        return self._tri.copy()
 
     def remove_wall(self, wid):
         """Remove a wall (e.g. the orifice plug); its contact histories are dropped.
@@ -358,6 +427,7 @@ class Simulation:
         if info is None or not info["active"]:
             raise KeyError(f"no active wall with id {wid}")
         info["active"] = False
+        self._movers.pop(wid, None)
         if info["kind"] == "mesh":
             self._tactive[info["first"]:info["first"] + info["count"]] = 0
             self._bins_dirty = True
@@ -444,11 +514,16 @@ class Simulation:
         self._initial(timers)
         for s in range(nsteps):
             t0 = perf()
-            if self._maxdisp.max() > 0.25 * self.skin * self.skin:
+            rebuilt = False
+            if self._maxdisp.max() > 0.25 * self.skin * self.skin or self._mesh_rebuild:
                 self._rebuild()
+                rebuilt = True
             t1 = perf()
             timers["neigh"] += t1 - t0
             self._forces(update=True, timers=timers)
+            if self._movers and not rebuilt:
+                # LIGGGHTS decides at this step and rebuilds at the next one
+                self._mesh_rebuild = self._mesh_moved_far()
             last = s == nsteps - 1
             due = callback is not None and every and self.step_count % every == 0
             t2 = perf()
@@ -468,6 +543,8 @@ class Simulation:
                                    self.domain_lo, self.domain_hi, self._outlet, self._exit,
                                    self._bounds, self._nexit, self._err, self.dt, self._x_build,
                                    self.skin, self._maxdisp, self._err_next)
+                if self._movers:
+                    self._move_meshes()
                 t3 = perf()
                 timers["integrate"] += t3 - t2
                 self._check_errors()
@@ -485,6 +562,8 @@ class Simulation:
         initial_integrate(self._x, self._v, self._omega, self._f, self._torque, self._dtfm,
                           self._dtirot, self.dt, self._x_old, self._x_build, self.skin,
                           self._bounds, self._maxdisp, self._err)
+        if self._movers:
+            self._move_meshes()
         timers["integrate"] += _time.perf_counter() - t0
         self._check_errors()
 
@@ -504,6 +583,10 @@ class Simulation:
 
     def _setup(self):
         numba.set_num_threads(self.threads)
+        for mover in self._movers.values():
+            mover[1] = 0.0  # FixMoveMesh::setup_pre_force: time since setup
+        if self._movers:
+            self._torig = self._tri.copy()  # refreshOwned(setupFlag): node_orig
         self._rebuild()
         self._forces(update=False)
         self._check_errors()
@@ -539,7 +622,8 @@ class Simulation:
                              self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
                              self._copl[0], self._copl[1], self.table, self._roll, self.dt,
                              update, self._f, self._torque, self._bounds, self._scr_f,
-                             self._scr_i, self.overlap_fraction, self._err)
+                             self._scr_i, self.overlap_fraction, self._err,
+                             self._tvel, self._tedge, self._tlen)
         if timers is not None:
             t2 = perf()
             timers["pair"] += t1 - t0
@@ -687,6 +771,14 @@ class Simulation:
             self._wp_code = np.zeros(0, np.int64)
             self._wp_hist = np.zeros((0, 3))
             self._wp_touch = np.zeros(0, np.uint8)
+
+        # a moved mesh: LIGGGHTS refreshes its edge vectors and normals at the rebuild
+        if self._tri.shape[0] and np.any(self._tri != self._tri_build):
+            self._tnorm = triangle_normals(self._tri)
+            self._tedge, self._tlen = triangle_edges(self._tri)
+            self._bins_dirty = True
+        self._tri_build = self._tri.copy()
+        self._mesh_rebuild = False
 
         # triangle candidates
         if self._tri.shape[0] and n and self._tactive.any():

@@ -12,7 +12,7 @@ Primitive walls follow ``primitive_wall_definitions.h`` of LIGGGHTS-PUBLIC
   distance ``R - d`` and ``delta_w = (dy, dz) (R - d)/d``; outside distance
   ``d - R`` and ``delta_w = -(dy, dz)(d - R)/d``.
 
-A contact exists when ``distance - R_i <= 0``.  Walls are static (velocity 0).
+A contact exists when ``distance - R_i <= 0``.  Primitive walls are static (velocity 0).
 
 Triangle meshes: the closest point on each candidate triangle (face, edge or
 vertex region, Ericson's method; the face foot point by normal projection
@@ -30,6 +30,15 @@ A new contact on a triangle inherits the shear history of a coplanar
 node-neighbour triangle that was touched at the last step (LIGGGHTS
 ``checkCoplanarContactHistory``), so rolling across a flat tessellated floor
 keeps its history.
+
+Moving meshes (``fix move/mesh ... linear``): each triangle carries the velocity of
+its nodes, ``tvel`` (m/s; zero for a static mesh).  As in ``FixWallGran::post_force_mesh``
+the wall velocity at the contact is the barycentric mix of the node velocities,
+``v_wall = b0 v0 + b1 v1 + b2 v2``, and enters the contact as ``v_i - v_wall``
+(``surface_model_default.h``: ``vr = v_i - v_j``).  For a face contact the
+barycentric coordinates are LIGGGHTS' ``calcBaryTriCoords`` (edge unit vectors
+``tedge`` and lengths ``tlen``); for an edge or corner contact we use the node
+velocity itself, which for a translating mesh equals LIGGGHTS' mix to rounding.
 
 Leak detection: a particle centre whose step segment crosses a wall (plane,
 cylinder surface or triangle) raises ``CROSSED_WALL``.
@@ -448,17 +457,64 @@ def coplanar_neighbors(tri, normals, mesh_of, tol=1e-10):
     return start, idx
 
 
+#: LIGGGHTS' SMALL_TRIMESH: barycentric coordinates above -this count as inside
+SMALL_TRIMESH = 1e-10
+
+
+@njit_inline
+def wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen):
+    """Velocity (m/s) of triangle ``t`` at the contact of a sphere centred at (px,py,pz).
+
+    LIGGGHTS mixes the node velocities with the barycentric coordinates of the
+    contact (``calcBaryTriCoords``, operation order kept); all nodes of a
+    translating mesh share one velocity ``tvel[t]``.  A static triangle costs
+    three comparisons.
+    """
+    vx = tvel[t, 0]
+    vy = tvel[t, 1]
+    vz = tvel[t, 2]
+    if vx == 0.0 and vy == 0.0 and vz == 0.0:
+        return 0.0, 0.0, 0.0
+    apx = px - tri[t, 0, 0]
+    apy = py - tri[t, 0, 1]
+    apz = pz - tri[t, 0, 2]
+    a = apx * tedge[t, 0, 0] + apy * tedge[t, 0, 1] + apz * tedge[t, 0, 2]
+    b = apx * tedge[t, 2, 0] + apy * tedge[t, 2, 1] + apz * tedge[t, 2, 2]
+    c = (tedge[t, 0, 0] * tedge[t, 2, 0] + tedge[t, 0, 1] * tedge[t, 2, 1]
+         + tedge[t, 0, 2] * tedge[t, 2, 2])
+    one_min_csq = 1.0 - c * c
+    b1 = (a - b * c) / (tlen[t, 0] * one_min_csq)
+    b2 = (a * c - b) / (tlen[t, 2] * one_min_csq)
+    b0 = 1.0 - b1 - b2
+    if b0 > -SMALL_TRIMESH and b1 > -SMALL_TRIMESH and b2 > -SMALL_TRIMESH:
+        return (b0 * vx + b1 * vx + b2 * vx, b0 * vy + b1 * vy + b2 * vy,
+                b0 * vz + b1 * vz + b2 * vz)
+    return vx, vy, vz
+
+
+def triangle_edges(tri):
+    """Unit edge vectors (m,3,3) and lengths (m,3) of triangles, edge i from node i to
+    node i+1, as LIGGGHTS' ``calcEdgeVecLen`` (difference, sqrt of the sum of squares,
+    division)."""
+    vec = np.roll(tri, -1, axis=1) - tri
+    length = np.sqrt(vec[:, :, 0] * vec[:, :, 0] + vec[:, :, 1] * vec[:, :, 1]
+                     + vec[:, :, 2] * vec[:, :, 2])
+    return np.ascontiguousarray(vec / length[:, :, None]), np.ascontiguousarray(length)
+
+
 @njit_parallel
 def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
                      tri, normals, tri_type, tri_mesh, copl_start, copl_idx,
                      table, roll, dt, update, f, torque, bounds,
-                     scr_f, scr_i, overlap_fraction, err):
+                     scr_f, scr_i, overlap_fraction, err, tvel, tedge, tlen):
     """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts).
 
     ``start``/``code``: candidate triangles per particle; ``hist``/``touch``:
     per-candidate history (m) and touch flag.  ``scr_f`` (nchunk, maxc, 4)
     and ``scr_i`` (nchunk, maxc, 2) are per-chunk scratch arrays
-    (``maxc`` = largest candidate count of a particle).
+    (``maxc`` = largest candidate count of a particle).  ``tvel`` (m,3): node
+    velocity of each triangle (m/s), ``tedge`` (m,3,3) unit edge vectors and
+    ``tlen`` (m,3) edge lengths (m), for the wall velocity at the contact point.
     """
     nchunk = bounds.size - 1
     for c in prange(nchunk):
@@ -586,12 +642,15 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                     hist[k, 1] = 0.0
                     hist[k, 2] = 0.0
                     touch[k] = 1
-                tw = tri_type[code[k]]
+                t = code[k]
+                tw = tri_type[t]
                 rmu = 0.0
                 if roll is not None:
                     rmu = roll[ti, tw]
+                vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
                 res = hertz_history_wall(
-                    sf[a, 0], sf[a, 1], sf[a, 2], sf[a, 3], ri, mass[i], v[i, 0], v[i, 1], v[i, 2],
+                    sf[a, 0], sf[a, 1], sf[a, 2], sf[a, 3], ri, mass[i],
+                    v[i, 0] - vwx, v[i, 1] - vwy, v[i, 2] - vwz,
                     omega[i, 0], omega[i, 1], omega[i, 2],
                     table[ti, tw, C_KN], table[ti, tw, C_SN], table[ti, tw, C_ST],
                     table[ti, tw, C_GAMMA], table[ti, tw, C_MU], rmu, roll is not None,

@@ -279,3 +279,65 @@ def test_restitution_matches_liggghts(tmp_path):
     # dt = 5e-7 s (about 1/300 of the contact time, so discretisation adds < 0.1 %);
     # a wrong betaeff mapping would be off by > 10 %
     np.testing.assert_allclose(e_ours, [0.3, 0.6, 0.9], rtol=0.01)
+
+
+# ----------------------------------------------------------------------------- moving meshes
+
+PLATE = np.array([[[-0.03, -0.02, 0.0], [0.05, -0.02, 0.0], [0.05, 0.02, 0.0]],
+                  [[-0.03, -0.02, 0.0], [0.05, 0.02, 0.0], [-0.03, 0.02, 0.0]]])
+_XP = 0.0316  # 1.5 mm from sphere 2's surface: outside its first list (skin 1 mm)
+PUSHER = np.array([[[_XP, -0.02, 0.0005], [_XP, 0.02, 0.0005], [_XP, 0.02, 0.03]],
+                   [[_XP, -0.02, 0.0005], [_XP, 0.02, 0.03], [_XP, -0.02, 0.03]]])
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+def test_moving_mesh_matches_liggghts(tmp_path):
+    """Spheres resting on a plate that slides (fix move/mesh linear), a pusher wall that
+    comes in and hits one of them, then the plate re-fixed to go back, then rest.
+
+    Checks the wall velocity in the contact (friction drags the spheres, the pusher
+    kicks sphere 2), node positions X0 + v t per run, the setup evaluation with the
+    old (zero) mesh velocity, and the list rebuild when a mesh moved skin/2 (without
+    it the pusher would pass through sphere 2: it is not a candidate at the start).
+    Tolerance RTOL as above: the first differences are one ulp of the force (from
+    step 5 on, LIGGGHTS recomputes edge vectors from moved nodes) and stay below
+    3e-10 of each quantity's range over the 7500 steps; a wrong wall velocity (e.g.
+    the wall velocity left out of the tangential slip) is off by O(1).
+    """
+    frames = run_liggghts("in.moving_mesh", tmp_path,
+                          (("plate.stl", write_ascii_stl(PLATE)), ("pusher.stl", write_ascii_stl(PUSHER))))
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.03, -0.01], [0.08, 0.03, 0.04], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.4], [0.4, 0.5]])
+    sim.add_particles([[0.0013, 0.0021, 0.004995], [0.0251, -0.0017, 0.004995]], zeros(2), zeros(2),
+                      [0.005] * 2, [2500] * 2, [0, 0])
+    plate, pusher = sim.add_mesh(PLATE, 1), sim.add_mesh(PUSHER, 1)
+    ours = {}
+
+    def run(nsteps):  # one LIGGGHTS `run nsteps`, compared at every step
+        sim.run(0)
+        ours.setdefault(sim.step_count, state(sim))
+        for _ in range(nsteps):
+            sim.run(1, setup=False)
+            ours[sim.step_count] = state(sim)
+
+    sim.set_mesh_velocity(plate, [0.2, 0, 0])
+    sim.set_mesh_velocity(pusher, [-0.5, 0, 0])
+    run(4000)
+    sim.set_mesh_velocity(plate, None)
+    sim.set_mesh_velocity(pusher, None)
+    sim.set_mesh_velocity(plate, [-0.1, 0, 0])
+    run(2500)
+    sim.set_mesh_velocity(plate, None)
+    run(1000)
+    steps = sorted(frames)
+    assert steps == sorted(ours) and steps[-1] == 7500
+    a = np.array([ours[s] for s in steps])
+    b = np.array([frames[s] for s in steps])
+    # the pusher really hit sphere 2, the plate really dragged sphere 1
+    assert b[-1, 1, 4] < -0.5 and b[-1, 0, 1] > 0.0013
+    np.testing.assert_allclose(sim.mesh_triangles[0], PLATE[0] + [0.2 * 4000e-6 - 0.1 * 2500e-6, 0, 0],
+                               rtol=0, atol=1e-15)  # X0 + v t, rounding of the sums of dt only
+    for name, cols in QUANTITIES.items():
+        err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
+        assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
