@@ -27,6 +27,7 @@ from wrapper.scene import (
     DischargeStage,
     FillStage,
     LoadStage,
+    MoveStage,
     OpenStage,
     SaveStage,
     PlaceStage,
@@ -226,7 +227,7 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                     f"fill {name}: inserted {n} of {requested} particles (region too full)")
             rec.advance(1, name)
         elif isinstance(s, SaveStage):
-            rec.write_frame(rec.run_dir / "bed.dump")
+            rec.write_frame(rec.run_dir / f"{s.name}.dump")
         elif isinstance(s, LoadStage):
             from wrapper.bed import read_bed
 
@@ -247,6 +248,11 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                 rec.write_trace()  # LIGGGHTS dumps the placed state at the first run's setup
         elif isinstance(s, RunStage):
             rec.advance(scene.steps(s.duration), name)
+        elif isinstance(s, MoveStage):
+            # the deck's fix move/mesh + run + unfix
+            sim.set_mesh_velocity(walls[s.wall], s.velocity)
+            rec.advance(scene.steps(s.duration), name)
+            sim.set_mesh_velocity(walls[s.wall], None)
         elif isinstance(s, SettleStage):
             chunk = scene.steps(s.check_interval)
             for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):

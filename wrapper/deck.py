@@ -21,10 +21,12 @@ from .scene import (
     DischargeStage,
     FillStage,
     LoadStage,
+    MoveStage,
     OpenStage,
     PlaceStage,
     PlaneWall,
     RunStage,
+    SaveStage,
     Scene,
     SettleStage,
 )
@@ -132,6 +134,14 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
             entry["primitive"] = f"{w.axis}cylinder {fmt(w.radius)} {fmt_vec(w.center)}"
         walls.append(entry)
     by_name = {w["name"]: w for w in walls}
+    # LIGGGHTS 3.8 refuses a second fix wall/gran on meshes ("More than one wall of type
+    # 'mesh' is not supported"): two or more mesh walls share one (the scene refuses to
+    # remove one of them), a single mesh keeps its own fix wall_<name>.
+    mesh_names = [w["name"] for w in walls if w["mesh"]]
+    mesh_group = None
+    if len(mesh_names) > 1:
+        mesh_group = {"fix": "meshwalls", "n": len(mesh_names),
+                      "meshes": " ".join(f"mesh_{n}" for n in mesh_names)}
 
     outlet = None
     if scene.measure.outlet is not None:
@@ -165,12 +175,22 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
                 st["region"] = "block " + " ".join(f"{fmt(a)} {fmt(b)}" for a, b in zip(r.lo, r.hi))
         elif isinstance(s, LoadStage):
             st["file"] = "bed.data"
+        elif isinstance(s, SaveStage):
+            st["file"] = f"{s.name}.dump"
+            st["dump_id"] = "bed" if s.name == "bed" else f"save_{s.name}"
         elif isinstance(s, PlaceStage):
             st["particles"] = [
                 {"position": fmt_vec(p.position), "diameter": fmt(2 * p.radius), "density": fmt(pm.density),
                  "velocity": [fmt(x) for x in p.velocity], "omega": [fmt(x) for x in p.omega]}
                 for p in s.particles]
         elif isinstance(s, RunStage):
+            st["steps"] = scene.steps(s.duration)
+        elif isinstance(s, MoveStage):
+            # one fix per stage: unfixed at its end (the mesh stays where it got to),
+            # re-fixed by the next move (LIGGGHTS then starts X0 from there)
+            st["fix"] = f"mv_{name}"
+            st["mesh"] = f"mesh_{s.wall}"
+            st["velocity"] = fmt_vec(s.velocity)
             st["steps"] = scene.steps(s.duration)
         elif isinstance(s, SettleStage):
             st["chunk_steps"] = scene.steps(s.check_interval)
@@ -212,6 +232,7 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "g_dir": fmt_vec(g_dir),
         "tcheck_every": 1000,
         "walls": walls,
+        "mesh_group": mesh_group,
         "outlet": outlet,
         "thermo_every": scene.steps(scene.measure.thermo_interval),
         "trace_every": scene.measure.trace_every,

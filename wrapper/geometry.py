@@ -11,7 +11,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .scene import HopperWall, Scene, StlWall
+from .scene import MESH_WALLS, DieTableWall, HopperWall, Scene, ShoeWall, StlWall
 
 UNIT_SCALE = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 
@@ -37,6 +37,50 @@ def hopper_triangles(w: HopperWall) -> np.ndarray:
             k1 = (k + 1) % n
             tris.append([lower[k], upper[k], lower[k1]])
             tris.append([lower[k1], upper[k], upper[k1]])
+    return np.asarray(tris, dtype=float)
+
+
+def rectangle_triangles(corners) -> list:
+    """Two triangles of the planar quadrilateral a, b, c, d (in order around it)."""
+    a, b, c, d = corners
+    return [[a, b, c], [a, c, d]]
+
+
+def die_table_triangles(w: DieTableWall) -> np.ndarray:
+    """(m, 3, 3) triangles of a table top with a rectangular die cavity.
+
+    The top is the 3 x 3 grid of rectangles cut by the die's edge lines, less the
+    middle one (the opening): every edge is shared whole by its neighbours.  Then
+    the four side walls of the cavity and its floor.  Normals point to the powder
+    (up on the top and the floor, into the cavity on the walls).
+    """
+    z, zb = w.z, w.z - w.die_depth
+    xs = (w.lo[0], w.die_lo[0], w.die_hi[0], w.hi[0])
+    ys = (w.lo[1], w.die_lo[1], w.die_hi[1], w.hi[1])
+    tris = []
+    for i in range(3):
+        for j in range(3):
+            if i == 1 and j == 1:
+                continue
+            x0, x1, y0, y1 = xs[i], xs[i + 1], ys[j], ys[j + 1]
+            tris += rectangle_triangles([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)])
+    (x0, y0), (x1, y1) = w.die_lo, w.die_hi
+    tris += rectangle_triangles([(x0, y0, zb), (x1, y0, zb), (x1, y1, zb), (x0, y1, zb)])  # floor
+    tris += rectangle_triangles([(x0, y0, zb), (x0, y0, z), (x1, y0, z), (x1, y0, zb)])    # y = y0
+    tris += rectangle_triangles([(x1, y1, zb), (x1, y1, z), (x0, y1, z), (x0, y1, zb)])    # y = y1
+    tris += rectangle_triangles([(x0, y1, zb), (x0, y1, z), (x0, y0, z), (x0, y0, zb)])    # x = x0
+    tris += rectangle_triangles([(x1, y0, zb), (x1, y0, z), (x1, y1, z), (x1, y1, zb)])    # x = x1
+    return np.asarray(tris, dtype=float)
+
+
+def shoe_triangles(w: ShoeWall) -> np.ndarray:
+    """(8, 3, 3) triangles of a feed shoe: four side walls, open top and bottom."""
+    (x0, y0), (x1, y1) = w.lo, w.hi
+    z0, z1 = w.z_bottom, w.z_bottom + w.height
+    tris = []
+    ring = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+    for (ax, ay), (bx, by) in zip(ring, ring[1:] + ring[:1]):
+        tris += rectangle_triangles([(ax, ay, z0), (bx, by, z0), (bx, by, z1), (ax, ay, z1)])
     return np.asarray(tris, dtype=float)
 
 
@@ -82,8 +126,12 @@ def wall_triangles(scene: Scene, wall) -> np.ndarray:
         return hopper_triangles(wall)
     if isinstance(wall, StlWall):
         return read_stl(scene.stl_path(wall), UNIT_SCALE[wall.units] * wall.scale)
+    if isinstance(wall, DieTableWall):
+        return die_table_triangles(wall)
+    if isinstance(wall, ShoeWall):
+        return shoe_triangles(wall)
     raise TypeError(f"wall {wall.name} is not a mesh")
 
 
 def is_mesh(wall) -> bool:
-    return isinstance(wall, (HopperWall, StlWall))
+    return isinstance(wall, MESH_WALLS)

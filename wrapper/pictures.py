@@ -218,6 +218,16 @@ class WallCut:
     segments: np.ndarray
     removed_at: float | None = None  # s; the wall is drawn for frames at or before this
     infinite: str | None = None  # "x" or "z": a primitive spanning the view along that axis
+    # move stages of this wall: (t_start s, t_end s, vx m/s, vz m/s); drawn where it is at t
+    moves: list = field(default_factory=list)
+
+    def offset(self, t: float | None) -> np.ndarray:
+        """(dx, dz) m of the wall at time ``t`` from where the scene file puts it."""
+        d = np.zeros(2)
+        for t0, t1, vx, vz in self.moves:
+            if t is not None and t > t0:
+                d += (min(t, t1) - t0) * np.array([vx, vz])
+        return d
 
 
 def cut_triangles(triangles: np.ndarray, y0: float) -> np.ndarray:
@@ -238,6 +248,36 @@ def cut_triangles(triangles: np.ndarray, y0: float) -> np.ndarray:
         if len(pts) == 2:
             segs.append(pts)
     return np.asarray(segs, dtype=float).reshape(-1, 2, 2)
+
+
+def _stage_labels(stages: list[dict]) -> list[str]:
+    kinds = [s.get("kind") for s in stages]
+    names, seen = [], {}
+    for k in kinds:  # Scene.stage_names: the kind, numbered only when repeated
+        seen[k] = seen.get(k, 0) + 1
+        names.append(k if kinds.count(k) == 1 else f"{k}_{seen[k]}")
+    return names
+
+
+def move_windows(run: RunView) -> dict[str, list[tuple[float, float, float, float]]]:
+    """Wall name -> its move stages as (t_start, t_end, vx, vz): from the end of the stage
+    before (the last thermo record) for the stage's whole steps."""
+    if not run.scene:
+        return {}
+    stages = run.scene.get("stages", [])
+    names = _stage_labels(stages)
+    dt = float((run.scene.get("resolved") or {}).get("timestep") or 0.0)
+    th = run.thermo
+    out: dict[str, list] = {}
+    for i, s in enumerate(stages):
+        if s.get("kind") != "move":
+            continue
+        before = th[th["stage"].astype(str).isin(names[:i])] if len(th) else th
+        t0 = float(before["time"].max()) if len(before) else 0.0
+        steps = max(1, int(round(float(s["duration"]) / dt))) if dt > 0 else 0
+        vx, _, vz = (float(v) for v in s["velocity"])
+        out.setdefault(s["wall"], []).append((t0, t0 + steps * dt, vx, vz))
+    return out
 
 
 def removal_times(run: RunView) -> dict[str, float]:
@@ -267,6 +307,7 @@ def wall_cuts(run: RunView, y0: float) -> list[WallCut]:
     from .geometry import read_stl
 
     removed = removal_times(run)
+    moves = move_windows(run)
     cuts = []
     mesh_dir = run.run_dir / "meshes"
     for stl in sorted(mesh_dir.glob("*.stl")) if mesh_dir.is_dir() else ():
@@ -274,19 +315,22 @@ def wall_cuts(run: RunView, y0: float) -> list[WallCut]:
             continue
         segs = cut_triangles(read_stl(stl), y0)
         if len(segs):
-            cuts.append(WallCut(stl.stem, segs, removed.get(stl.stem)))
+            cuts.append(WallCut(stl.stem, segs, removed.get(stl.stem), moves=moves.get(stl.stem, [])))
     have = {c.name for c in cuts}
     for w in (run.scene or {}).get("walls", []):
         kind, name = w.get("kind"), w.get("name")
-        if kind == "hopper" and name not in have:
-            # The reference solver writes no STL: rebuild the hopper's triangles from the
-            # scene exactly as the deck does (a user STL wall has no such recipe).
-            from .geometry import hopper_triangles
-            from .scene import HopperWall
+        if kind in ("hopper", "die_table", "shoe") and name not in have:
+            # The reference solver writes no STL: rebuild the triangles from the scene
+            # exactly as the deck does (a user STL wall has no such recipe).
+            from . import geometry
+            from .scene import DieTableWall, HopperWall, ShoeWall
 
-            segs = cut_triangles(hopper_triangles(HopperWall.model_validate(w)), y0)
+            model, recipe = {"hopper": (HopperWall, geometry.hopper_triangles),
+                             "die_table": (DieTableWall, geometry.die_table_triangles),
+                             "shoe": (ShoeWall, geometry.shoe_triangles)}[kind]
+            segs = cut_triangles(recipe(model.model_validate(w)), y0)
             if len(segs):
-                cuts.append(WallCut(name, segs, removed.get(name)))
+                cuts.append(WallCut(name, segs, removed.get(name), moves=moves.get(name, [])))
         if kind == "plane":
             p = float(w["position"])
             if w["axis"] == "z":
@@ -615,8 +659,10 @@ def _view_box(grid: list[list[Panel]], cuts: dict) -> tuple[float, float, float,
     for cl in cuts.values():
         for c in cl:
             if c.infinite is None:
-                wx += [float(c.segments[..., 0].min()), float(c.segments[..., 0].max())]
-                wz += [float(c.segments[..., 1].min()), float(c.segments[..., 1].max())]
+                for t in [0.0] + [m[1] for m in c.moves]:  # everywhere a moving wall goes
+                    seg = c.segments + c.offset(t)
+                    wx += [float(seg[..., 0].min()), float(seg[..., 0].max())]
+                    wz += [float(seg[..., 1].min()), float(seg[..., 1].max())]
     if not xs and not wx:
         raise PictureError("nothing to draw: no particles in the slab and no walls")
     x0, x1 = min(xs + wx), max(xs + wx)
@@ -661,7 +707,7 @@ def _compose(grid: list[list[Panel]], cuts: dict, box, scale: ColorScale, path: 
                 if c.removed_at is not None and p.frame.time is not None and \
                         p.frame.time > c.removed_at + 1e-12:
                     continue
-                segs = c.segments * 1e3
+                segs = (c.segments + c.offset(p.frame.time)) * 1e3
                 if c.infinite == "x":
                     segs = np.array([[[x0, s[0][1]], [x1, s[0][1]]] for s in segs])
                 elif c.infinite == "z":

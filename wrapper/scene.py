@@ -255,7 +255,67 @@ class StlWall(Strict):
     scale: PositiveFloat = 1.0
 
 
-Wall = Annotated[Union[PlaneWall, CylinderWall, HopperWall, StlWall], Field(discriminator="kind")]
+class DieTableWall(Strict):
+    """A horizontal table at height ``z`` with a rectangular die cavity (open top).
+
+    Built as a triangle mesh: the table top ``lo``..``hi`` (x, y) minus the die
+    opening ``die_lo``..``die_hi``, the die's four side walls and its floor at
+    ``z - die_depth``.  The top is split on the grid of the die's edges, so every
+    triangle edge is shared whole (no T-junctions for the contact code).
+    """
+
+    kind: Literal["die_table"]
+    name: Name
+    material: Name
+    z: float  # m, table top
+    lo: Vec2  # m, table corner (x, y)
+    hi: Vec2
+    die_lo: Vec2  # m, die opening corner (x, y)
+    die_hi: Vec2
+    die_depth: PositiveFloat  # m
+
+    @model_validator(mode="after")
+    def _inside(self):
+        if not all(a < b for a, b in zip(self.lo, self.hi)):
+            raise ValueError("lo must be below hi in x and y")
+        if not all(a < b for a, b in zip(self.die_lo, self.die_hi)):
+            raise ValueError("die_lo must be below die_hi in x and y")
+        if not all(lo < a and b < hi for lo, a, b, hi in zip(self.lo, self.die_lo, self.die_hi, self.hi)):
+            raise ValueError("the die opening must lie strictly inside the table")
+        return self
+
+    @property
+    def die_volume(self) -> float:
+        """Cavity volume (m^3)."""
+        return (self.die_hi[0] - self.die_lo[0]) * (self.die_hi[1] - self.die_lo[1]) * self.die_depth
+
+
+class ShoeWall(Strict):
+    """A feed shoe: a rectangular box open at the top and the bottom (four side walls).
+
+    Inner footprint ``lo``..``hi`` (x, y), from ``z_bottom`` (a small gap above the
+    table) up ``height``.  Filled with powder by a ``fill`` stage, moved by ``move``
+    stages.
+    """
+
+    kind: Literal["shoe"]
+    name: Name
+    material: Name
+    lo: Vec2  # m
+    hi: Vec2
+    z_bottom: float  # m
+    height: PositiveFloat  # m
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not all(a < b for a, b in zip(self.lo, self.hi)):
+            raise ValueError("lo must be below hi in x and y")
+        return self
+
+
+Wall = Annotated[Union[PlaneWall, CylinderWall, HopperWall, StlWall, DieTableWall, ShoeWall],
+                 Field(discriminator="kind")]
+MESH_WALLS = (HopperWall, StlWall, DieTableWall, ShoeWall)
 
 
 class BoxRegion(Strict):
@@ -350,9 +410,11 @@ class LoadStage(Strict):
 
 
 class SaveStage(Strict):
-    """Write the current particles to ``bed.dump`` in the run directory (a bed to load later)."""
+    """Write the current particles to ``<name>.dump`` in the run directory (default
+    ``bed.dump``: a bed to load later; another name keeps a second state, e.g. the end)."""
 
     kind: Literal["save"]
+    name: Name = "bed"
 
 
 class SettleStage(Strict):
@@ -396,9 +458,30 @@ class RunStage(Strict):
     duration: PositiveFloat  # s
 
 
+class MoveStage(Strict):
+    """Translate a mesh wall at a constant velocity for a time, then stop it there.
+
+    LIGGGHTS: ``fix move/mesh ... linear vx vy vz``, ``run``, ``unfix``; the
+    reference solver moves the same triangles the same way.  The wall's velocity
+    enters its contacts (a moving wall drags and pushes particles).
+    """
+
+    kind: Literal["move"]
+    wall: Name
+    velocity: Vec3  # m/s
+    duration: PositiveFloat  # s
+
+    @field_validator("velocity")
+    @classmethod
+    def _nonzero(cls, v):
+        if not any(v):
+            raise ValueError("must not be zero (use a run stage to wait)")
+        return v
+
+
 Stage = Annotated[
     Union[FillStage, PlaceStage, LoadStage, SaveStage, SettleStage, OpenStage, DischargeStage,
-          RunStage],
+          RunStage, MoveStage],
     Field(discriminator="kind"),
 ]
 
@@ -554,7 +637,8 @@ class Scene(Strict):
         for s in self.stages:
             if isinstance(s, FillStage):
                 total += 1  # the insertion step
-            elif isinstance(s, RunStage) or (isinstance(s, DischargeStage) and s.duration is not None):
+            elif isinstance(s, (RunStage, MoveStage)) or (isinstance(s, DischargeStage)
+                                                          and s.duration is not None):
                 total += self.steps(s.duration)
             elif isinstance(s, (SettleStage, DischargeStage)):
                 total += self.steps(s.check_interval) * max(1, math.ceil(s.max_time / s.check_interval))
@@ -611,8 +695,11 @@ class Scene(Strict):
                 "-".join(c.materials) for c in self.contacts if c.rolling_friction)
         else:
             f["rolling friction"] = "off: no contact sets rolling_friction"
-        meshes = [w.name for w in self.walls if isinstance(w, (HopperWall, StlWall))]
-        f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no hopper or stl wall"
+        meshes = [w.name for w in self.walls if isinstance(w, MESH_WALLS)]
+        f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no mesh wall"
+        moved = sorted({s.wall for s in self.stages if isinstance(s, MoveStage)})
+        f["moving walls"] = (("on: " + ", ".join(moved) + " (fix move/mesh linear)") if moved
+                             else "off: no move stage")
         f["cohesion"] = "off: not supported in this version"
         f["outlet"] = (f"counting plane at z = {self.measure.outlet.z:g} m"
                        if self.measure.outlet else "none: no discharge measured")
@@ -676,9 +763,16 @@ class Scene(Strict):
                     problems.append(f"stages[{i}].file: bed particles lie outside the domain")
         for i, s in enumerate(self.stages):
             if isinstance(s, OpenStage):
+                n_mesh = sum(isinstance(w, MESH_WALLS) for w in self.walls)
                 for n in s.remove:
                     if n not in wall_names:
                         problems.append(f"stages[{i}].remove: no wall named '{n}'")
+                    elif n_mesh > 1 and isinstance(self.wall(n), MESH_WALLS):
+                        problems.append(f"stages[{i}].remove: '{n}' is one of {n_mesh} mesh walls; "
+                                        "LIGGGHTS 3.8 holds them in one fix wall/gran, so one cannot "
+                                        "be removed alone")
+            if isinstance(s, MoveStage):
+                problems += self._move_problems(i, s)
             if isinstance(s, DischargeStage) and self.measure.outlet is None:
                 problems.append(f"stages[{i}]: a discharge stage needs measure.outlet")
             if isinstance(s, PlaceStage):
@@ -730,6 +824,12 @@ class Scene(Strict):
                     problems.append(f"walls[{i}]: hopper does not fit inside the domain")
             if isinstance(w, StlWall) and not self.stl_path(w).is_file():
                 problems.append(f"walls[{i}].file: no such file {self.stl_path(w)}")
+            if isinstance(w, (DieTableWall, ShoeWall)):
+                lo, hi = self.wall_bounds(w)
+                if any(a < d for a, d in zip(lo, self.domain.lo)) or any(
+                        b > d for b, d in zip(hi, self.domain.hi)):
+                    problems.append(f"walls[{i}]: {w.kind} does not fit inside the domain "
+                                    "(LIGGGHTS deletes mesh elements outside it)")
         # Time step against Rayleigh and Hertz times.
         dt, tr = self.timestep, self.rayleigh_time()
         th = self.hertz_time()
@@ -755,6 +855,48 @@ class Scene(Strict):
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def wall_bounds(self, w) -> tuple[Vec3, Vec3]:
+        """Bounding box (m) of a die_table or shoe wall where the scene file puts it."""
+        if isinstance(w, DieTableWall):
+            return (w.lo[0], w.lo[1], w.z - w.die_depth), (w.hi[0], w.hi[1], w.z)
+        return (w.lo[0], w.lo[1], w.z_bottom), (w.hi[0], w.hi[1], w.z_bottom + w.height)
+
+    def wall_offset(self, name: str, upto: int | None = None) -> Vec3:
+        """Displacement (m) of wall ``name`` by the move stages before stage ``upto``
+        (all stages when None): velocity x the stage's whole steps x time step."""
+        d = [0.0, 0.0, 0.0]
+        for s in self.stages[:upto]:
+            if isinstance(s, MoveStage) and s.wall == name:
+                t = self.steps(s.duration) * self.timestep
+                d = [a + v * t for a, v in zip(d, s.velocity)]
+        return tuple(d)
+
+    def _move_problems(self, i: int, s: "MoveStage") -> list[str]:
+        where = f"stages[{i}].wall"
+        try:
+            w = self.wall(s.wall)
+        except KeyError:
+            return [f"{where}: no wall named '{s.wall}'"]
+        if not isinstance(w, MESH_WALLS):
+            return [f"{where}: '{s.wall}' is a {w.kind} wall; only mesh walls (hopper, stl, "
+                    "die_table, shoe) can move (LIGGGHTS fix move/mesh)"]
+        for j, o in enumerate(self.stages[:i]):
+            if isinstance(o, OpenStage) and s.wall in o.remove:
+                return [f"{where}: '{s.wall}' was removed by stages[{j}]"]
+        problems = []
+        speed = math.sqrt(sum(v * v for v in s.velocity))
+        if speed * self.timestep > 0.1 * self.skin:
+            problems.append(f"stages[{i}].velocity: {speed:g} m/s moves the wall more than a tenth "
+                            f"of the skin ({self.skin:g} m) per time step; slow it or reduce the step")
+        if isinstance(w, (DieTableWall, ShoeWall)):
+            off = self.wall_offset(s.wall, i + 1)
+            lo, hi = self.wall_bounds(w)
+            if any(a + o < d for a, o, d in zip(lo, off, self.domain.lo)) or any(
+                    b + o > d for b, o, d in zip(hi, off, self.domain.hi)):
+                problems.append(f"stages[{i}]: moves '{s.wall}' out of the domain (LIGGGHTS deletes "
+                                "mesh elements outside it)")
+        return problems
 
     def _fill_solid_volume(self, s: FillStage) -> float:
         if s.count is not None:
