@@ -37,8 +37,11 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    from .diefill import die_walls, with_die_saves
+
     per_seed = []
-    base = with_saved_bed(scene)
+    # a die-fill scene also keeps its final state (final.dump) for the die metrics
+    base = with_die_saves(scene) if die_walls(scene) else with_saved_bed(scene)
     for seed in seeds or [None]:
         sc = base if seed is None else with_seed(base, seed)
         per_seed.append({
@@ -206,7 +209,12 @@ def _metrics(results, rates, scene=None) -> list[dict]:
         add("discharge_rate_kg_s", ra.rate, rb.rate, 2 * spread,
             "2 sigma of the combined steady-window uncertainty of one seed per engine; "
             "random insertion differs between engines, so only statistical agreement is expected")
-    ba, bb = (_bed_metrics(scene, a), _bed_metrics(scene, b)) if scene is not None else ({}, {})
+    from .diefill import die_walls
+
+    # a die fill's shallow bed in the shoe has no room for the interior measuring volume of
+    # bed_packing_fraction: its poured bulk density is measured by the die-fill rows instead
+    generic_bed = scene is not None and not die_walls(scene)
+    ba, bb = (_bed_metrics(scene, a), _bed_metrics(scene, b)) if generic_bed else ({}, {})
     if ba and bb:
         # 3 %: the interior measuring volume holds a few hundred to thousands of
         # beads; two random packings of the same beads differ by ~1-2 % in solid
@@ -216,6 +224,8 @@ def _metrics(results, rates, scene=None) -> list[dict]:
             "packings of this size differ by ~1-2 %")
         add("bulk_density_kg_m3", ba["bulk_density"], bb["bulk_density"], 0.03,
             "packing fraction x particle density (same tolerance)")
+    if scene is not None:
+        rows += _die_rows(scene, a, b, add)
     ta, tb = open_time(a.thermo), open_time(b.thermo)
     if ba and bb:
         from .analysis import time_to_empty
@@ -240,6 +250,34 @@ def _metrics(results, rates, scene=None) -> list[dict]:
     add("particle_steps_per_s", a.meta["particle_steps_per_s"], b.meta["particle_steps_per_s"], None,
         "speed, mean atoms x steps / loop seconds; one run each on this machine")
     return rows
+
+
+def _die_rows(scene, a, b, add) -> list:
+    """Die-fill metrics of both runs (wrapper.diefill), when the scene is a die fill."""
+    from .diefill import die_walls, run_metrics
+
+    if not die_walls(scene) or not (a.ok and b.ok):
+        return []
+    try:
+        ma = run_metrics(scene, Path(a.meta["run_dir"]))
+        mb = run_metrics(scene, Path(b.meta["run_dir"]))
+    except LghError:
+        return []
+    # 5 %: the die holds ~300 beads and the engines start from different random
+    # insertions; two random packings of that size differ by ~1-2 % in solid
+    # fraction, and how much falls in while the shoe passes varies more than that
+    # near the critical speed (seed-to-seed), so use it below the critical speed.
+    add("fill_ratio", ma.fill_ratio, mb.fill_ratio, 0.05,
+        "die mass / (die volume x poured bulk density); random beds differ by ~1-2 %, the flow "
+        "into the die by more near the critical speed")
+    add("poured_bulk_density_kg_m3", ma.bulk_density, mb.bulk_density, 0.03,
+        "settled bed in the shoe before it moves; two random packings differ by ~1-2 %")
+    add("mass_in_die_kg", ma.mass_in_die, mb.mass_in_die, 0.05, "as fill_ratio")
+    add("mass_in_shoe_kg", ma.mass_in_shoe, mb.mass_in_shoe, None,
+        "informative: what the shoe takes back")
+    add("die_density_spread", ma.density_cv, mb.density_cv, None,
+        "informative: std / mean of the die's cell densities (cells of ~30 beads: noisy)")
+    return []
 
 
 def _fmt(v):

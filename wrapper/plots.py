@@ -293,3 +293,69 @@ def beverloo_plot(table, d: float, c: float, k: float, g: float, path: Path, tit
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
+
+
+DIE_ENGINE_STYLE = {"liggghts": dict(color="C0", marker="o"), "reference": dict(color="C1", marker="s")}
+
+
+def fill_ratio_plot(table, threshold: float, crit: dict, path: Path, title: str) -> Path:
+    """Fill ratio against shoe speed per engine, the 'filled' threshold and critical speeds."""
+    fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
+    ok = table[table.status == "ok"] if "fill_ratio" in table else table.iloc[0:0]
+    for e, grp in ok.groupby("engine"):
+        g = grp.sort_values("speed_m_s")
+        st = DIE_ENGINE_STYLE.get(e, {})
+        ax.plot(g.speed_m_s, g.fill_ratio, label=e, **st)
+        v = crit.get(e, float("nan"))
+        if v == v and v > 0:
+            ax.axvline(v, color=st.get("color", "k"), ls=":", lw=1)
+            ax.annotate(f"{e} v_c = {v:.3g} m/s", (v, threshold), textcoords="offset points",
+                        xytext=(4, -14 if e == "reference" else 6), fontsize=8, color=st.get("color", "k"))
+    ax.axhline(threshold, color="k", ls="--", lw=1, label=f"filled: fill ratio >= {threshold:g}")
+    ax.set_xscale("log")
+    ax.set_xlabel("shoe speed (m/s)")
+    ax.set_ylabel("fill ratio (die mass / die volume x poured bulk density)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def density_map_plot(maps: dict, path: Path, title: str) -> Path:
+    """Cell bulk density / poured bulk density in the die (x by z), one panel per
+    (engine, speed): rows engines, columns speeds, one colour scale."""
+    engines = [e for e in ("liggghts", "reference") if any(k[0] == e for k in maps)]
+    speeds = sorted({k[1] for k in maps})
+    fig, axes = plt.subplots(len(engines), len(speeds), squeeze=False, layout="constrained",
+                             figsize=(2.3 * len(speeds) + 1.0, 1.7 * len(engines) + 0.6),
+                             sharex=True, sharey=True)
+    vmin, vmax = 0.0, max(1.1, max(float((m.cell_density / m.bulk_density).max()) for m in maps.values()))
+    im = None
+    for i, e in enumerate(engines):
+        for j, v in enumerate(speeds):
+            ax = axes[i][j]
+            m = maps.get((e, v))
+            if m is None:
+                ax.set_visible(False)
+                continue
+            rel = (m.cell_density / m.bulk_density).T
+            im = ax.pcolormesh(m.cell_edges_x * 1e3, m.cell_edges_z * 1e3, rel, vmin=vmin, vmax=vmax,
+                               cmap="viridis")
+            for (a, b), val in np.ndenumerate(rel):
+                xc = 0.5 * (m.cell_edges_x[b] + m.cell_edges_x[b + 1]) * 1e3
+                zc = 0.5 * (m.cell_edges_z[a] + m.cell_edges_z[a + 1]) * 1e3
+                ax.text(xc, zc, f"{val:.2f}", ha="center", va="center", fontsize=6,
+                        color="w" if val < 0.6 * vmax else "k")
+            ax.set_aspect("equal")
+            ax.set_title(f"{e}, {v:g} m/s\nfill {m.fill_ratio:.2f}, spread {m.density_cv:.1%}", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if i == len(engines) - 1:
+                ax.set_xlabel("x (mm)", fontsize=7)
+            if j == 0:
+                ax.set_ylabel("z (mm)", fontsize=7)
+    if im is not None:
+        cb = fig.colorbar(im, ax=axes, shrink=0.8)
+        cb.set_label("cell density / poured bulk density", fontsize=7)
+        cb.ax.tick_params(labelsize=6)
+    fig.suptitle(title, fontsize=9)
+    return _save(fig, path)

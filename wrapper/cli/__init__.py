@@ -11,8 +11,8 @@ import sys
 import warnings
 
 from ..errors import LghError
-from . import (bench, beverloo, check, collect, compare, demo, doctor, profiles, render, run, run_deck, status,
-               scaling, submit, sweep, verify)
+from . import (bench, beverloo, check, collect, compare, demo, diefill, doctor, profiles, render, run,
+               run_deck, status, scaling, submit, sweep, verify)
 
 COMMANDS = {
     "check": check,
@@ -26,6 +26,7 @@ COMMANDS = {
     "scaling": scaling,
     "bench": bench,
     "beverloo": beverloo,
+    "diefill": diefill,
     "profiles": profiles,
     "submit": submit,
     "status": status,
