@@ -67,7 +67,9 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner"):
                      scene.skin, youngs, poisson, rest, fric,
                      rolling_friction=roll if scene.rolling_friction else None,
                      threads=threads, strategy=strategy,
-                     overlap_fraction=scene.numerics.max_overlap)
+                     overlap_fraction=scene.numerics.max_overlap,
+                     # the deck says `thermo_modify lost ignore`: LIGGGHTS drops such atoms
+                     lost="ignore")
     mtype = {m: i for i, m in enumerate(order)}
     walls = {}
     for w in scene.walls:
@@ -331,6 +333,9 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         total = sum(t.values()) or 1.0
         timings = pd.DataFrame({"phase": list(t), "seconds": list(t.values()),
                                 "fraction": [v / total for v in t.values()]})
+        if getattr(sim, "lost_count", 0):
+            meta["warnings"].append(f"{sim.lost_count} particles left the domain and were deleted "
+                                    "(as LIGGGHTS' thermo_modify lost ignore)")
         for key in ("neighbor_builds", "dangerous_builds"):
             if hasattr(sim, key):
                 meta[key] = int(getattr(sim, key))

@@ -107,12 +107,16 @@ class Simulation:
     overlap_fraction : float
         Largest allowed overlap as a fraction of the smaller radius (walls:
         of the particle radius) before :class:`SimulationError` is raised.
+    lost : {"error", "ignore"}
+        A particle leaving the domain box raises :class:`SimulationError`
+        (``"error"``), or is deleted and counted in :attr:`lost_count`
+        (``"ignore"``: LIGGGHTS' ``thermo_modify lost ignore``).
     """
 
     def __init__(self, dt, gravity, domain_lo, domain_hi, skin,
                  youngs, poisson, restitution, friction,
                  rolling_friction=None, threads=1, strategy="owner",
-                 overlap_fraction=0.05):
+                 overlap_fraction=0.05, lost="error"):
         self.dt = float(dt)
         if not (self.dt > 0.0 and math.isfinite(self.dt)):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
@@ -131,6 +135,10 @@ class Simulation:
         if threads < 1 or threads > numba.config.NUMBA_NUM_THREADS:
             raise ValueError(f"threads: must be in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads}")
         self.threads = threads
+        if lost not in ("error", "ignore"):
+            raise ValueError(f"lost: must be 'error' or 'ignore', got {lost!r}")
+        self.lost = lost
+        self.lost_count = 0  #: particles deleted because they left the domain (lost="ignore")
         self.overlap_fraction = float(overlap_fraction)
         if not self.overlap_fraction > 0.0:
             raise ValueError("overlap_fraction: must be > 0")
@@ -633,6 +641,17 @@ class Simulation:
         if err is None:
             err = self._err
         if not err[:, 0].any():
+            return
+        codes = err[:, 0][err[:, 0] != 0]
+        if self.lost == "ignore" and np.all(codes == _err.LEFT_DOMAIN):
+            # like LIGGGHTS with `thermo_modify lost ignore`: gone, counted, not an error
+            live = self._dead == 0
+            out = live & np.any((self._x < self.domain_lo) | (self._x > self.domain_hi), axis=1)
+            idx = np.nonzero(out)[0]
+            err[:] = 0.0
+            if idx.size:
+                self.lost_count += int(idx.size)
+                self._delete(idx)
             return
         c = int(np.nonzero(err[:, 0])[0][0])
         code = int(err[c, 0])

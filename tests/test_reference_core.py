@@ -400,6 +400,27 @@ def test_wall_overlap_and_leaving_domain_raise():
     assert info.value.code == E.LEFT_DOMAIN and info.value.step == 20  # x = 0.05025 > 0.05
 
 
+def test_lost_ignore_deletes_particles_that_leave():
+    # LIGGGHTS' `thermo_modify lost ignore` (what the decks say): the leaver is gone, the
+    # others go on exactly as without it (it touches nobody)
+    def build(lost):
+        sim = Simulation(1e-4, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.01, [5e7], [0.3], [[0.6]], [[0.5]],
+                         lost=lost)
+        sim.add_particles([[0.04025, 0, 0], [-0.02, 0, 0]], [[5.0, 0, 0], [0.3, 0.1, 0]], zeros(2),
+                          [0.005, 0.005], [2500, 2500], [0, 0])
+        return sim
+
+    sim = build("ignore")
+    sim.run(100)
+    assert sim.n == 1 and sim.lost_count == 1 and list(sim.ids) == [2]
+    # the free particle's path is the one it has alone (100 summed drifts: rounding 1e-15 m)
+    np.testing.assert_allclose(sim.positions[0], [-0.02 + 100 * 1e-4 * 0.3, 100 * 1e-4 * 0.1, 0.0],
+                               rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="lost"):
+        Simulation(1e-4, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.01, [5e7], [0.3], [[0.6]], [[0.5]],
+                   lost="drop")
+
+
 def test_crossing_a_mesh_raises():
     # huge skin so that the per-step displacement guard does not fire first
     sim = Simulation(1e-4, [0, 0, 0], [-0.5] * 3, [0.5] * 3, 0.5, [5e7, 1e9], [0.3, 0.3],

@@ -297,9 +297,14 @@ def run_diefill(scene: Scene, speeds, out: Path, *, engines=("liggghts", "refere
             res = Result.read(o.run_dir)
             m = run_metrics(p.scene, o.run_dir, cells)
             row.update(m.row())
+            inserted = res.meta.get("variables", {}).get("inserted", [None])[0]
+            # LIGGGHTS drops beads flung out of the domain (thermo_modify lost ignore);
+            # the reference solver stops instead: a lost bead is a warning sign
+            n_end = int(res.thermo["atoms"].iloc[-1]) if len(res.thermo) else None
             row.update(wall_s=res.meta.get("wall_s"), loop_s=res.meta.get("loop_s"),
-                       steps=res.meta.get("steps"), inserted=(res.meta.get("variables", {})
-                                                               .get("inserted", [None])[0]))
+                       steps=res.meta.get("steps"), inserted=inserted,
+                       particles_lost=(inserted - n_end) if inserted is not None and n_end is not None
+                       else None)
             maps[(row["engine"], row["speed_m_s"])] = m
         rows.append(row)
     table = pd.DataFrame(rows)
@@ -341,7 +346,7 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
 
     cols = ["engine", "speed_m_s", "fill_ratio", "mass_in_die_kg", "mass_in_shoe_kg", "mass_spilled_kg",
             "bulk_density_kg_m3", "die_packing_fraction", "density_mean_ratio", "density_cv",
-            "wall_s", "status", "error"]
+            "particles_lost", "wall_s", "status", "error"]
     shown = table[[c for c in cols if c in table]]
     crit_lines = [f"- {e}: critical shoe speed "
                   + (f"{v:.3g} m/s" if v == v and v > 0 else
