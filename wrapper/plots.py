@@ -309,15 +309,18 @@ def fill_ratio_plot(table, threshold: float, crit: dict, path: Path, title: str)
         v = crit.get(e, float("nan"))
         if v == v and v > 0:
             ax.axvline(v, color=st.get("color", "k"), ls=":", lw=1)
-            ax.annotate(f"{e} v_c = {v:.3g} m/s", (v, threshold), textcoords="offset points",
-                        xytext=(4, -14 if e == "reference" else 6), fontsize=8, color=st.get("color", "k"))
+            below = e == "reference"
+            ax.annotate(f"{e}: v_c = {v:.3g} m/s", (v, threshold), textcoords="offset points",
+                        xytext=(30, 50 if below else 25), ha="left", fontsize=8,
+                        color=st.get("color", "k"), arrowprops=dict(arrowstyle="-", lw=0.6,
+                                                                    color=st.get("color", "k")))
     ax.axhline(threshold, color="k", ls="--", lw=1, label=f"filled: fill ratio >= {threshold:g}")
-    ax.set_xscale("log")
+    ax.set_xlim(left=0)
     ax.set_xlabel("shoe speed (m/s)")
-    ax.set_ylabel("fill ratio (die mass / die volume x poured bulk density)")
+    ax.set_ylabel("fill ratio\n(die mass / die volume x poured bulk density)", fontsize=9)
     ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
     return _save(fig, path)
 
 
@@ -327,7 +330,7 @@ def density_map_plot(maps: dict, path: Path, title: str) -> Path:
     engines = [e for e in ("liggghts", "reference") if any(k[0] == e for k in maps)]
     speeds = sorted({k[1] for k in maps})
     fig, axes = plt.subplots(len(engines), len(speeds), squeeze=False, layout="constrained",
-                             figsize=(2.3 * len(speeds) + 1.0, 1.7 * len(engines) + 0.6),
+                             figsize=(2.3 * len(speeds) + 1.0, 1.45 * len(engines) + 0.5),
                              sharex=True, sharey=True)
     vmin, vmax = 0.0, max(1.1, max(float((m.cell_density / m.bulk_density).max()) for m in maps.values()))
     im = None
