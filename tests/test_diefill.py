@@ -193,3 +193,27 @@ def test_tiny_die_fill_on_both_engines(tmp_path):
     assert "fill_ratio" in set(cmp.metric)
     for png in ("fill_ratio.png", "density_maps.png", "compare/render/montage.png"):
         assert (tmp_path / png).stat().st_size > 5000
+
+
+def test_cli_names_file_field_and_reason(tmp_path):
+    import subprocess
+
+    from helpers import lgh_command
+
+    p = write_case(tmp_path, mutate(case_dict("tiny_die"), "stages.3.wall", "table2"))
+    proc = subprocess.run(lgh_command() + ["check", str(p)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"lgh: error: {p}: <scene>: stages[3].wall: no wall named 'table2'"]
+
+
+def test_pictures_draw_a_moving_wall_where_it_is():
+    from wrapper.pictures import WallCut
+
+    seg = np.array([[[0.0, 0.0], [0.0, 0.01]]])
+    cut = WallCut("shoe", seg, moves=[(0.1, 0.3, 0.2, 0.0), (0.3, 0.5, -0.2, 0.0)])
+    assert cut.offset(0.05) == pytest.approx([0.0, 0.0])
+    assert cut.offset(0.2) == pytest.approx([0.02, 0.0])     # 0.1 s at 0.2 m/s
+    assert cut.offset(0.3) == pytest.approx([0.04, 0.0])     # at the far end
+    assert cut.offset(0.45) == pytest.approx([0.01, 0.0])    # on its way back
+    assert cut.offset(0.9) == pytest.approx([0.0, 0.0], abs=1e-15)
