@@ -15,7 +15,10 @@ def add_arguments(p):
                    help="engines (default both; the reference runs on 1 thread)")
     p.add_argument("--threshold", type=float, default=DEFAULT_THRESHOLD,
                    help=f"fill ratio counted as a complete fill (default {DEFAULT_THRESHOLD})")
-    p.add_argument("--out", default=None, help="output directory (default runs/diefill-<scene>)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="insertion seed instead of the case file's numerics.seed (another random bed)")
+    p.add_argument("--out", default=None,
+                   help="output directory (default runs/diefill-<scene>, with -seed<N> for --seed)")
     p.add_argument("--timeout", type=float, default=None, help="wall-clock limit per LIGGGHTS run (s)")
     p.add_argument("--force", action="store_true", help="rerun finished runs")
 
@@ -24,11 +27,15 @@ def main(args) -> int:
     import pandas as pd
 
     scene = load_scene(args.case)
+    if args.seed is not None:
+        from ..sweep import with_seed
+
+        scene = with_seed(scene, args.seed)
     try:
         speeds = [float(x) for x in args.speeds.split(",") if x.strip()]
     except ValueError:
         raise LghError(f"--speeds: expected comma-separated numbers (m/s), got {args.speeds!r}") from None
-    out = Path(args.out or f"runs/diefill-{scene.name}")
+    out = Path(args.out or f"runs/diefill-{scene.name}" + (f"-seed{args.seed}" if args.seed else ""))
     report = run_diefill(scene, speeds, out, engines=tuple(args.engine or ("liggghts", "reference")),
                          threshold=args.threshold, timeout=args.timeout, force=args.force)
     table = pd.read_csv(out / "diefill.csv")
