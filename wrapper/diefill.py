@@ -364,16 +364,21 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
     md += f"![fill ratio]({Path(fr_png).name})\n\n"
     if map_png is not None:
         md += f"![density maps]({Path(map_png).name})\n\n"
+    montage = out / "compare" / "render" / "montage.png"
     if compare_md is not None:
         md += (f"Both engines at the case file's speed, compared like the hopper: "
-               f"[compare/report.md](compare/report.md) ([html](compare/report.html)).\n")
+               f"[compare/report.md](compare/report.md) ([html](compare/report.html)).\n\n")
+        if montage.is_file():
+            md += "![the shoe passing over the die](compare/render/montage.png)\n"
     (out / "report.md").write_text(md)
     body = (f"<pre>{html.escape(head)}</pre><ul>"
             + "".join(f"<li>{html.escape(x[2:])}</li>" for x in crit_lines) + "</ul>"
             + shown.to_html(index=False, na_rep="–") + img_tag(fr_png, "fill ratio")
             + (img_tag(map_png, "density maps") if map_png is not None else "")
             + ("<p>Both engines at the case file's speed: <a href='compare/report.html'>"
-               "compare/report.html</a></p>" if compare_md is not None else ""))
+               "compare/report.html</a></p>" if compare_md is not None else "")
+            + (img_tag(montage, "the shoe passing over the die")
+               if compare_md is not None and montage.is_file() else ""))
     path = out / "report.html"
     path.write_text(page(f"{scene.name} die filling", body))
     return path
