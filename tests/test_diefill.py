@@ -217,3 +217,51 @@ def test_pictures_draw_a_moving_wall_where_it_is():
     assert cut.offset(0.3) == pytest.approx([0.04, 0.0])     # at the far end
     assert cut.offset(0.45) == pytest.approx([0.01, 0.0])    # on its way back
     assert cut.offset(0.9) == pytest.approx([0.0, 0.0], abs=1e-15)
+
+
+@pytest.mark.liggghts
+@pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS binary not installed")
+def test_tiny_die_from_one_bed_on_both_engines(tmp_path):
+    """LIGGGHTS settles the tiny die's powder and saves it; both engines load that bed and
+    run the shoe's strokes: the same moving-mesh scene from the same state."""
+    from wrapper.bed import read_bed
+    from wrapper.runs import run_scene
+    from wrapper.scene import scene_from_dict
+
+    d = case_dict("tiny_die")
+    d["name"] = "tiny_die_bed"
+    d["stages"] = d["stages"][:2] + [{"kind": "save"}]
+    bed_run = run_scene(scene_from_dict(d), "liggghts", out=tmp_path)
+    assert bed_run.ok, bed_run.meta["error"]
+    bed_path = tmp_path / bed_run.meta["run_dir"] / "bed.dump"
+    d2 = case_dict("tiny_die")
+    d2["name"] = "tiny_die_from_bed"
+    d2["stages"] = [{"kind": "load", "file": str(bed_path)}] + d2["stages"][2:] + [
+        {"kind": "save", "name": "final"}]
+    scene = scene_from_dict(d2)
+    res = {e: run_scene(scene, e, out=tmp_path) for e in ("liggghts", "reference")}
+    for e, r in res.items():
+        assert r.ok, (e, r.meta["error"])
+    m = res["liggghts"].thermo.merge(res["reference"].thermo, on="step", suffixes=("_l", "_r"))
+    # 1e-6 at the start: the same bed, LIGGGHTS prints 8 significant digits
+    assert m["ke_r"].iloc[0] == pytest.approx(m["ke_l"].iloc[0], rel=1e-6)
+    # 1e-2 over the first 1000 steps (the shoe sets off and shoves the bed); measured
+    # 4.4e-3.  Per-step traces (measure.trace_every = 1) agree to 1e-17 N per particle
+    # for the first ~35 steps, moving shoe included; then the first pair contacts that
+    # form between beads already touching others differ by ~1 % of their (tiny) force,
+    # in a bed at rest just as much (first at step 53), so that part is not the moving
+    # mesh; the shoved bed amplifies it fast.  A wall velocity missing from the contact
+    # or a stale candidate list is a different shove, not a per-mille one.
+    early = m[(m["step"] > 0) & (m["step"] <= 1000)]
+    assert len(early) >= 2
+    rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
+    print("early KE relative difference", rel)
+    assert rel < 1e-2, rel
+    bed = read_bed(bed_path)
+    fills = {}
+    for e, r in res.items():
+        final = read_bed(tmp_path / r.meta["run_dir"] / "final.dump")
+        fills[e] = die_fill_metrics(scene, bed.x, bed.radius, final.x, final.radius).fill_ratio
+    # 0.15: the same start, but the strokes last ~10^4 steps, long enough for the
+    # two runs to become different realisations of the same fill (~40 beads in the die)
+    assert abs(fills["liggghts"] - fills["reference"]) < 0.15, fills

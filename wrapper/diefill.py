@@ -60,10 +60,15 @@ def die_walls(scene: Scene) -> tuple[DieTableWall, ShoeWall] | None:
     return tables[0], shoes[0]
 
 
-def _require(scene: Scene) -> tuple[DieTableWall, ShoeWall]:
+def _walls(scene: Scene) -> tuple[DieTableWall, ShoeWall]:
     walls = die_walls(scene)
     if walls is None:
         raise LghError(f"{scene.name}: a die-fill study needs exactly one die_table and one shoe wall")
+    return walls
+
+
+def _require(scene: Scene) -> tuple[DieTableWall, ShoeWall]:
+    walls = _walls(scene)
     if not any(isinstance(s, MoveStage) and s.wall == walls[1].name for s in scene.stages):
         raise LghError(f"{scene.name}: no move stage moves the shoe '{walls[1].name}'")
     if not any(isinstance(s, SettleStage) for s in scene.stages):
@@ -172,7 +177,7 @@ class DieFill:
 
 def die_fill_metrics(scene: Scene, bed_x, bed_r, final_x, final_r, cells=DEFAULT_CELLS) -> DieFill:
     """Metrics of one run from its settled bed and its final particles (positions m, radii m)."""
-    table, shoe = _require(scene)
+    table, shoe = _walls(scene)
     rho = scene.particle_material.density
     bed_x, bed_r = np.asarray(bed_x, float), np.asarray(bed_r, float)
     final_x, final_r = np.asarray(final_x, float), np.asarray(final_r, float)
