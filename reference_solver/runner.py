@@ -27,6 +27,7 @@ from wrapper.scene import (
     DischargeStage,
     FillStage,
     LoadStage,
+    MoveStage,
     OpenStage,
     SaveStage,
     PlaceStage,
@@ -66,7 +67,9 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner", ch
                      scene.skin, youngs, poisson, rest, fric,
                      rolling_friction=roll if scene.rolling_friction else None,
                      threads=threads, strategy=strategy,
-                     overlap_fraction=scene.numerics.max_overlap, chunks_per_thread=chunks_per_thread)
+                     overlap_fraction=scene.numerics.max_overlap, chunks_per_thread=chunks_per_thread,
+                     # the deck says `thermo_modify lost ignore`: LIGGGHTS drops such atoms
+                     lost="ignore")
     mtype = {m: i for i, m in enumerate(order)}
     walls = {}
     for w in scene.walls:
@@ -222,7 +225,7 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                     f"fill {name}: inserted {n} of {requested} particles (region too full)")
             rec.advance(1, name)
         elif isinstance(s, SaveStage):
-            rec.write_frame(rec.run_dir / "bed.dump")
+            rec.write_frame(rec.run_dir / f"{s.name}.dump")
         elif isinstance(s, LoadStage):
             from wrapper.bed import read_bed
 
@@ -243,6 +246,11 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
                 rec.write_trace()  # LIGGGHTS dumps the placed state at the first run's setup
         elif isinstance(s, RunStage):
             rec.advance(scene.steps(s.duration), name)
+        elif isinstance(s, MoveStage):
+            # the deck's fix move/mesh + run + unfix
+            sim.set_mesh_velocity(walls[s.wall], s.velocity)
+            rec.advance(scene.steps(s.duration), name)
+            sim.set_mesh_velocity(walls[s.wall], None)
         elif isinstance(s, SettleStage):
             chunk = scene.steps(s.check_interval)
             for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):
@@ -324,6 +332,9 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         # Same names as the LIGGGHTS log's "Neighbor list builds" and "Dangerous builds".
         meta["neighbor_builds"] = int(sim.neigh_builds)
         meta["dangerous_builds"] = int(sim.dangerous_builds)
+        if getattr(sim, "lost_count", 0):
+            meta["warnings"].append(f"{sim.lost_count} particles left the domain and were deleted "
+                                    "(as LIGGGHTS' thermo_modify lost ignore)")
     discharge = (thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
                  if len(thermo) and scene.measure.outlet is not None
                  else pd.DataFrame(columns=["time", "mass_out", "count_out"]))
