@@ -30,6 +30,6 @@ def test_check_prints_what_is_modelled_and_why():
     for line in ("friction         off: every contact has friction = 0",
                  "damping          off: every restitution is 1 (elastic)",
                  "rolling friction off: no contact sets rolling_friction",
-                 "mesh walls       off: no hopper or stl wall",
+                 "mesh walls       off: no mesh wall",
                  "gravity          off: domain.gravity is zero"):
         assert line in out, out

@@ -350,3 +350,11 @@ def test_report_markdown_becomes_escaped_html(tmp_path):
     assert "<ul><li>item one</li><li>item two</li></ul>" in out
     assert "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td>" in out and "---" not in out
     assert out.count("data:image/png;base64,") == 1 and "(missing image missing.png)" in out
+
+
+def test_report_links_are_relative_only(tmp_path):
+    from wrapper.htmlpage import markdown_to_html
+
+    out = markdown_to_html("see [the compare](compare/report.html) and [x](javascript:alert(1))", tmp_path)
+    assert '<a href="compare/report.html">the compare</a>' in out
+    assert "<a href=\"javascript" not in out and "[x](javascript:alert(1))" in out

@@ -5,6 +5,7 @@ each per engine on this machine) are for ``lgh stress``; here run the cases that
 second or two.
 """
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -71,8 +72,12 @@ def test_coarse_on_fine_overlap_is_checked():
                                           "fractions": [0.97, 0.03], "basis": "number"})
     with pytest.raises(LghError, match="held by the bed overlaps .* beyond half of it"):
         scene_from_dict(bad, source="bad.toml")
-    # ratio 2 with a 15 % upper bound: a warning only (the estimate is a fall over the whole box)
+    # ratio 2 with a 15.5 % upper bound: a warning only (the estimate is a fall over the whole
+    # box) while the guard is 10 %; the shipped case raises its guard to 20 % and loads quietly
     with pytest.warns(UserWarning, match="upper bound"):
+        scene_from_dict(mutate(data, "numerics.max_overlap", 0.1), source="guard10.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         load_scene(CASES / "packing_box.toml")
     # nothing moves (no gravity, no speed): no Hertz time to divide by
     still = mutate(mutate(data, "domain.gravity", [0.0, 0.0, 0.0]), "stages.0.velocity", [0.0, 0.0, 0.0])

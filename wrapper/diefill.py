@@ -344,10 +344,7 @@ def run_diefill(scene: Scene, speeds, out: Path, *, engines=("liggghts", "refere
 def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshold: float,
                          fr_png: Path, map_png: Path | None, compare_md: Path | None, out: Path) -> Path:
     """report.md and a self-contained report.html of a die-fill sweep (reads results only)."""
-    import html
-
-    from .beverloo import _markdown_table
-    from .htmlpage import img_tag, page
+    from .htmlpage import markdown_table, markdown_to_html, page
 
     cols = ["engine", "speed_m_s", "fill_ratio", "mass_in_die_kg", "mass_in_shoe_kg", "mass_spilled_kg",
             "bulk_density_kg_m3", "die_packing_fraction", "density_mean_ratio", "density_cv",
@@ -365,7 +362,7 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
             f"critical speed is where the fill ratio crosses {threshold:g} (linear between sweep "
             f"points). Density map: the die in cells (x by z, full width in y), each cell's bulk "
             f"density over rho_bulk; spread = std / mean over cells.\n\n")
-    md = head + "\n".join(crit_lines) + "\n\n" + _markdown_table(shown) + "\n\n"
+    md = head + "\n".join(crit_lines) + "\n\n" + markdown_table(shown) + "\n\n"
     md += f"![fill ratio]({Path(fr_png).name})\n\n"
     if map_png is not None:
         md += f"![density maps]({Path(map_png).name})\n\n"
@@ -376,14 +373,6 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
         if montage.is_file():
             md += "![the shoe passing over the die](compare/render/montage.png)\n"
     (out / "report.md").write_text(md)
-    body = (f"<pre>{html.escape(head)}</pre><ul>"
-            + "".join(f"<li>{html.escape(x[2:])}</li>" for x in crit_lines) + "</ul>"
-            + shown.to_html(index=False, na_rep="–") + img_tag(fr_png, "fill ratio")
-            + (img_tag(map_png, "density maps") if map_png is not None else "")
-            + ("<p>Both engines at the case file's speed: <a href='compare/report.html'>"
-               "compare/report.html</a></p>" if compare_md is not None else "")
-            + (img_tag(montage, "the shoe passing over the die")
-               if compare_md is not None and montage.is_file() else ""))
     path = out / "report.html"
-    path.write_text(page(f"{scene.name} die filling", body))
+    path.write_text(page(f"{scene.name} die filling", markdown_to_html(md, out)))
     return path

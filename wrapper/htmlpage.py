@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -35,10 +36,16 @@ def markdown_table(df: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+_LINK = re.compile(r"\[([^\]]+)\]\(([^)\s]+)\)")
+
+
 def _inline(text: str) -> str:
-    """Escape ``text``; `code` spans become <code>."""
-    parts = html.escape(text).split("`")
-    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+    """Escape ``text``; `code` spans become <code>, [text](relative/path) links <a>."""
+    parts = html.escape(text, quote=True).split("`")
+    out = "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+    # only relative links to files beside the report (no scheme: no javascript: URLs)
+    return _LINK.sub(lambda m: (f'<a href="{m.group(2)}">{m.group(1)}</a>'
+                                if ":" not in m.group(2) else m.group(0)), out)
 
 
 def markdown_to_html(md: str, base: Path) -> str:
