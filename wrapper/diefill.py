@@ -346,8 +346,7 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
     """report.md and a self-contained report.html of a die-fill sweep (reads results only)."""
     import html
 
-    from .beverloo import _markdown_table
-    from .htmlpage import img_tag, page
+    from .htmlpage import img_tag, markdown_table, page
 
     cols = ["engine", "speed_m_s", "fill_ratio", "mass_in_die_kg", "mass_in_shoe_kg", "mass_spilled_kg",
             "bulk_density_kg_m3", "die_packing_fraction", "density_mean_ratio", "density_cv",
@@ -365,7 +364,7 @@ def write_diefill_report(scene: Scene, table: pd.DataFrame, crit: dict, threshol
             f"critical speed is where the fill ratio crosses {threshold:g} (linear between sweep "
             f"points). Density map: the die in cells (x by z, full width in y), each cell's bulk "
             f"density over rho_bulk; spread = std / mean over cells.\n\n")
-    md = head + "\n".join(crit_lines) + "\n\n" + _markdown_table(shown) + "\n\n"
+    md = head + "\n".join(crit_lines) + "\n\n" + markdown_table(shown) + "\n\n"
     md += f"![fill ratio]({Path(fr_png).name})\n\n"
     if map_png is not None:
         md += f"![density maps]({Path(map_png).name})\n\n"
