@@ -136,10 +136,20 @@ def measure(x, r, box, strategy, threads, steps, repeats):
     stats = {"strategy": strategy, "threads": threads, "n": sim.n, "steps": steps,
              "median_psteps_per_s": med, "min": min(rates), "max": max(rates),
              "phases_s": splits[k], "neigh_builds": sim.neigh_builds,
-             "contacts_per_particle": float(np.count_nonzero(sim._touch) / sim.n),
+             "contacts_per_particle": float(_touching_entries(sim) / sim.n),
              "list_entries_per_particle": float(sim._nb_idx.size / sim.n),
              "warmup_compile_s": sim.compile_seconds}
     return stats
+
+
+def _touching_entries(sim):
+    """List entries whose spheres overlap now (the touch flags stay set after a
+    contact ends, as LIGGGHTS' do, so they are no contact count)."""
+    start, idx = sim._nb_start, sim._nb_idx
+    i = np.repeat(np.arange(start.size - 1), np.diff(start))
+    d = sim._x[i] - sim._x[idx]
+    rs = sim._radius[i] + sim._radius[idx]
+    return int(np.count_nonzero(np.einsum("ij,ij->i", d, d) < rs * rs))
 
 
 def cold_compile_seconds():

@@ -178,11 +178,14 @@ def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
                           old_start, old_idx, old_hist, old_touch, half, bounds):
     """Carry the shear history of touching pairs from the old list to the new one.
 
-    Only pairs touching now need it: any other entry would be reset by the
-    next force evaluation, which uses these same positions.  ``perm[new] =
-    old`` particle index.  With ``half`` the old entry is looked up in the
-    list of the lower old index.  New entries without history get
-    ``touch = 0`` (their ``hist`` row is never read before being zeroed).
+    As LIGGGHTS' granular list build: a pair gets its old history only if it
+    touches now (at the build's positions) and its old entry has the touch
+    flag (it touched since that entry was made, maybe not at the last step:
+    flags stay set when a contact ends, see :func:`pair.pair_forces_owner`);
+    a pair apart at the build loses its history.  ``perm[new] = old``
+    particle index.  With ``half`` the old entry is looked up in the list of
+    the lower old index.  New entries without history get ``touch = 0``
+    (their ``hist`` row is never read before being written).
     """
     nchunk = bounds.size - 1
     for c in prange(nchunk):

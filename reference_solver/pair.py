@@ -389,9 +389,12 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
     other lists that name i (``rev_start/rev_idx``, in a fixed order), then
     ``m_i * gravity`` (after the pair forces, as ``fix gravity`` does in
     ``post_force``).  Every particle is written by one thread only.
-    ``hist`` (E, 3) / ``touch`` (E,) are the shear history and "was touching
-    at the last evaluation" flag; a new contact starts from zero history, a
-    separated one is marked untouched (LIGGGHTS ``surfacesClose``).
+    ``hist`` (E, 3) / ``touch`` (E,) are the shear history and "has touched
+    since this entry was made" flag: a new contact starts from zero history; a
+    contact that ends keeps its history and flag while the pair stays in the
+    list, so a pair touching again goes on from its old history, as
+    LIGGGHTS-PUBLIC 3.8.0 does (measured against the binary:
+    ``tests/test_reference_liggghts.py::test_retouching_pair_matches_liggghts``).
     ``bounds`` (nchunk+1,) splits particles into chunks, one per thread;
     ``scratch`` comes from :func:`make_scratch`.  ``err`` (nchunk, 3) receives
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
@@ -430,7 +433,9 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                 kk[nb] = k
                 ii[nb] = i
                 fresh[nb] = 1 if touch[k] == 0 else 0
-                touch[k] = 1 if hit else 0
+                # sticky: a pair that touched keeps its history (and the flag) while it
+                # stays in the list, separated or not, as the real engine does
+                touch[k] = 1 if (hit or touch[k] != 0) else 0
                 row_of[k] = 0
                 nb += 1 if hit else 0
                 if nb == BATCH:
@@ -507,7 +512,9 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, pid,
                 kk[nb] = k
                 ii[nb] = i
                 fresh[nb] = 1 if touch[k] == 0 else 0
-                touch[k] = 1 if hit else 0
+                # sticky: a pair that touched keeps its history (and the flag) while it
+                # stays in the list, separated or not, as the real engine does
+                touch[k] = 1 if (hit or touch[k] != 0) else 0
                 nb += 1 if hit else 0
                 if nb == BATCH:
                     _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,

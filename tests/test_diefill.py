@@ -245,18 +245,18 @@ def test_tiny_die_from_one_bed_on_both_engines(tmp_path):
     m = res["liggghts"].thermo.merge(res["reference"].thermo, on="step", suffixes=("_l", "_r"))
     # 1e-6 at the start: the same bed, LIGGGHTS prints 8 significant digits
     assert m["ke_r"].iloc[0] == pytest.approx(m["ke_l"].iloc[0], rel=1e-6)
-    # 1e-2 over the first 1000 steps (the shoe sets off and shoves the bed); measured
-    # 4.4e-3.  Per-step traces (measure.trace_every = 1) agree to 1e-17 N per particle
-    # for the first ~35 steps, moving shoe included; then the first pair contacts that
-    # form between beads already touching others differ by ~1 % of their (tiny) force,
-    # in a bed at rest just as much (first at step 53), so that part is not the moving
-    # mesh; the shoved bed amplifies it fast.  A wall velocity missing from the contact
-    # or a stale candidate list is a different shove, not a per-mille one.
+    # 1e-6 over the first 1000 steps (the shoe sets off and shoves the bed); measured
+    # 2.5e-8, about LIGGGHTS' 8 printed digits.  Per-step traces (measure.trace_every = 1)
+    # agree to rounding: 1e-14 N per bead at first (LIGGGHTS recomputes the moving mesh's
+    # edge vectors from moved nodes), which the shoved bed amplifies to 1e-11 N (1e-9 N
+    # in single steps where a contact starts one step apart) by step 900.  A modelling difference is far above: a pair that separates and touches again
+    # restarting from zero shear history (LIGGGHTS keeps it) gave 4.4e-3 here, and a wall
+    # velocity missing from the contact or a stale candidate list is a different shove.
     early = m[(m["step"] > 0) & (m["step"] <= 1000)]
     assert len(early) >= 2
     rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
     print("early KE relative difference", rel)
-    assert rel < 1e-2, rel
+    assert rel < 1e-6, rel
     bed = read_bed(bed_path)
     fills = {}
     for e, r in res.items():

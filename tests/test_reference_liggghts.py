@@ -60,12 +60,15 @@ def read_dump(path):
     return frames
 
 
-def run_liggghts(deck, tmp_path, extra_files=()):
-    """Run ``deck`` from tests/data/reference in ``tmp_path``; returns the dump frames."""
+def run_liggghts(deck, tmp_path, extra_files=(), variables=()):
+    """Run ``deck`` from tests/data/reference in ``tmp_path``; returns the dump frames.
+
+    ``variables``: ``(name, value)`` pairs passed as ``-var name value``."""
     shutil.copy(DATA / deck, tmp_path / deck)
     for name, text in extra_files:
         (tmp_path / name).write_text(text)
-    proc = subprocess.run([LIGGGHTS, "-in", deck, "-log", "log.liggghts", "-echo", "none"],
+    var_args = [a for name, value in variables for a in ("-var", name, str(value))]
+    proc = subprocess.run([LIGGGHTS, "-in", deck, "-log", "log.liggghts", "-echo", "none", *var_args],
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     return read_dump(tmp_path / "traj.dump")
@@ -340,4 +343,60 @@ def test_moving_mesh_matches_liggghts(tmp_path):
                                rtol=0, atol=1e-15)  # X0 + v t, rounding of the sums of dt only
     for name, cols in QUANTITIES.items():
         err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
+        assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
+
+
+# ----------------------------------------------------------------------------- contacts that end and start again
+
+def scene_retouch(vd, strategy="owner", threads=1):
+    sim = Simulation(2e-6, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001, [5e6], [0.3], [[0.5]], [[0.5]],
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[0.0, 0, 0], [0.0102, 0, 0], [0.0206, 0, 0], [0.0, 0.03, 0]],
+                      [[0.05, 0, 0], [0, 0.02, 0], [-0.05, 0, 0], [vd, 0, 0]],
+                      [[0, 0, 0], [0, 0, 5.0], [0, 0, 0], [0, 0, 0]],
+                      [0.005] * 4, [2500] * 4, [0] * 4)
+    return sim
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+@pytest.mark.parametrize("vd, builds", [
+    (0.0, []),                                  # no rebuild at all
+    (0.18846, [1327, 2654, 3981]),  # a rebuild at the very step 1-2 touch again
+    (0.5, [500, 1000, 1501, 2002, 2502, 3002, 3502, 4002]),  # one while 1-2 are apart
+])
+def test_retouching_pair_matches_liggghts(vd, builds, strategy, tmp_path):
+    """A pair that touched, separated and touches again (spheres 1-2: steps 2004-3341,
+    apart 3342-3980, again from 3981) keeps its old shear history in LIGGGHTS-PUBLIC
+    3.8.0 as long as the pair stays in the neighbour list: the history is not reset
+    when the spheres separate.  A list rebuild while they are apart drops it (the
+    granular list build carries history only for pairs touching at the build); one
+    at the step they touch again carries it (the contact flag of a separated pair
+    stays set).  Resetting on separation -- the earlier behaviour of our solver --
+    is off by 1e-3 of the force range from step 3981 on (vd = 0 and 0.18846; the
+    die-bed discrepancy of tests/test_diefill.py, where such a re-touch came out 7x
+    LIGGGHTS' Coulomb-capped tangential force).  Tolerance RTOL as for the other decks;
+    measured: 0 (bit-identical) for every quantity, both strategies.
+    """
+    frames = run_liggghts("in.retouch", tmp_path, variables=(("vd", vd),))
+    assert max(frames) == 4200
+    sim = scene_retouch(vd, strategy=strategy)
+    seen = []
+    sim.run(0)
+    ours = [state(sim)]
+    for _ in range(4200):
+        nb = sim.neigh_builds
+        sim.run(1, setup=False)
+        if sim.neigh_builds != nb:
+            seen.append(sim.step_count)
+        ours.append(state(sim))
+    assert seen == builds  # the scene does what the parameters say (as in LIGGGHTS' log)
+    ref = np.array([frames[s] for s in range(4201)])
+    gap = np.linalg.norm(ref[:, 0, 1:4] - ref[:, 1, 1:4], axis=1) - 0.01
+    touching = np.nonzero(np.diff((gap < 0).astype(int)))[0] + 1
+    assert list(touching) == [2004, 3342, 3981]  # touch, apart, touch again
+    ours = np.array(ours)
+    for name, cols in QUANTITIES.items():
+        err = np.max(np.abs(ours[:, :, cols] - ref[:, :, cols])) / np.max(np.abs(ref[:, :, cols]))
         assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
