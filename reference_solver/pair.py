@@ -434,8 +434,9 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
                 ii[nb] = i
                 fresh[nb] = 1 if touch[k] == 0 else 0
                 # sticky: a pair that touched keeps its history (and the flag) while it
-                # stays in the list, separated or not, as the real engine does
-                touch[k] = 1 if (hit or touch[k] != 0) else 0
+                # stays in the list, separated or not, as the real engine does (bitwise "|":
+                # a short-circuit "or" is a branch that stops the scan loop vectorising)
+                touch[k] = 1 if (hit | (touch[k] != 0)) else 0
                 row_of[k] = 0
                 nb += 1 if hit else 0
                 if nb == BATCH:
@@ -513,8 +514,9 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, pid,
                 ii[nb] = i
                 fresh[nb] = 1 if touch[k] == 0 else 0
                 # sticky: a pair that touched keeps its history (and the flag) while it
-                # stays in the list, separated or not, as the real engine does
-                touch[k] = 1 if (hit or touch[k] != 0) else 0
+                # stays in the list, separated or not, as the real engine does (bitwise "|":
+                # a short-circuit "or" is a branch that stops the scan loop vectorising)
+                touch[k] = 1 if (hit | (touch[k] != 0)) else 0
                 nb += 1 if hit else 0
                 if nb == BATCH:
                     _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
