@@ -51,11 +51,13 @@ def test_same_state_at_start(both):
     assert first["ke_r"] == pytest.approx(first["ke_l"], rel=1e-6)
     early = m[(m["step"] > 0) & (m["step"] <= 400)]
     assert len(early) >= 2
-    # 1e-3 over the first 400 steps: measured here 3e-5 after 174 steps and
-    # 4e-4 after 348 (small differences amplify fast in a dense bed); a wrong
-    # force law or a missed wall contact gives percent-level differences.
+    # 1e-6 over the first 400 steps: the engines now agree to LIGGGHTS' printed 8
+    # digits (measured 4e-10 after 174 steps, 3e-8 after 348, still <= 4e-8 after
+    # 1740 steps); before a separated pair kept its shear history as LIGGGHTS does,
+    # this was 3e-5 / 4e-4, and a wrong force law or a missed wall contact gives
+    # percent-level differences.
     rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
-    assert rel < 1e-3, rel
+    assert rel < 1e-6, rel
 
 
 def test_bulk_flow_agrees(both):
