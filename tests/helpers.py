@@ -26,6 +26,14 @@ def case_dict(name: str) -> dict:
     raise FileNotFoundError(name)
 
 
+def mini_hopper() -> dict:
+    """tiny_hopper cut down to ~0.6 s of LIGGGHTS: 100 beads, 0.04 s of settle and discharge."""
+    data = case_dict("tiny_hopper")
+    for path, value in (("stages.0.count", 100), ("stages.1.max_time", 0.04), ("stages.3.duration", 0.04)):
+        data = mutate(data, path, value)
+    return data
+
+
 def mutate(data: dict, path: str, value) -> dict:
     """Copy of ``data`` with the dotted ``path`` set to ``value`` (ints index lists)."""
     out = copy.deepcopy(data)

@@ -13,7 +13,7 @@ import math
 import pandas as pd
 import pytest
 
-from helpers import case_dict, mutate
+from helpers import mini_hopper
 from wrapper.scaling import karp_flatt, run_scaling
 from wrapper.scene import scene_from_dict
 
@@ -25,10 +25,8 @@ COLUMNS = ["engine", "strategy", "workers", "repeat", "wall_s", "loop_s", "parti
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    data = case_dict("tiny_hopper")
-    for path, value in (("stages.0.count", 100), ("stages.1.max_time", 0.04)):
-        data = mutate(data, path, value)
-    scene = scene_from_dict(data, source="mini_hopper")
+    # the study replaces the discharge by its own timed steps
+    scene = scene_from_dict(mini_hopper(), source="mini_hopper")
     out = tmp_path_factory.mktemp("scaling")
     table = run_scaling(scene, out, engines={"liggghts": [1, 2], "reference": [1, 2]},
                         strategies=("owner",), repeats=1, steps=60, progress=False)

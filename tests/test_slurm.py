@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from helpers import case_dict, lgh_command, mutate, to_toml
+from helpers import lgh_command, mini_hopper, to_toml
 from slurm_cluster import PARTITION, SlurmCluster, missing_programs
 from wrapper.batch import BatchPoint, render_batch_script
 from wrapper.errors import LghError, SchedulerError
@@ -63,12 +63,8 @@ def cluster(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def mini_case(tmp_path_factory):
-    # tiny_hopper cut down to ~0.6 s of LIGGGHTS (100 beads, 0.04 s settle and discharge).
-    data = case_dict("tiny_hopper")
-    for path, value in (("stages.0.count", 100), ("stages.1.max_time", 0.04), ("stages.3.duration", 0.04)):
-        data = mutate(data, path, value)
     path = tmp_path_factory.mktemp("case") / "mini_hopper.toml"
-    path.write_text(to_toml(data))
+    path.write_text(to_toml(mini_hopper()))
     return path
 
 

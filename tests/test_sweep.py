@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from helpers import case_dict, lgh_command, mutate, to_toml
+from helpers import lgh_command, mini_hopper, to_toml
 from wrapper.cli import main
 from wrapper.profiles import LocalProfile
 from wrapper.scene import load_scene
@@ -30,11 +30,8 @@ POINT_TIMEOUT_S = 40.0
 
 @pytest.fixture(scope="module")
 def mini_case(tmp_path_factory):
-    data = case_dict("tiny_hopper")
-    for path, value in (("stages.0.count", 100), ("stages.1.max_time", 0.04), ("stages.3.duration", 0.04)):
-        data = mutate(data, path, value)
     path = tmp_path_factory.mktemp("case") / "mini_hopper.toml"
-    path.write_text(to_toml(data))
+    path.write_text(to_toml(mini_hopper()))
     return path
 
 
