@@ -90,7 +90,11 @@ def sort_by_cell(x, keep, lo, inv, ncell):
 
 
 @njit_parallel
-def _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, counts):
+def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, fill, counts,
+                    start, idx):
+    """One walk over the 27 cells around each particle, done twice by the caller:
+    ``fill=False`` writes each particle's number of list partners into ``counts``;
+    ``fill=True`` writes the partners into ``idx`` from ``start[i]`` on, in the same order."""
     nchunk = bounds.size - 1
     nx = ncell[0]
     ny = ncell[1]
@@ -104,7 +108,7 @@ def _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, 
             cx = min(max(int((xi - lo[0]) * inv[0]), 0), nx - 1)
             cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
             cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
-            cnt = 0
+            pos = start[i] if fill else 0
             for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
                 for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
                     for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
@@ -120,56 +124,26 @@ def _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, 
                             dz = zi - x[j, 2]
                             cut = ri + radius[j]
                             if dx * dx + dy * dy + dz * dz < cut * cut:
-                                cnt += 1
-            counts[i] = cnt
-
-
-@njit_parallel
-def _fill_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, start, idx):
-    nchunk = bounds.size - 1
-    nx = ncell[0]
-    ny = ncell[1]
-    nz = ncell[2]
-    for c in prange(nchunk):
-        for i in range(bounds[c], bounds[c + 1]):
-            xi = x[i, 0]
-            yi = x[i, 1]
-            zi = x[i, 2]
-            ri = radius[i] + skin
-            cx = min(max(int((xi - lo[0]) * inv[0]), 0), nx - 1)
-            cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
-            cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
-            pos = start[i]
-            for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
-                for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                    for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
-                        cc = (zz * ny + yy) * nx + xx
-                        jlo = cell_start[cc]
-                        if half and jlo <= i:
-                            jlo = i + 1
-                        for j in range(jlo, cell_start[cc + 1]):
-                            if j == i:
-                                continue
-                            dx = xi - x[j, 0]
-                            dy = yi - x[j, 1]
-                            dz = zi - x[j, 2]
-                            cut = ri + radius[j]
-                            if dx * dx + dy * dy + dz * dz < cut * cut:
-                                idx[pos] = j
+                                if fill:
+                                    idx[pos] = j
                                 pos += 1
+            if not fill:
+                counts[i] = pos
 
 
 def build_neighbor_list(x, radius, lo, inv, ncell, cell_start, skin, half, bounds):
     """CSR Verlet list ``(start (n+1,) int64, idx (E,) int32)`` of sorted particles."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
-    if n:
-        _count_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, counts)
     start = np.zeros(n + 1, np.int64)
+    if n:
+        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, False, counts,
+                        start, np.empty(0, np.int32))
     np.cumsum(counts, out=start[1:])
     idx = np.empty(int(start[-1]), np.int32)
     if n:
-        _fill_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, start, idx)
+        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, True, counts,
+                        start, idx)
     return start, idx
 
 
