@@ -358,3 +358,14 @@ def test_report_links_are_relative_only(tmp_path):
     out = markdown_to_html("see [the compare](compare/report.html) and [x](javascript:alert(1))", tmp_path)
     assert '<a href="compare/report.html">the compare</a>' in out
     assert "<a href=\"javascript" not in out and "[x](javascript:alert(1))" in out
+
+
+def test_report_table_keeps_a_pipe_inside_a_cell(tmp_path):
+    import pandas as pd
+
+    from wrapper.htmlpage import markdown_table, markdown_to_html
+
+    md = markdown_table(pd.DataFrame({"status": ["failed"], "error": ["ERROR: a | b (x.cpp:1)"]}))
+    out = markdown_to_html(md, tmp_path)
+    # one row of two cells, the engine's error line whole
+    assert "<td>failed</td><td>ERROR: a | b (x.cpp:1)</td></tr></table>" in out

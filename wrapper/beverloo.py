@@ -80,9 +80,7 @@ def run_beverloo(scene: Scene, orifices: list[float], out: Path, *, engines=("li
 
 def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: float, k: float) -> Path:
     """report.md and a self-contained report.html (plot embedded) of a Beverloo sweep."""
-    import html
-
-    from .htmlpage import img_tag, markdown_table, page
+    from .htmlpage import markdown_table, markdown_to_html, page
 
     cols = ["engine", "orifice_m", "orifice_over_d", "rate_kg_s", "rate_stderr", "beverloo_kg_s",
             "rel_err_vs_beverloo", "bulk_density", "packing_fraction", "fitted_c", "status", "error"]
@@ -92,9 +90,6 @@ def write_report(scene: Scene, table: pd.DataFrame, png: Path, out: Path, *, c: 
           "rates from the steady window of each discharge curve (error: 1 sigma of 4 sub-windows).\n\n"
           + markdown_table(shown) + f"\n\n![Beverloo]({Path(png).name})\n")
     (out / "report.md").write_text(md)
-    body = (f"<h1>{html.escape(scene.name)}: discharge rate against orifice (Beverloo)</h1>"
-            f"<p>C = {c}, k = {k}; bulk density measured from each settled bed.</p>"
-            f"{shown.to_html(index=False, na_rep='–')}{img_tag(png, 'Beverloo')}")
     path = out / "report.html"
-    path.write_text(page(f"{scene.name} Beverloo", body))
+    path.write_text(page(f"{scene.name} Beverloo", markdown_to_html(md, out)))
     return path

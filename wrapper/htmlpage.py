@@ -29,13 +29,15 @@ def markdown_table(df: pd.DataFrame) -> str:
     def cell(v):
         if isinstance(v, float):
             return "–" if v != v else f"{v:.4g}"
-        return "–" if v is None else str(v)
+        # a "|" inside a cell (an engine's error line) is escaped, as GitHub markdown does
+        return "–" if v is None else str(v).replace("|", "\\|")
 
     lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines)
 
 
+_CELL_SPLIT = re.compile(r"(?<!\\)\|")
 _LINK = re.compile(r"\[([^\]]+)\]\(([^)\s]+)\)")
 
 
@@ -64,7 +66,8 @@ def markdown_to_html(md: str, base: Path) -> str:
             out.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in items) + "</ul>")
             items.clear()
         if rows:
-            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in rows]
+            cells = [[c.strip().replace("\\|", "|") for c in _CELL_SPLIT.split(r.strip()[1:-1])]
+                     for r in rows]
             head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
             body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
                            for r in cells[1:] if not set("".join(r)) <= set("-: "))

@@ -131,9 +131,7 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
 
 def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path) -> Path:
     """report.md and a self-contained report.html (speedup.png embedded) of a scaling study."""
-    import html
-
-    from .htmlpage import img_tag, markdown_table, page
+    from .htmlpage import markdown_table, markdown_to_html, page
 
     med = median_table(table)
     machine = table["machine"].iloc[0] if len(table) else ""
@@ -147,12 +145,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path) -> Path:
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)
           + (f"\n{fails}\n" if fails else "") + "\n\n![speedup](speedup.png)\n")
     (out / "report.md").write_text(md)
-    body = (f"<h1>{html.escape(scene.name)}: speedup</h1><p>{html.escape(note)}</p>"
-            + med.to_html(index=False, float_format=lambda v: f"{v:.4g}", na_rep="–")
-            + "".join(f"<p><b>{html.escape(line.strip('- '))}</b></p>" for line in fails.splitlines() if line)
-            + img_tag(out / "speedup.png", "speedup, efficiency and phase profile"))
     path = out / "report.html"
-    path.write_text(page(f"{scene.name} speedup", body))
+    path.write_text(page(f"{scene.name} speedup", markdown_to_html(md, out)))
     return path
 
 
