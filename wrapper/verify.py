@@ -300,9 +300,7 @@ def run_verify(out: Path, engines=("liggghts", "reference"), tests=(1, 2, 3, 4),
 
 def write_verify_report(table: pd.DataFrame, pngs: list[Path], out: Path) -> Path:
     """report.md and a self-contained report.html: checks, every deviation explained, plots."""
-    import html
-
-    from .htmlpage import img_tag, page
+    from .htmlpage import markdown_to_html, page
 
     def fmt(v):
         return "–" if v is None or (isinstance(v, float) and v != v) else (f"{v:.6g}" if isinstance(v, float) else str(v))
@@ -331,7 +329,6 @@ def write_verify_report(table: pd.DataFrame, pngs: list[Path], out: Path) -> Pat
         lines += ["", f"![{Path(p).stem}]({Path(p).name})"]
     md = "\n".join(lines) + "\n"
     (out / "report.md").write_text(md)
-    imgs = "".join(img_tag(p, Path(p).stem) for p in pngs)
     path = out / "report.html"
-    path.write_text(page("lgh verify", "<pre>" + html.escape(md) + "</pre>" + imgs))
+    path.write_text(page("lgh verify", markdown_to_html(md, out)))
     return path
