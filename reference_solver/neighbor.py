@@ -8,13 +8,17 @@ pair and wall contact is carried over to the new list and the new particle
 order.
 
 A pair (i, j) is listed when ``|x_i - x_j| < R_i + R_j + skin`` (LIGGGHTS'
-granular list criterion).  Lists are CSR arrays: ``start`` (n+1,) int64 and
-``idx`` (E,) int32.  ``half=True`` keeps each pair once, in the list of the
-lower index (both force strategies use this; ``owner`` adds the reverse
-lists of :func:`reference_solver.pair.reverse_list`); ``half=False`` keeps it
-in both lists.  The building order of
-entries depends only on positions and the particle order, never on the
-thread count.
+granular list criterion).  Lists are CSR arrays: ``start`` (n+1,) int64,
+``idx`` (E,) int32 and ``owner`` (E,) int32 (the list owner of each entry).
+Each pair is listed once, in the list of the particle with the *smaller
+id*: the orientation in which the contact law is evaluated (the one in which
+the two-body trajectories agree with LIGGGHTS bit for bit,
+tests/test_reference_liggghts.py), so the force kernels never swap an entry
+round: looking up and comparing the ids of every contact cost 3-4 ns of the
+~13 ns that gathering a contact's data took.  Both force strategies use this half list; ``owner`` adds the
+reverse lists of :func:`reference_solver.pair.reverse_list`.  The building
+order of entries depends only on positions and the particle order, never on
+the thread count.
 
 Units: m.
 """
@@ -90,11 +94,12 @@ def sort_by_cell(x, keep, lo, inv, ncell):
 
 
 @njit_parallel
-def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, fill, counts,
+def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, fill, counts,
                     start, idx):
     """One walk over the 27 cells around each particle, done twice by the caller:
     ``fill=False`` writes each particle's number of list partners into ``counts``;
-    ``fill=True`` writes the partners into ``idx`` from ``start[i]`` on, in the same order."""
+    ``fill=True`` writes the partners into ``idx`` from ``start[i]`` on, in the same order.
+    Each pair is found once, by its lower index (half stencil)."""
     nchunk = bounds.size - 1
     nx = ncell[0]
     ny = ncell[1]
@@ -113,12 +118,7 @@ def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, f
                 for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
                     for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
                         cc = (zz * ny + yy) * nx + xx
-                        jlo = cell_start[cc]
-                        if half and jlo <= i:
-                            jlo = i + 1
-                        for j in range(jlo, cell_start[cc + 1]):
-                            if j == i:
-                                continue
+                        for j in range(max(cell_start[cc], i + 1), cell_start[cc + 1]):
                             dx = xi - x[j, 0]
                             dy = yi - x[j, 1]
                             dz = zi - x[j, 2]
@@ -131,25 +131,59 @@ def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, f
                 counts[i] = pos
 
 
-def build_neighbor_list(x, radius, lo, inv, ncell, cell_start, skin, half, bounds):
-    """CSR Verlet list ``(start (n+1,) int64, idx (E,) int32)`` of sorted particles."""
+def build_neighbor_list(x, radius, pid, lo, inv, ncell, cell_start, skin, bounds):
+    """Half Verlet list (by id, see the module doc) of sorted particles:
+    ``(start (n+1,) int64, idx (E,) int32, owner (E,) int32)``."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     start = np.zeros(n + 1, np.int64)
     if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, False, counts,
+        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, False, counts,
                         start, np.empty(0, np.int32))
     np.cumsum(counts, out=start[1:])
     idx = np.empty(int(start[-1]), np.int32)
     if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, half, bounds, True, counts,
+        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, True, counts,
                         start, idx)
-    return start, idx
+    return _orient_by_id(start, idx, pid)
+
+
+@njit
+def _orient_by_id(start, idx, pid):
+    """Move every entry of a half list by index into the list of its pair's smaller-id
+    particle (a stable counting sort by that owner; the order is thread-count free).
+    Finding the pairs by index keeps the half stencil: testing ids during the cell
+    walk would visit twice the candidates.  Returns ``(start, idx, owner)``."""
+    n = start.size - 1
+    nent = idx.size
+    own = np.empty(nent, np.int32)
+    other = np.empty(nent, np.int32)
+    counts = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        for k in range(start[i], start[i + 1]):
+            j = idx[k]
+            sw = pid[j] < pid[i]
+            o = j if sw else i
+            own[k] = o
+            other[k] = i if sw else j
+            counts[o + 1] += 1
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    fill = counts[:n].copy()
+    new_idx = np.empty(nent, np.int32)
+    owner = np.empty(nent, np.int32)
+    for k in range(nent):
+        o = own[k]
+        p = fill[o]
+        new_idx[p] = other[k]
+        owner[p] = o
+        fill[o] = p + 1
+    return counts, new_idx, owner
 
 
 @njit_parallel
 def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
-                          old_start, old_idx, old_hist, old_touch, half, bounds):
+                          old_start, old_idx, old_hist, old_touch, bounds):
     """Carry the shear history of touching pairs from the old list to the new one.
 
     As LIGGGHTS' granular list build: a pair gets its old history only if it
@@ -157,8 +191,8 @@ def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
     flag (it touched since that entry was made, maybe not at the last step:
     flags stay set when a contact ends, see :func:`pair.pair_forces_owner`);
     a pair apart at the build loses its history.  ``perm[new] = old``
-    particle index.  With ``half`` the old entry is looked up in the list of
-    the lower old index.  New entries without history get ``touch = 0``
+    particle index.  Old and new lists both list a pair under its smaller-id
+    particle, so the old entry is in the list of the owner's old index.  New entries without history get ``touch = 0``
     (their ``hist`` row is never read before being written).
     """
     nchunk = bounds.size - 1
@@ -176,13 +210,8 @@ def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
                 if dx * dx + dy * dy + dz * dz >= rs * rs:
                     continue
                 oj = perm[j]
-                a = oi
-                b = oj
-                if half and oj < oi:
-                    a = oj
-                    b = oi
-                for m in range(old_start[a], old_start[a + 1]):
-                    if old_idx[m] == b:
+                for m in range(old_start[oi], old_start[oi + 1]):
+                    if old_idx[m] == oj:
                         if old_touch[m] != 0:
                             hist[k, 0] = old_hist[m, 0]
                             hist[k, 1] = old_hist[m, 1]

@@ -180,23 +180,41 @@ def _contact_math(S, m, dt, update):
     return kn, deltan, enx, eny, enz, ri, rj
 
 
+@njit_always_inline
+def _overlapping(m, nb, deltan, ri, rj, frac):
+    """1 if column ``m`` (< ``nb``) overlaps by more than ``frac`` of the smaller radius."""
+    rmin = ri if ri < rj else rj
+    return 1 if (deltan > frac * rmin) & (m < nb) else 0
+
+
 @njit
-def compute_batch_plain(S, dt, update):
-    """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction)."""
+def compute_batch_plain(S, dt, update, nb=0, frac=math.inf):
+    """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction).
+
+    Returns how many of the first ``nb`` columns overlap by more than ``frac``
+    of the smaller radius (counted in the same SIMD loop; the caller finds
+    which one only when there is one).
+    """
+    nover = 0
     for m in range(_B):
-        _contact_math(S, m, dt, update)
+        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update)
+        nover += _overlapping(m, nb, deltan, ri, rj, frac)
+    return nover
 
 
 @njit
-def compute_batch_rolling(S, dt, update):
+def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
     ``Tr = (w_i - w_j) * (rmu kn deltan reff / |w_i - w_j|)`` minus its normal
     part; ``T_i -= Tr``, ``T_j += Tr``; nothing when ``|w_i - w_j| = 0``.
+    Returns the overlap count as :func:`compute_batch_plain`.
     """
     B = _B
+    nover = 0
     for m in range(B):
         kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update)
+        nover += _overlapping(m, nb, deltan, ri, rj, frac)
         w1 = S[R_WIX * B + m] - S[R_WJX * B + m]
         w2 = S[R_WIY * B + m] - S[R_WJY * B + m]
         w3 = S[R_WIZ * B + m] - S[R_WJZ * B + m]
@@ -217,21 +235,19 @@ def compute_batch_rolling(S, dt, update):
         S[R_TQX * B + m] = S[R_TQX * B + m] + a1
         S[R_TQY * B + m] = S[R_TQY * B + m] + a2
         S[R_TQZ * B + m] = S[R_TQZ * B + m] + a3
+    return nover
 
 
 @njit_always_inline
-def _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
-            table, roll, swap):
-    """Copy the canonical-orientation data of ``nb`` touching entries into ``S``."""
+def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
+            table, roll):
+    """Copy the data of ``nb`` touching entries into ``S``: the list owner is
+    the first particle of the pair (it has the smaller id, see neighbor.py)."""
     B = _B
     for m in range(nb):
         k = kk[m]
-        i = ii[m]
-        j = nb_idx[k]
-        sw = pid[j] < pid[i]
-        p = j if sw else i
-        q = i if sw else j
-        swap[m] = 1 if sw else 0
+        p = owner[k]
+        q = nb_idx[k]
         dx = x[p, 0] - x[q, 0]
         dy = x[p, 1] - x[q, 1]
         dz = x[p, 2] - x[q, 2]
@@ -268,28 +284,29 @@ def _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
 
 
 @njit_always_inline
-def _compute(S, dt, update, roll):
+def _compute(S, dt, update, roll, nb, frac):
     if roll is not None:
-        compute_batch_rolling(S, dt, update)
-    else:
-        compute_batch_plain(S, dt, update)
-
-
-@njit_always_inline
-def _check_overlap(S, m, c, i, overlap_fraction, err):
-    B = _B
-    ri = S[R_RI * B + m]
-    rj = S[R_RJ * B + m]
-    rmin = ri if ri < rj else rj
-    dn = S[R_DELTAN * B + m]
-    if dn > overlap_fraction * rmin and err[c, 0] == 0.0:
-        err[c, 0] = OVERLAP_PAIR
-        err[c, 1] = i
-        err[c, 2] = dn / rmin
+        return compute_batch_rolling(S, dt, update, nb, frac)
+    return compute_batch_plain(S, dt, update, nb, frac)
 
 
 @njit
-def _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
+def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
+    """The slow path of the overlap check: record the first offending contact of the batch."""
+    B = _B
+    for m in range(nb):
+        ri = S[R_RI * B + m]
+        rj = S[R_RJ * B + m]
+        rmin = ri if ri < rj else rj
+        dn = S[R_DELTAN * B + m]
+        if dn > overlap_fraction * rmin and err[c, 0] == 0.0:
+            err[c, 0] = OVERLAP_PAIR
+            err[c, 1] = owner[kk[m]]
+            err[c, 2] = dn / rmin
+
+
+@njit
+def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
                  hist, table, roll, dt, update, f, torque, res, row_of, row, overlap_fraction,
                  err):
     """Evaluate a batch; add each contact's force and torque to its list owner
@@ -297,55 +314,48 @@ def _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype
     torque) in the next free row of ``res``, the row number in ``row_of[k]``.
     Returns the next free row."""
     B = _B
-    _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
-            table, roll, swap)
-    _compute(S, dt, update, roll)
+    _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
+            table, roll)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction)
     for m in range(nb):
         k = kk[m]
-        i = ii[m]
-        # the list owner i is the first (smaller-id) particle unless swapped
-        sw = swap[m] != 0
-        sgn = -1.0 if sw else 1.0
-        fx = sgn * S[R_FX * B + m]
-        fy = sgn * S[R_FY * B + m]
-        fz = sgn * S[R_FZ * B + m]
-        mine = R_TQX if sw else R_TPX
-        other = R_TPX if sw else R_TQX
+        i = owner[k]
+        fx = S[R_FX * B + m]
+        fy = S[R_FY * B + m]
+        fz = S[R_FZ * B + m]
         f[i, 0] += fx
         f[i, 1] += fy
         f[i, 2] += fz
-        torque[i, 0] += S[mine * B + m]
-        torque[i, 1] += S[(mine + 1) * B + m]
-        torque[i, 2] += S[(mine + 2) * B + m]
+        torque[i, 0] += S[R_TPX * B + m]
+        torque[i, 1] += S[R_TPY * B + m]
+        torque[i, 2] += S[R_TPZ * B + m]
         res[row, 0] = -fx
         res[row, 1] = -fy
         res[row, 2] = -fz
-        res[row, 3] = S[other * B + m]
-        res[row, 4] = S[(other + 1) * B + m]
-        res[row, 5] = S[(other + 2) * B + m]
+        res[row, 3] = S[R_TQX * B + m]
+        res[row, 4] = S[R_TQY * B + m]
+        res[row, 5] = S[R_TQZ * B + m]
         row_of[k] = row
         row += 1
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
-        _check_overlap(S, m, c, i, overlap_fraction, err)
+    if nover:
+        _report_overlap(nb, c, kk, owner, S, overlap_fraction, err)
     return row
 
 
 @njit
-def _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid, nb_idx,
+def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
                 hist, table, roll, dt, update, b, overlap_fraction, err):
     B = _B
-    _gather(nb, kk, ii, fresh, S, x, v, omega, radius, mass, ptype, pid, nb_idx, hist,
-            table, roll, swap)
-    _compute(S, dt, update, roll)
+    _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
+            table, roll)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction)
     for m in range(nb):
         k = kk[m]
-        i = ii[m]
-        j = nb_idx[k]
-        sw = swap[m] != 0
-        p = j if sw else i
-        q = i if sw else j
+        p = owner[k]
+        q = nb_idx[k]
         fx = S[R_FX * B + m]
         fy = S[R_FY * B + m]
         fz = S[R_FZ * B + m]
@@ -364,25 +374,26 @@ def _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype,
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
-        _check_overlap(S, m, c, i, overlap_fraction, err)
+    if nover:
+        _report_overlap(nb, c, kk, owner, S, overlap_fraction, err)
 
 
 def make_scratch(nchunk):
-    """Per-chunk work arrays of the pair kernels: ``(S, kk, ii, fresh, swap)``."""
+    """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)``."""
     return (np.zeros((nchunk, NROW * BATCH)), np.zeros((nchunk, BATCH), np.int64),
-            np.zeros((nchunk, BATCH), np.int64), np.zeros((nchunk, BATCH), np.uint8),
             np.zeros((nchunk, BATCH), np.uint8))
 
 
 @njit_parallel
-def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
+def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll,
                       dt, update, gravity, f, torque, bounds,
                       overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
     Pass 1 evaluates every touching entry k of the half list ``nb_start/nb_idx``
-    once (canonical orientation): the list owner's force and torque are added
+    (``owner[k]`` = its list owner, the smaller-id particle of the pair) once:
+    the list owner's force and torque are added
     to ``f``/``torque`` in list order, the partner's are stored in a row of
     ``res`` (E+1, 6), ``row_of[k]`` (row 0 is all zeros and stands for "not
     touching").  Pass 2 adds to each particle i the rows of the entries of
@@ -400,14 +411,12 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
     ``overlap_fraction`` in each chunk.
     """
-    S_all, kk_all, ii_all, fr_all, sw_all = scratch
+    S_all, kk_all, fr_all = scratch
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         S = S_all[c]
         kk = kk_all[c]
-        ii = ii_all[c]
         fresh = fr_all[c]
-        swap = sw_all[c]
         nb = 0
         # rows of this chunk: one per list entry of the chunk at most, after row 0
         row = nb_start[bounds[c]] + 1
@@ -418,34 +427,32 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
             torque[i, 0] = 0.0
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
-        for i in range(bounds[c], bounds[c + 1]):
-            xi = x[i, 0]
-            yi = x[i, 1]
-            zi = x[i, 2]
-            ri = radius[i]
-            for k in range(nb_start[i], nb_start[i + 1]):
-                j = nb_idx[k]
-                dx = xi - x[j, 0]
-                dy = yi - x[j, 1]
-                dz = zi - x[j, 2]
-                rs = ri + radius[j]
-                hit = dx * dx + dy * dy + dz * dz < rs * rs
-                kk[nb] = k
-                ii[nb] = i
-                fresh[nb] = 1 if touch[k] == 0 else 0
-                # sticky: a pair that touched keeps its history (and the flag) while it
-                # stays in the list, separated or not, as the real engine does (bitwise "|":
-                # a short-circuit "or" is a branch that stops the scan loop vectorising)
-                touch[k] = 1 if (hit | (touch[k] != 0)) else 0
-                row_of[k] = 0
-                nb += 1 if hit else 0
-                if nb == BATCH:
-                    row = _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
-                                       ptype, pid, nb_idx, hist, table, roll, dt, update, f,
-                                       torque, res, row_of, row, overlap_fraction, err)
-                    nb = 0
+        # one flat loop over the chunk's entries (a loop per particle, 2-10 entries
+        # long, cost a mispredicted exit branch per particle)
+        for k in range(nb_start[bounds[c]], nb_start[bounds[c + 1]]):
+            i = owner[k]
+            j = nb_idx[k]
+            dx = x[i, 0] - x[j, 0]
+            dy = x[i, 1] - x[j, 1]
+            dz = x[i, 2] - x[j, 2]
+            rs = radius[i] + radius[j]
+            hit = dx * dx + dy * dy + dz * dz < rs * rs
+            kk[nb] = k
+            t = touch[k]
+            fresh[nb] = 1 if t == 0 else 0
+            # sticky: a pair that touched keeps its history (and the flag) while it
+            # stays in the list, separated or not, as the real engine does (bitwise "|":
+            # a short-circuit "or" is a branch that stops the scan loop vectorising)
+            touch[k] = 1 if (hit | (t != 0)) else 0
+            row_of[k] = 0
+            nb += 1 if hit else 0
+            if nb == BATCH:
+                row = _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
+                                   owner, nb_idx, hist, table, roll, dt, update, f, torque,
+                                   res, row_of, row, overlap_fraction, err)
+                nb = 0
         if nb:
-            _flush_slots(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
+            _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                          nb_idx, hist, table, roll, dt, update, f, torque, res, row_of, row,
                          overlap_fraction, err)
     gx = gravity[0]
@@ -478,7 +485,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, pid,
 
 
 @njit_parallel
-def pair_forces_half(x, v, omega, radius, mass, ptype, pid,
+def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
                      nb_start, nb_idx, hist, touch, table, roll,
                      dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Pair-once forces from a half neighbour list into per-thread buffers.
@@ -488,43 +495,34 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, pid,
     Chunk c writes only ``buf[c]``.  Other arguments as in
     :func:`pair_forces_owner`.
     """
-    S_all, kk_all, ii_all, fr_all, sw_all = scratch
+    S_all, kk_all, fr_all = scratch
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         b = buf[c]
         S = S_all[c]
         kk = kk_all[c]
-        ii = ii_all[c]
         fresh = fr_all[c]
-        swap = sw_all[c]
         nb = 0
-        for i in range(bounds[c], bounds[c + 1]):
-            xi = x[i, 0]
-            yi = x[i, 1]
-            zi = x[i, 2]
-            ri = radius[i]
-            for k in range(nb_start[i], nb_start[i + 1]):
-                j = nb_idx[k]
-                dx = xi - x[j, 0]
-                dy = yi - x[j, 1]
-                dz = zi - x[j, 2]
-                rs = ri + radius[j]
-                hit = dx * dx + dy * dy + dz * dz < rs * rs
-                kk[nb] = k
-                ii[nb] = i
-                fresh[nb] = 1 if touch[k] == 0 else 0
-                # sticky: a pair that touched keeps its history (and the flag) while it
-                # stays in the list, separated or not, as the real engine does (bitwise "|":
-                # a short-circuit "or" is a branch that stops the scan loop vectorising)
-                touch[k] = 1 if (hit | (touch[k] != 0)) else 0
-                nb += 1 if hit else 0
-                if nb == BATCH:
-                    _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass,
-                                ptype, pid, nb_idx, hist, table, roll, dt, update, b,
-                                overlap_fraction, err)
-                    nb = 0
+        for k in range(nb_start[bounds[c]], nb_start[bounds[c + 1]]):
+            i = owner[k]
+            j = nb_idx[k]
+            dx = x[i, 0] - x[j, 0]
+            dy = x[i, 1] - x[j, 1]
+            dz = x[i, 2] - x[j, 2]
+            rs = radius[i] + radius[j]
+            hit = dx * dx + dy * dy + dz * dz < rs * rs
+            kk[nb] = k
+            t = touch[k]
+            fresh[nb] = 1 if t == 0 else 0
+            # sticky flag, bitwise "|": see pair_forces_owner
+            touch[k] = 1 if (hit | (t != 0)) else 0
+            nb += 1 if hit else 0
+            if nb == BATCH:
+                _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
+                            nb_idx, hist, table, roll, dt, update, b, overlap_fraction, err)
+                nb = 0
         if nb:
-            _flush_half(nb, c, kk, ii, fresh, swap, S, x, v, omega, radius, mass, ptype, pid,
+            _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                         nb_idx, hist, table, roll, dt, update, b, overlap_fraction, err)
 
 

@@ -626,14 +626,14 @@ class Simulation:
         t0 = perf()
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
-                              self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
+                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
                               self.table, self._roll, self.dt, update, self.gravity,
                               self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
                               self._pair_scratch, self._res, self._row_of,
                               self._rev_start, self._rev_idx)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
-                             self._pid, self._nb_start, self._nb_idx, self._hist, self._touch,
+                             self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
                              self.table, self._roll, self.dt, update, self._buf, self._bounds,
                              self.overlap_fraction, self._err, self._pair_scratch)
             reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
@@ -722,6 +722,7 @@ class Simulation:
         z64 = np.zeros(0, np.int64)
         self._nb_start = np.zeros(1, np.int64)
         self._nb_idx = np.zeros(0, np.int32)
+        self._nb_owner = np.zeros(0, np.int32)
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
@@ -773,17 +774,18 @@ class Simulation:
         n = nkeep
         bounds0 = balanced_bounds(np.ones(n), nchunk)
 
-        # both strategies evaluate each pair once from a half list; "owner" adds the
-        # reverse (partner) lists so that every particle can sum its own contacts
-        half = True
-        start, idx = build_neighbor_list(self._x, self._radius, lo, inv, ncell, cell_start,
-                                         self.skin, half, bounds0)
+        # both strategies evaluate each pair once from a half list (each pair under its
+        # smaller-id particle); "owner" adds the reverse (partner) lists so that every
+        # particle can sum its own contacts
+        start, idx, owner = build_neighbor_list(self._x, self._radius, self._pid, lo, inv, ncell,
+                                                cell_start, self.skin, bounds0)
         hist = np.empty((idx.size, 3))
         touch = np.zeros(idx.size, np.uint8)
         if n:
             transfer_pair_history(self._x, self._radius, start, idx, hist, touch, perm,
-                                  old[0], old[1], old[2], old[3], half, bounds0)
+                                  old[0], old[1], old[2], old[3], bounds0)
         self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
+        self._nb_owner = owner
         if self.strategy == "owner":
             self._rev_start, self._rev_idx = reverse_list(start, idx, n)
             # rows are written before they are read in every evaluation; row 0 stays
