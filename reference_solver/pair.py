@@ -54,7 +54,7 @@ import numpy as np
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .errors import OVERLAP_PAIR
-from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
+from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
 
 #: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, 20 kB: stays in L1)
 BATCH = 64
@@ -78,9 +78,11 @@ _B = BATCH
 
 
 @njit_always_inline
-def _contact_math(S, m, dt, update):
+def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu):
     """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
 
+    The type-pair constants come from the scratch rows, or, when ``pc`` is not
+    None (all particles of one type), from the scalars ``pkn .. pmu``.
     Returns ``(kn, deltan, enx, eny, enz)`` for the rolling-friction term.
     """
     B = _B
@@ -117,11 +119,22 @@ def _contact_math(S, m, dt, update):
 
     reff = ri * rj / (ri + rj)
     sqrtval = math.sqrt(reff * deltan)
-    sn = S[R_SN * B + m] * sqrtval
-    st = S[R_ST * B + m] * sqrtval
-    kn = S[R_KN * B + m] * sqrtval
+    if pc is None:
+        csn = S[R_SN * B + m]
+        cst = S[R_ST * B + m]
+        ckn = S[R_KN * B + m]
+        cg = S[R_G * B + m]
+        cmu = S[R_MU * B + m]
+    else:
+        csn = psn
+        cst = pst
+        ckn = pkn
+        cg = pg
+        cmu = pmu
+    sn = csn * sqrtval
+    st = cst * sqrtval
+    kn = ckn * sqrtval
     kt = st
-    cg = S[R_G * B + m]
     gamman = cg * math.sqrt(sn * meff)
     gammat = cg * math.sqrt(st * meff)
     fn = -gamman * vn + kn * deltan
@@ -142,7 +155,7 @@ def _contact_math(S, m, dt, update):
     ft2 = -(kt * s1)
     ft3 = -(kt * s2)
     ft_shear = kt * shrmag
-    ft_friction = S[R_MU * B + m] * abs(fn)
+    ft_friction = cmu * abs(fn)
     # Coulomb: both branches evaluated, the right one selected (same bits as if/else)
     capped = ft_shear > ft_friction
     nonzero = shrmag != 0.0
@@ -187,23 +200,35 @@ def _overlapping(m, nb, deltan, ri, rj, frac):
     return 1 if (deltan > frac * rmin) & (m < nb) else 0
 
 
+@njit_always_inline
+def _constants(pc):
+    """The one type pair's constants ``(kn, sn, st, gamma, mu, rmu)``, or zeros when
+    ``pc`` is None (then the kernels read them from the scratch rows)."""
+    if pc is None:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return pc[C_KN], pc[C_SN], pc[C_ST], pc[C_GAMMA], pc[C_MU], pc[C_RMU]
+
+
 @njit
-def compute_batch_plain(S, dt, update, nb=0, frac=math.inf):
+def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None):
     """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction).
 
     Returns how many of the first ``nb`` columns overlap by more than ``frac``
     of the smaller radius (counted in the same SIMD loop; the caller finds
-    which one only when there is one).
+    which one only when there is one).  ``pc``: the contact constants (NCOL,)
+    when every particle has the same type, else None (see :func:`_gather`).
     """
+    pkn, psn, pst, pg, pmu, prmu = _constants(pc)
     nover = 0
     for m in range(_B):
-        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update)
+        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update, pc, pkn, psn, pst,
+                                                          pg, pmu)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
     return nover
 
 
 @njit
-def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf):
+def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
     ``Tr = (w_i - w_j) * (rmu kn deltan reff / |w_i - w_j|)`` minus its normal
@@ -211,16 +236,19 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf):
     Returns the overlap count as :func:`compute_batch_plain`.
     """
     B = _B
+    pkn, psn, pst, pg, pmu, prmu = _constants(pc)
     nover = 0
     for m in range(B):
-        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update)
+        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update, pc, pkn, psn, pst,
+                                                          pg, pmu)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
+        crmu = S[R_RMU * B + m] if pc is None else prmu
         w1 = S[R_WIX * B + m] - S[R_WJX * B + m]
         w2 = S[R_WIY * B + m] - S[R_WJY * B + m]
         w3 = S[R_WIZ * B + m] - S[R_WJZ * B + m]
         wmag = math.sqrt(w1 * w1 + w2 * w2 + w3 * w3)
         reff = ri * rj / (ri + rj)
-        scale = S[R_RMU * B + m] * kn * deltan * reff / wmag
+        scale = crmu * kn * deltan * reff / wmag
         t1 = w1 * scale
         t2 = w2 * scale
         t3 = w3 * scale
@@ -240,9 +268,12 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf):
 
 @njit_always_inline
 def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll):
+            table, roll, pc):
     """Copy the data of ``nb`` touching entries into ``S``: the list owner is
-    the first particle of the pair (it has the smaller id, see neighbor.py)."""
+    the first particle of the pair (it has the smaller id, see neighbor.py).
+    With ``pc`` (one particle type) the type-pair constants are not copied:
+    five loads and stores fewer per contact, and five loads fewer in the
+    contact loop."""
     B = _B
     for m in range(nb):
         k = kk[m]
@@ -268,15 +299,16 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
         S[R_WJX * B + m] = omega[q, 0]
         S[R_WJY * B + m] = omega[q, 1]
         S[R_WJZ * B + m] = omega[q, 2]
-        tp = ptype[p]
-        tq = ptype[q]
-        S[R_KN * B + m] = table[tp, tq, C_KN]
-        S[R_SN * B + m] = table[tp, tq, C_SN]
-        S[R_ST * B + m] = table[tp, tq, C_ST]
-        S[R_G * B + m] = table[tp, tq, C_GAMMA]
-        S[R_MU * B + m] = table[tp, tq, C_MU]
-        if roll is not None:
-            S[R_RMU * B + m] = roll[tp, tq]
+        if pc is None:
+            tp = ptype[p]
+            tq = ptype[q]
+            S[R_KN * B + m] = table[tp, tq, C_KN]
+            S[R_SN * B + m] = table[tp, tq, C_SN]
+            S[R_ST * B + m] = table[tp, tq, C_ST]
+            S[R_G * B + m] = table[tp, tq, C_GAMMA]
+            S[R_MU * B + m] = table[tp, tq, C_MU]
+            if roll is not None:
+                S[R_RMU * B + m] = roll[tp, tq]
         new = fresh[m] != 0
         S[R_S0 * B + m] = 0.0 if new else hist[k, 0]
         S[R_S1 * B + m] = 0.0 if new else hist[k, 1]
@@ -284,10 +316,10 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
 
 
 @njit_always_inline
-def _compute(S, dt, update, roll, nb, frac):
+def _compute(S, dt, update, roll, nb, frac, pc):
     if roll is not None:
-        return compute_batch_rolling(S, dt, update, nb, frac)
-    return compute_batch_plain(S, dt, update, nb, frac)
+        return compute_batch_rolling(S, dt, update, nb, frac, pc)
+    return compute_batch_plain(S, dt, update, nb, frac, pc)
 
 
 @njit
@@ -307,16 +339,16 @@ def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
 
 @njit
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, dt, update, f, torque, res, row_of, row, overlap_fraction,
-                 err):
+                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
+                 overlap_fraction, err):
     """Evaluate a batch; add each contact's force and torque to its list owner
     (``f``/``torque``, in list order) and store what the partner gets (force,
     torque) in the next free row of ``res``, the row number in ``row_of[k]``.
     Returns the next free row."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction)
+            table, roll, pc)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc)
     for m in range(nb):
         k = kk[m]
         i = owner[k]
@@ -347,11 +379,11 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
 
 @njit
 def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                hist, table, roll, dt, update, b, overlap_fraction, err):
+                hist, table, roll, pc, dt, update, b, overlap_fraction, err):
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction)
+            table, roll, pc)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -386,7 +418,7 @@ def make_scratch(nchunk):
 
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
-                      nb_start, nb_idx, hist, touch, table, roll,
+                      nb_start, nb_idx, hist, touch, table, roll, pc,
                       dt, update, gravity, f, torque, bounds,
                       overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
@@ -406,6 +438,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     list, so a pair touching again goes on from its old history, as
     LIGGGHTS-PUBLIC 3.8.0 does (measured against the binary:
     ``tests/test_reference_liggghts.py::test_retouching_pair_matches_liggghts``).
+    ``pc``: the contact constants (NCOL,) of the one particle type pair when
+    all particles have the same type, else None (numba compiles each case apart).
     ``bounds`` (nchunk+1,) splits particles into chunks, one per thread;
     ``scratch`` comes from :func:`make_scratch`.  ``err`` (nchunk, 3) receives
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
@@ -448,12 +482,12 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             nb += 1 if hit else 0
             if nb == BATCH:
                 row = _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                                   owner, nb_idx, hist, table, roll, dt, update, f, torque,
+                                   owner, nb_idx, hist, table, roll, pc, dt, update, f, torque,
                                    res, row_of, row, overlap_fraction, err)
                 nb = 0
         if nb:
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                         nb_idx, hist, table, roll, dt, update, f, torque, res, row_of, row,
+                         nb_idx, hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
                          overlap_fraction, err)
     gx = gravity[0]
     gy = gravity[1]
@@ -486,7 +520,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
 
 @njit_parallel
 def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
-                     nb_start, nb_idx, hist, touch, table, roll,
+                     nb_start, nb_idx, hist, touch, table, roll, pc,
                      dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Pair-once forces from a half neighbour list into per-thread buffers.
 
@@ -519,11 +553,11 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
             nb += 1 if hit else 0
             if nb == BATCH:
                 _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                            nb_idx, hist, table, roll, dt, update, b, overlap_fraction, err)
+                            nb_idx, hist, table, roll, pc, dt, update, b, overlap_fraction, err)
                 nb = 0
         if nb:
             _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                        nb_idx, hist, table, roll, dt, update, b, overlap_fraction, err)
+                        nb_idx, hist, table, roll, pc, dt, update, b, overlap_fraction, err)
 
 
 @njit_parallel

@@ -40,7 +40,7 @@ from . import errors as _err
 from .errors import SimulationError
 from .integrate import (final_integrate, final_then_initial, initial_integrate,
                         integration_factors, kinetic_energy)
-from .materials import pair_table, sphere_mass
+from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
 from .pair import make_scratch, pair_forces_half, pair_forces_owner, reduce_buffers, reverse_list
@@ -627,14 +627,15 @@ class Simulation:
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                              self.table, self._roll, self.dt, update, self.gravity,
+                              self.table, self._roll, self._pconst, self.dt, update, self.gravity,
                               self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
                               self._pair_scratch, self._res, self._row_of,
                               self._rev_start, self._rev_idx)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                             self.table, self._roll, self.dt, update, self._buf, self._bounds,
+                             self.table, self._roll, self._pconst, self.dt, update, self._buf,
+                             self._bounds,
                              self.overlap_fraction, self._err, self._pair_scratch)
             reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
         t1 = perf()
@@ -723,6 +724,7 @@ class Simulation:
         self._nb_start = np.zeros(1, np.int64)
         self._nb_idx = np.zeros(0, np.int32)
         self._nb_owner = np.zeros(0, np.int32)
+        self._pconst = None
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
@@ -786,6 +788,7 @@ class Simulation:
                                   old[0], old[1], old[2], old[3], bounds0)
         self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
         self._nb_owner = owner
+        self._pconst = self._one_type_constants()
         if self.strategy == "owner":
             self._rev_start, self._rev_idx = reverse_list(start, idx, n)
             # rows are written before they are read in every evaluation; row 0 stays
@@ -860,6 +863,15 @@ class Simulation:
         if self.strategy == "pair" and self._buf.shape[1] != n:
             self._buf = np.zeros((nchunk, n, 6))
 
+    def _one_type_constants(self):
+        """The pair kernels' constants when all particles have one type, else None."""
+        if self._ptype.size == 0 or self._mixed_types():
+            return None
+        t = int(self._ptype[0])
+        pc = self.table[t, t].copy()
+        pc[C_RMU] = 0.0 if self._roll is None else self._roll[t, t]
+        return pc
+
     def _build_bins(self, rmax):
         act = self._tactive.astype(bool)
         tri = self._tri[act]
@@ -880,7 +892,12 @@ class Simulation:
     # ------------------------------------------------------------------ compilation
     def _features(self):
         return (self.ntypes, self._roll is not None, self.strategy, bool(self._pkind.size),
-                bool(self._tri.shape[0]), self._outlet[0] >= 0)
+                bool(self._tri.shape[0]), self._outlet[0] >= 0, self._mixed_types())
+
+    def _mixed_types(self):
+        """Whether the particles have more than one type (the pair kernels then read
+        the contact constants per pair; see :meth:`_one_type_constants`)."""
+        return bool(self._ptype.size) and bool(np.any(self._ptype != self._ptype[0]))
 
     def _warmup(self):
         """Compile (or load from numba's cache) every kernel this scene needs, on a tiny
@@ -915,7 +932,7 @@ class Simulation:
         if self._outlet[0] >= 0:
             w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
         w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
-                        [0.5 * s, 0.5 * s], [1000.0, 1000.0], [0, 0])
+                        [0.5 * s, 0.5 * s], [1000.0, 1000.0], [0, 1] if key[-1] else [0, 0])
         try:
             w.run(2)
             w.kinetic_energy()
