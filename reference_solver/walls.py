@@ -290,13 +290,15 @@ def closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz):
 
 
 @njit_inline
-def segment_crosses_triangle(ox, oy, oz, px, py, pz, tri, t, nx, ny, nz):
-    """True when the segment old->new strictly crosses the plane inside triangle ``t``."""
+def segment_crosses_triangle(ox, oy, oz, px, py, pz, s1, tri, t, nx, ny, nz):
+    """True when the segment old->new strictly crosses the plane inside triangle ``t``.
+
+    ``s1`` = n . (new - node 0), the signed distance of the new position to
+    the plane (the caller has it already)."""
     ax = tri[t, 0, 0]
     ay = tri[t, 0, 1]
     az = tri[t, 0, 2]
     s0 = nx * (ox - ax) + ny * (oy - ay) + nz * (oz - az)
-    s1 = nx * (px - ax) + ny * (py - ay) + nz * (pz - az)
     if not (s0 * s1 < 0.0):
         return False
     u = s0 / (s0 - s1)
@@ -537,19 +539,20 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                 nx = normals[t, 0]
                 ny = normals[t, 1]
                 nz = normals[t, 2]
+                # signed distance to the triangle's plane (unit normal)
+                sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
+                      + nz * (pz - tri[t, 0, 2]))
                 if segment_crosses_triangle(x_old[i, 0], x_old[i, 1], x_old[i, 2], px, py, pz,
-                                            tri, t, nx, ny, nz) and err[c, 0] == 0.0:
+                                            sp, tri, t, nx, ny, nz) and err[c, 0] == 0.0:
                     err[c, 0] = CROSSED_WALL
                     err[c, 1] = i
                     err[c, 2] = t
                 # Cheap rejection: the distance to the triangle is at least the distance
-                # to its plane (unit normal), so a particle farther than its radius
-                # from the plane cannot touch it.  Most candidates (within the skin)
-                # end here; the margin (1e-9 of the radius, far above rounding of the
-                # closest-point distance) keeps every accepted contact exactly as
-                # before.  NaN positions fall through to the full test.
-                sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
-                      + nz * (pz - tri[t, 0, 2]))
+                # to its plane, so a particle farther than its radius from the plane
+                # cannot touch it.  Most candidates (within the skin) end here; the
+                # margin (1e-9 of the radius, far above rounding of the closest-point
+                # distance) keeps every accepted contact exactly as before.  NaN
+                # positions fall through to the full test.
                 if abs(sp) > ri * (1.0 + SHADOW_TOL):
                     continue
                 cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz)
