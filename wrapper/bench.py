@@ -1,8 +1,8 @@
 """Throughput of both engines on dense beds (10k, 100k, 900k particles).
 
 Each point is a separate ``lgh run`` process (so its peak memory is its own),
-from the same lattice bed (wrapper.bedgen), repeated; the table reports
-medians.  Particle-steps per second = particles x steps / loop time (compile
+from the same lattice bed (wrapper.bedgen), repeated round robin (every point
+once, then again); the table reports medians.  Particle-steps per second = particles x steps / loop time (compile
 and setup excluded); contact-steps per second uses the bed's contact count.
 """
 from __future__ import annotations
@@ -129,21 +129,24 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
         for model in models:
             case = bench_case(n, out / f"bed_{n}", steps, model)
             contacts = json.loads((case.parent / "contacts.json").read_text())["contacts"]
-            for engine in engines:
-                for strat in (strategies if engine == "reference" else ("mpi",)):
-                    for w in workers:
-                        for r in range(repeats):
-                            tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \
-                                f"{n}-{engine}-{strat}-{w}-r{r}"
-                            res = run_point(case, engine, w, strat, out / "points" / tag)
-                            loop = res["loop_s"] or float("nan")
-                            rows.append(dict(particles=n, model=model, contacts=contacts, engine=engine,
-                                             strategy=strat, workers=w, repeat=r, **res,
-                                             particle_steps_per_s=n * (res["steps"] or 0) / loop,
-                                             contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
-                            print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
-                                  f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
-                            write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
+            # repeats outermost (round robin over the points): a slow spell of a shared
+            # machine then slows every point of a round, not all repeats of one point
+            points = [(engine, strat, w) for engine in engines
+                      for strat in (strategies if engine == "reference" else ("mpi",))
+                      for w in workers]
+            for r in range(repeats):
+                for engine, strat, w in points:
+                    tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \
+                        f"{n}-{engine}-{strat}-{w}-r{r}"
+                    res = run_point(case, engine, w, strat, out / "points" / tag)
+                    loop = res["loop_s"] or float("nan")
+                    rows.append(dict(particles=n, model=model, contacts=contacts, engine=engine,
+                                     strategy=strat, workers=w, repeat=r, **res,
+                                     particle_steps_per_s=n * (res["steps"] or 0) / loop,
+                                     contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
+                    print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
+                          f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
+                    write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
     table = pd.DataFrame(rows)
     table["machine"] = machine_line()
     write_csv_atomic(table, out / "bench.csv")

@@ -5,7 +5,8 @@ Method (the report's, made repeatable):
    save the settled bed;
 2. every point (engine, strategy, workers) starts from that same bed and runs
    the rest of the process (the plug removed, discharge) for a fixed number of
-   steps, ``repeats`` times;
+   steps, ``repeats`` times, round robin (every point once, then again), so that
+   a slow spell of a shared machine slows a round, not one point;
 3. loop time excludes start-up and, for the reference solver, numba compile
    time (reported apart); speedup, efficiency and the Karp-Flatt serial
    fraction come from the medians; the Amdahl prediction uses the measured
@@ -88,8 +89,10 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             for w in workers:
                 points.append(Point(engine, strat, w))
     rows, profiles = [], []
-    for p in points:
-        for r in range(repeats):
+    # repeats outermost (round robin over the points): a slow spell of a shared machine
+    # then slows every point of one round instead of all repeats of one point
+    for r in range(repeats):
+        for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
             res = run_scene(timed, p.engine, out=pdir, progress=progress, **kw)
