@@ -182,6 +182,23 @@ def _orient_by_id(start, idx, pid):
 
 
 @njit_parallel
+def count_touching(x, radius, start, idx, bounds, counts):
+    """``counts[i]`` = how many entries of particle i's list touch now (chunk balancing)."""
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        for i in range(bounds[c], bounds[c + 1]):
+            cnt = 0
+            for k in range(start[i], start[i + 1]):
+                j = idx[k]
+                dx = x[i, 0] - x[j, 0]
+                dy = x[i, 1] - x[j, 1]
+                dz = x[i, 2] - x[j, 2]
+                rs = radius[i] + radius[j]
+                cnt += 1 if dx * dx + dy * dy + dz * dz < rs * rs else 0
+            counts[i] = cnt
+
+
+@njit_parallel
 def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
                           old_start, old_idx, old_hist, old_touch, bounds):
     """Carry the shear history of touching pairs from the old list to the new one.

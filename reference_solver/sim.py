@@ -41,8 +41,8 @@ from .errors import SimulationError
 from .integrate import (final_integrate, final_then_initial, initial_integrate,
                         integration_factors, kinetic_energy)
 from .materials import C_RMU, pair_table, sphere_mass
-from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, sort_by_cell,
-                       transfer_pair_history, transfer_wall_history)
+from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
+                       sort_by_cell, transfer_pair_history, transfer_wall_history)
 from .pair import make_scratch, pair_forces_half, pair_forces_owner, reduce_buffers, reverse_list
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
@@ -214,7 +214,9 @@ class Simulation:
 
         # lists (CSR) and their histories
         self._empty_lists()
-        self._bounds = np.zeros(nchunk + 1, np.int64)
+        self._bounds = np.zeros(nchunk + 1, np.int64)  # by particles (integration)
+        self._bounds_pair = self._bounds.copy()  # by pair work
+        self._bounds_wall = self._bounds.copy()  # by wall work
         self._buf = np.zeros((nchunk, 0, 6))
         self._pair_scratch = make_scratch(nchunk)
         self._scr_f = np.zeros((nchunk, 1, 4))
@@ -628,14 +630,15 @@ class Simulation:
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
                               self.table, self._roll, self._pconst, self.dt, update, self.gravity,
-                              self._f, self._torque, self._bounds, self.overlap_fraction, self._err,
+                              self._f, self._torque, self._bounds_pair, self.overlap_fraction,
+                              self._err,
                               self._pair_scratch, self._res, self._row_of,
                               self._rev_start, self._rev_idx)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
                              self.table, self._roll, self._pconst, self.dt, update, self._buf,
-                             self._bounds,
+                             self._bounds_pair,
                              self.overlap_fraction, self._err, self._pair_scratch)
             reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
         t1 = perf()
@@ -644,14 +647,14 @@ class Simulation:
                                   self._mass, self._ptype, self._wp_start, self._wp_code,
                                   self._wp_hist, self._wp_touch, self._pkind, self._paxis,
                                   self._pparam, self._pwtype, self.table, self._roll, self.dt,
-                                  update, self._f, self._torque, self._bounds,
+                                  update, self._f, self._torque, self._bounds_wall,
                                   self.overlap_fraction, self._err)
         if self._tri.shape[0] and self._wt_code.size:
             mesh_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius, self._mass,
                              self._ptype, self._wt_start, self._wt_code, self._wt_hist,
                              self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
                              self._copl[0], self._copl[1], self.table, self._roll, self.dt,
-                             update, self._f, self._torque, self._bounds, self._scr_f,
+                             update, self._f, self._torque, self._bounds_wall, self._scr_f,
                              self._scr_i, self.overlap_fraction, self._err,
                              self._tvel, self._tedge, self._tlen)
         if timers is not None:
@@ -855,10 +858,18 @@ class Simulation:
             self._wt_hist = np.zeros((0, 3))
             self._wt_touch = np.zeros(0, np.uint8)
 
-        # chunks balanced by work (the static equivalent of schedule(dynamic))
-        work = (2.0 + 2.0 * np.diff(self._nb_start) + 2.0 * np.diff(self._wp_start)
-                + 4.0 * np.diff(self._wt_start))
-        self._bounds = balanced_bounds(work, nchunk)
+        # chunks balanced by work (the static equivalent of schedule(dynamic)), each
+        # phase by its own: the phases are separate parallel regions, and one split
+        # for their sum left the pair phase 1.09x and the walls the other way
+        # imbalanced on the hopper (bottom particles: fewer pairs, more walls).
+        # Weights: a touching pair costs ~6 list entries, a triangle ~3 planes.
+        touching = np.zeros(n, np.int64)
+        if n:
+            count_touching(self._x, self._radius, self._nb_start, self._nb_idx, bounds0, touching)
+        self._bounds = bounds0
+        self._bounds_pair = balanced_bounds(1.0 + np.diff(self._nb_start) + 6.0 * touching, nchunk)
+        self._bounds_wall = balanced_bounds(0.1 + np.diff(self._wp_start)
+                                            + 3.0 * np.diff(self._wt_start), nchunk)
         self._x_build = self._x.copy()
         if self.strategy == "pair" and self._buf.shape[1] != n:
             self._buf = np.zeros((nchunk, n, 6))
