@@ -37,6 +37,7 @@ import numba
 import numpy as np
 
 from . import errors as _err
+from . import stepper
 from .errors import SimulationError
 from .integrate import (final_integrate, final_then_initial, initial_integrate,
                         integration_factors, kinetic_energy)
@@ -540,7 +541,31 @@ class Simulation:
         timers = self.timers
         perf = _time.perf_counter
         self._initial(timers)
-        for s in range(nsteps):
+        first = self.step_count  # the step count seen by iteration s is first + s
+        s = 0
+        while s < nsteps:
+            if not self._movers and not self._mesh_rebuild:
+                # plain steps (not the last, no callback due) run compiled, see stepper.py
+                k = nsteps - 1 - s
+                if callback is not None and every:
+                    k = min(k, (-(first + s)) % every)
+                if k > 0:
+                    done, why = self._drive(k, timers)
+                    s += done
+                    if why == stepper.EVENT:
+                        # that step ran its forces and integration: finish it as below
+                        t3 = perf()
+                        self._check_errors()
+                        if self._outlet[0] >= 0 and self._nexit.any():
+                            self._discharge()
+                        self.step_count += 1
+                        self._check_errors(self._err_next)
+                        timers["other"] += perf() - t3
+                        s += 1
+                        continue
+                    if why == stepper.DONE:
+                        continue
+            s += 1
             t0 = perf()
             rebuilt = False
             moved = self._maxdisp.max() > 0.25 * self.skin * self.skin
@@ -555,7 +580,7 @@ class Simulation:
             if self._movers and not rebuilt:
                 # LIGGGHTS decides at this step and rebuilds at the next one
                 self._mesh_rebuild = self._mesh_moved_far()
-            last = s == nsteps - 1
+            last = s == nsteps  # (s was advanced at the top of this iteration)
             due = callback is not None and every and self.step_count % every == 0
             t2 = perf()
             if last or due:
@@ -584,6 +609,41 @@ class Simulation:
                 self.step_count += 1
                 self._check_errors(self._err_next)
                 timers["other"] += perf() - t3
+
+    def _drive(self, nmax, timers):
+        """Up to ``nmax`` plain steps in compiled code (:func:`stepper.drive`); the
+        cycle counts of its phases become seconds of the timers."""
+        owner = self.strategy == "owner"
+        cyc = np.zeros(stepper.NCYC, np.int64)
+        prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
+                self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
+                self._pwtype)
+        mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
+                self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
+                self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
+                self._tlen)
+        t0 = _time.perf_counter()
+        done, why = stepper.drive(
+            nmax, (self._res, self._row_of, self._rev_start, self._rev_idx) if owner else None,
+            None if owner else self._buf, self._x, self._x_old, self._v, self._omega, self._f,
+            self._torque, self._radius, self._mass, self._ptype, self._dead, self._dtfm,
+            self._dtirot, self._x_build, self._exit, self._nb_owner, self._nb_start,
+            self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
+            self.gravity, self._bounds, self._bounds_pair, self._bounds_wall, self._pair_scratch,
+            prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt, True, self.skin,
+            self.overlap_fraction, self._err, self._err_next, self._nexit, self._maxdisp, cyc)
+        wall = _time.perf_counter() - t0
+        self.step_count += done
+        total = int(cyc[stepper.C_TOTAL])
+        if total > 0:
+            scale = wall / total
+            for name, slot in (("neigh", stepper.C_NEIGH), ("pair", stepper.C_PAIR),
+                               ("walls", stepper.C_WALLS), ("integrate", stepper.C_INTEGRATE)):
+                timers[name] += int(cyc[slot]) * scale
+            timers["other"] += wall - scale * int(cyc[:stepper.C_TOTAL].sum())
+        else:
+            timers["other"] += wall
+        return done, why
 
     def _initial(self, timers):
         """Begin a step: ``initial_integrate`` (half kick + drift)."""

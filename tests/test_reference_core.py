@@ -333,6 +333,31 @@ def test_shared_edge_and_corner_push_once():
             np.testing.assert_allclose(forces[1], forces[0], rtol=1e-9)
 
 
+def test_compiled_steps_equal_python_steps():
+    """Plain steps run compiled (stepper.drive); a callback on every step keeps every step
+    in Python.  Both give the same bits, through list rebuilds and outlet events."""
+    for strategy in ("owner", "pair"):
+        a = load_bed(strategy=strategy)
+        b = load_bed(strategy=strategy)
+        a.run(400)
+        b.run(400, callback=lambda sim: None, every=1)
+        assert a.neigh_builds == b.neigh_builds >= 2  # the stirred bed rebuilds
+        for name in ("positions", "velocities", "omegas", "forces"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    runs = []
+    for every in (0, 1):
+        sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
+                         [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]],
+                         [[0.5, 0.5], [0.5, 0.5]])
+        x = np.array([[i * 0.011, 0.0, 0.005 + 0.002 * i] for i in range(-3, 4)])
+        sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
+        sim.set_outlet(-0.05)
+        sim.run(12000, callback=(lambda s: None) if every else None, every=every)
+        runs.append(sim)
+    assert runs[0].discharged[1] == 7  # every sphere went through the outlet (7 events)
+    assert runs[0].discharge_log == runs[1].discharge_log
+
+
 def test_remove_wall_and_outlet_discharge():
     """Particles rest on a plug; removing it lets them fall through an outlet where they
     are counted (mass, count) and deleted."""
