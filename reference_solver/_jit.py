@@ -35,22 +35,68 @@ import numba
 # whose cores are already busy (2 cores, a LIGGGHTS run beside us) a
 # preempted spinning worker stalls every parallel region: the same 2-thread
 # run fell to 1/15 of the 1-thread speed, while OMP_WAIT_POLICY=PASSIVE
-# (workers sleep at once) kept it level with 1 thread -- and costs scaling on
-# an idle machine.  So: if the user did not choose, and the 1-minute load
-# already fills the cores when we are imported, we ask for PASSIVE; otherwise
-# libgomp's default stays.  libgomp reads the variable when numba loads it,
-# i.e. at the first parallel kernel call, after this import.
+# (workers sleep at once) kept it level with 1 thread.  PASSIVE costs dearly
+# on free cores, though: a parallel region took 35-50 us instead of 1.4 us,
+# and the hopper_small bed on 2 threads ran at 4.7-5.0 instead of 11.5 M
+# particle-steps/s.  So PASSIVE is chosen only when the cores are busy *now*:
+# the 1-minute load average alone is not enough, since it still counts jobs
+# that have just finished (a benchmark's previous point: after a 2-rank
+# LIGGGHTS run it reads ~1.6-2 for a minute on idle cores).  When the load
+# average says busy, two reads of /proc/stat 0.2 s apart say how many cores
+# are busy at this moment, and decide.  libgomp reads the variable when numba
+# loads it, i.e. at the first parallel kernel call, after this import.  The
+# choice and its reason are in OMP_WAIT_POLICY_CHOICE (run.json records it).
+
+
+def busy_cores_now(interval: float = 0.2):
+    """Cores busy right now (from two reads of /proc/stat), or None where unavailable."""
+    import time
+
+    def read():
+        with open("/proc/stat") as fh:
+            ticks = [int(v) for v in fh.readline().split()[1:9]]
+        return sum(ticks), ticks[3] + ticks[4]  # all, idle + iowait
+    try:
+        total0, idle0 = read()
+        time.sleep(interval)
+        total1, idle1 = read()
+    except (OSError, ValueError, IndexError):
+        return None
+    if total1 <= total0:
+        return None
+    return (os.cpu_count() or 1) * (1.0 - (idle1 - idle0) / (total1 - total0))
+
+
+def choose_wait_policy(load1, ncpu, busy_now=busy_cores_now):
+    """``(policy, reason)``: "PASSIVE" when the cores are busy, else None (libgomp's default).
+
+    ``load1`` the 1-minute load average (None if unknown), ``ncpu`` the core count,
+    ``busy_now`` a callable giving the cores busy at this moment (None if unknown);
+    it is only called when the load average says busy."""
+    limit = ncpu - 0.5
+    if load1 is None or load1 <= limit:
+        return None, "libgomp default"
+    now = busy_now()
+    if now is None:
+        return "PASSIVE", f"PASSIVE (1-minute load {load1:.1f} on {ncpu} cores at import)"
+    if now > limit:
+        return "PASSIVE", (f"PASSIVE (cores busy at import: 1-minute load {load1:.1f}, "
+                           f"{now:.1f} of {ncpu} cores busy)")
+    return None, (f"libgomp default (1-minute load {load1:.1f} from finished jobs, "
+                  f"{now:.1f} of {ncpu} cores busy at import)")
+
+
 OMP_WAIT_POLICY_CHOICE = os.environ.get("OMP_WAIT_POLICY", "")
 if "OMP_WAIT_POLICY" not in os.environ:
     try:
-        _busy = os.getloadavg()[0] > (os.cpu_count() or 1) - 0.5
+        _load1 = os.getloadavg()[0]
     except OSError:  # pragma: no cover - no load average on this platform
-        _busy = False
-    if _busy:
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        OMP_WAIT_POLICY_CHOICE = "PASSIVE (machine busy at import)"
-    else:
-        OMP_WAIT_POLICY_CHOICE = "libgomp default"
+        _load1 = None
+    _policy, OMP_WAIT_POLICY_CHOICE = choose_wait_policy(_load1, os.cpu_count() or 1)
+    if _policy is not None:
+        os.environ["OMP_WAIT_POLICY"] = _policy
+else:
+    OMP_WAIT_POLICY_CHOICE = f"{OMP_WAIT_POLICY_CHOICE} (set by the user)"
 if "NUMBA_THREADING_LAYER" not in os.environ:
     try:
         from numba.np.ufunc import parallel as _parallel

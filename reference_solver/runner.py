@@ -37,6 +37,7 @@ from wrapper.scene import (
     SettleStage,
 )
 
+from . import _jit
 from .errors import SimulationError
 from .insertion import insert_spheres
 
@@ -287,7 +288,13 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
                 workers=threads, strategy=strategy, host=socket.gethostname(),
                 command=f"reference_solver.run(threads={threads}, strategy={strategy!r})",
                 machine=f"{platform.machine()} {platform.processor() or ''}".strip(),
-                started=now_iso(), variables={}, warnings=[])
+                started=now_iso(), variables={}, warnings=[],
+                omp_wait_policy=_jit.OMP_WAIT_POLICY_CHOICE)
+    if threads > 1 and _jit.OMP_WAIT_POLICY_CHOICE.startswith("PASSIVE"):
+        meta["warnings"].append(
+            f"OpenMP workers sleep at every barrier ({_jit.OMP_WAIT_POLICY_CHOICE}): right for "
+            "shared cores, but on free cores it made 2 threads 2.3x slower here; set "
+            "OMP_WAIT_POLICY=ACTIVE to time the solver's own scaling")
     t_wall = time.perf_counter()
     planned = scene.planned_steps()
     bar = Progress(f"reference x{threads}", planned, scene.timestep, enabled=progress)

@@ -6,6 +6,7 @@ error tests check that bad states fail loudly with a typed error.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numba
@@ -572,3 +573,21 @@ def test_simd_batch_equals_scalar_contact_law(update):
     sq = np.sqrt(ri * rj / (ri + rj) * deltan)
     sliding = 1.5e7 * sq * np.linalg.norm(shear, axis=1) > S[row(P.R_MU)] * 1e7 * sq * deltan
     assert 0 < sliding.sum() < B - 8
+
+
+def test_wait_policy_passive_only_when_cores_are_busy_now():
+    """A load average left by finished jobs must not make OpenMP workers sleep at every
+    barrier (that made 2 threads 2.3x slower on free cores); cores busy now must."""
+    from reference_solver._jit import busy_cores_now, choose_wait_policy
+
+    def never():
+        raise AssertionError("the /proc/stat sample is only taken when the load says busy")
+    assert choose_wait_policy(0.3, 2, never)[0] is None
+    assert choose_wait_policy(None, 2, never)[0] is None
+    policy, why = choose_wait_policy(1.9, 2, lambda: 0.1)  # load from a finished benchmark point
+    assert policy is None and "finished jobs" in why
+    policy, why = choose_wait_policy(1.9, 2, lambda: 1.8)  # another job on both cores
+    assert policy == "PASSIVE" and "busy" in why
+    assert choose_wait_policy(1.9, 2, lambda: None)[0] == "PASSIVE"  # no /proc/stat: as before
+    now = busy_cores_now(0.05)
+    assert now is None or -0.01 <= now <= (os.cpu_count() or 1) + 0.01
