@@ -33,3 +33,26 @@ def test_check_prints_what_is_modelled_and_why():
                  "mesh walls       off: no mesh wall",
                  "gravity          off: domain.gravity is zero"):
         assert line in out, out
+
+
+def test_bench_table_ratios_efficiency_and_unmeasured_cells():
+    """The bench table's derived columns come from the medians of its own rows; a cell with
+    nothing to compare with says so ('–') rather than printing nan."""
+    import pandas as pd
+
+    from wrapper.bench import markdown_table
+    rows = []
+    for engine, strategy, workers, rates in (("liggghts", "mpi", 1, (4e6, 5e6, 6e6)),
+                                             ("reference", "owner", 1, (8e6, 9e6, 10e6)),
+                                             ("reference", "owner", 2, (15e6, 15e6, 1e6))):
+        for rep, rate in enumerate(rates):
+            rows.append(dict(particles=1000, model="sliding", engine=engine, strategy=strategy,
+                             workers=workers, repeat=rep, status="ok", particle_steps_per_s=rate,
+                             contact_steps_per_s=2 * rate, peak_rss_mb=100.0, compile_s=0.1))
+    rows.append(dict(rows[-1], repeat=3, status="failed", particle_steps_per_s=99e6))
+    lines = markdown_table(pd.DataFrame(rows)).splitlines()
+    cells = [[c.strip() for c in line.split("|")[1:-1]] for line in lines[2:]]
+    assert [c[7] for c in cells] == ["1.00", "1.80", "3.00"]  # medians 5, 9, 15 M over 5 M
+    assert [c[8] for c in cells] == ["–", "–", "83 %"]  # 15 / 9 / 2 workers; the failed run is out
+    assert {c[9] for c in cells} == {"–"}  # no 'full' model row to compare with
+    assert "nan" not in "\n".join(lines)

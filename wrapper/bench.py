@@ -165,6 +165,11 @@ def machine_line() -> str:
     return f"{platform.node()}: {cpu or platform.processor()}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def _num(value: float, fmt: str, unit: str = "") -> str:
+    """A table cell: the number, or '–' where it was not measured (NaN)."""
+    return "–" if not np.isfinite(value) else f"{value:{fmt}}{unit}"
+
+
 def markdown_table(table: pd.DataFrame) -> str:
     ok = table[table.status == "ok"].copy()
     if "model" not in ok:
@@ -175,8 +180,9 @@ def markdown_table(table: pd.DataFrame) -> str:
         peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
         compile_s=("compile_s", "median")).reset_index()
     lines = ["| particles | model | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
-             "ratio to LIGGGHTS 1 rank | gain over full model | peak RSS (MB) | runs | compile (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | gain over full model | "
+             "peak RSS (MB) | runs | compile (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in med.iterrows():
         base = med[(med.particles == r.particles) & (med.model == r.model) & (med.engine == "liggghts")
                    & (med.workers == 1)]
@@ -184,7 +190,12 @@ def markdown_table(table: pd.DataFrame) -> str:
         full = med[(med.particles == r.particles) & (med.model == "full") & (med.engine == r.engine)
                    & (med.strategy == r.strategy) & (med.workers == r.workers)]
         gain = r.particle_steps_per_s / full.particle_steps_per_s.iloc[0] if len(full) else np.nan
+        one = med[(med.particles == r.particles) & (med.model == r.model) & (med.engine == r.engine)
+                  & (med.strategy == r.strategy) & (med.workers == 1)]
+        eff = (r.particle_steps_per_s / one.particle_steps_per_s.iloc[0] / r.workers
+               if len(one) and r.workers > 1 else np.nan)
         lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
-                     f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | {ratio:.2f} | "
-                     f"{gain:.2f} | {r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
+                     f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | "
+                     f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_num(gain, '.2f')} | "
+                     f"{r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
     return "\n".join(lines)
