@@ -410,10 +410,34 @@ def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb
         _report_overlap(nb, c, kk, owner, S, overlap_fraction, err)
 
 
+def per_chunk_zeros(nchunk, tail, dtype=np.float64, page=4096):
+    """Zeros of shape ``(nchunk, tail[0] padded, *tail[1:])``, each chunk's block on its own pages.
+
+    The threads write their chunk's scratch block at every list entry or
+    particle; blocks that met inside one cache line (numpy aligns to 16 bytes;
+    the hardware also fetches lines in adjacent pairs) made the two cores take
+    the line from each other all the time.  On the hopper_small bed, 2 threads,
+    each chunk's pass of the pair kernel took 319-355 thousand cycles with
+    packed blocks and 295-311 thousand (as when it runs alone) with blocks on
+    their own pages.  ``tail[0]`` is padded so that every block is a whole
+    number of pages; the kernels use only the first ``tail[0]`` entries.
+    """
+    tail = tuple(int(t) for t in tail)
+    item = np.dtype(dtype).itemsize
+    inner = item * int(np.prod(tail[1:], dtype=np.int64))
+    if page % inner:
+        raise ValueError(f"per_chunk_zeros: an entry of {inner} bytes does not divide a page")
+    lead = -(-max(tail[0], 1) * inner // page) * page // inner
+    nbytes = nchunk * lead * inner
+    raw = np.zeros(nbytes + page, np.uint8)
+    off = (-raw.ctypes.data) % page
+    return raw[off:off + nbytes].view(dtype).reshape((nchunk, lead) + tail[1:])
+
+
 def make_scratch(nchunk):
-    """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)``."""
-    return (np.zeros((nchunk, NROW * BATCH)), np.zeros((nchunk, BATCH), np.int64),
-            np.zeros((nchunk, BATCH), np.uint8))
+    """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)`` (see :func:`per_chunk_zeros`)."""
+    return (per_chunk_zeros(nchunk, (NROW * BATCH,)), per_chunk_zeros(nchunk, (BATCH,), np.int64),
+            per_chunk_zeros(nchunk, (BATCH,), np.uint8))
 
 
 @njit_parallel

@@ -44,7 +44,8 @@ from .integrate import (final_integrate, final_then_initial, initial_integrate,
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        sort_by_cell, transfer_pair_history, transfer_wall_history)
-from .pair import make_scratch, pair_forces_half, pair_forces_owner, reduce_buffers, reverse_list
+from .pair import (make_scratch, pair_forces_half, pair_forces_owner, per_chunk_zeros,
+                   reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
                     fill_primitive_candidates, fill_triangle_candidates, mesh_wall_forces,
@@ -220,8 +221,8 @@ class Simulation:
         self._bounds_wall = self._bounds.copy()  # by wall work
         self._buf = np.zeros((nchunk, 0, 6))
         self._pair_scratch = make_scratch(nchunk)
-        self._scr_f = np.zeros((nchunk, 1, 4))
-        self._scr_i = np.zeros((nchunk, 1, 2), np.int64)
+        self._scr_f = per_chunk_zeros(nchunk, (1, 4))
+        self._scr_i = per_chunk_zeros(nchunk, (1, 2), np.int64)
         self._maxdisp = np.zeros(nchunk)
         self._nexit = np.zeros(nchunk, np.int64)
         self._err = np.zeros((nchunk, 3))
@@ -910,8 +911,8 @@ class Simulation:
             self._wt_start, self._wt_code, self._wt_hist, self._wt_touch = tstart, code, thist, ttouch
             maxc = max(1, int(counts.max()))
             if self._scr_f.shape[1] < maxc:
-                self._scr_f = np.zeros((nchunk, maxc, 4))
-                self._scr_i = np.zeros((nchunk, maxc, 2), np.int64)
+                self._scr_f = per_chunk_zeros(nchunk, (maxc, 4))
+                self._scr_i = per_chunk_zeros(nchunk, (maxc, 2), np.int64)
         else:
             self._wt_start = np.zeros(n + 1, np.int64)
             self._wt_code = np.zeros(0, np.int64)

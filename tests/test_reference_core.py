@@ -591,3 +591,17 @@ def test_wait_policy_passive_only_when_cores_are_busy_now():
     assert choose_wait_policy(1.9, 2, lambda: None)[0] == "PASSIVE"  # no /proc/stat: as before
     now = busy_cores_now(0.05)
     assert now is None or -0.01 <= now <= (os.cpu_count() or 1) + 0.01
+
+
+def test_per_chunk_scratch_blocks_share_no_cache_line():
+    """Each thread's scratch block starts on its own page, so two threads never write one
+    cache line (false sharing cost each chunk of the pair kernel ~10 % on 2 threads)."""
+    from reference_solver.pair import make_scratch, per_chunk_zeros
+    for a in make_scratch(3) + (per_chunk_zeros(3, (7, 4)), per_chunk_zeros(3, (7, 2), np.int64)):
+        assert a.flags.c_contiguous and a.shape[0] == 3 and not a.any()
+        starts = [a[c].ctypes.data for c in range(3)]
+        assert all(s % 4096 == 0 for s in starts), starts
+        assert a[0].nbytes % 4096 == 0
+    assert per_chunk_zeros(2, (7, 4)).shape[1] >= 7
+    with pytest.raises(ValueError):
+        per_chunk_zeros(2, (7, 3))  # 24-byte entries cannot tile a page
