@@ -555,13 +555,7 @@ class Simulation:
                     s += done
                     if why == stepper.EVENT:
                         # that step ran its forces and integration: finish it as below
-                        t3 = perf()
-                        self._check_errors()
-                        if self._outlet[0] >= 0 and self._nexit.any():
-                            self._discharge()
-                        self.step_count += 1
-                        self._check_errors(self._err_next)
-                        timers["other"] += perf() - t3
+                        self._end_step(timers)
                         s += 1
                         continue
                     if why == stepper.DONE:
@@ -602,14 +596,18 @@ class Simulation:
                                    self.skin, self._maxdisp, self._err_next)
                 if self._movers:
                     self._move_meshes()
-                t3 = perf()
-                timers["integrate"] += t3 - t2
-                self._check_errors()
-                if self._outlet[0] >= 0 and self._nexit.any():
-                    self._discharge()
-                self.step_count += 1
-                self._check_errors(self._err_next)
-                timers["other"] += perf() - t3
+                timers["integrate"] += perf() - t2
+                self._end_step(timers)
+
+    def _end_step(self, timers):
+        """After a fused final + initial integration: its checks, the outlet, the step count."""
+        t3 = _time.perf_counter()
+        self._check_errors()
+        if self._outlet[0] >= 0 and self._nexit.any():
+            self._discharge()
+        self.step_count += 1
+        self._check_errors(self._err_next)
+        timers["other"] += _time.perf_counter() - t3
 
     def _drive(self, nmax, timers):
         """Up to ``nmax`` plain steps in compiled code (:func:`stepper.drive`); the
