@@ -613,6 +613,7 @@ class Simulation:
         """Up to ``nmax`` plain steps in compiled code (:func:`stepper.drive`); the
         cycle counts of its phases become seconds of the timers."""
         owner = self.strategy == "owner"
+        numba.set_num_threads(self.threads)  # as before each parallel call (a callback may change it)
         cyc = np.zeros(stepper.NCYC, np.int64)
         prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
                 self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
