@@ -183,17 +183,19 @@ def markdown_table(table: pd.DataFrame) -> str:
              "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | gain over full model | "
              "peak RSS (MB) | runs | compile (s) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    def rate_of(r, **fixed):
+        """Median rate of the row that matches ``r`` except in ``fixed`` (NaN if none ran)."""
+        key = {k: r[k] for k in ("particles", "model", "engine", "strategy", "workers")}
+        key.update(fixed)
+        hit = med[np.logical_and.reduce([med[k] == v for k, v in key.items()])]
+        return hit.particle_steps_per_s.iloc[0] if len(hit) else np.nan
+
     for _, r in med.iterrows():
-        base = med[(med.particles == r.particles) & (med.model == r.model) & (med.engine == "liggghts")
-                   & (med.workers == 1)]
-        ratio = r.particle_steps_per_s / base.particle_steps_per_s.iloc[0] if len(base) else np.nan
-        full = med[(med.particles == r.particles) & (med.model == "full") & (med.engine == r.engine)
-                   & (med.strategy == r.strategy) & (med.workers == r.workers)]
-        gain = r.particle_steps_per_s / full.particle_steps_per_s.iloc[0] if len(full) else np.nan
-        one = med[(med.particles == r.particles) & (med.model == r.model) & (med.engine == r.engine)
-                  & (med.strategy == r.strategy) & (med.workers == 1)]
-        eff = (r.particle_steps_per_s / one.particle_steps_per_s.iloc[0] / r.workers
-               if len(one) and r.workers > 1 else np.nan)
+        # the LIGGGHTS baseline is its 1-rank row, whatever this row's strategy
+        ratio = r.particle_steps_per_s / rate_of(r, engine="liggghts", strategy="mpi", workers=1)
+        gain = r.particle_steps_per_s / rate_of(r, model="full")
+        eff = (r.particle_steps_per_s / rate_of(r, workers=1) / r.workers
+               if r.workers > 1 else np.nan)
         lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
                      f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | "
                      f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_num(gain, '.2f')} | "
