@@ -18,6 +18,7 @@ import pytest
 
 from helpers import lgh_command, mini_hopper, to_toml
 from wrapper.cli import main
+from wrapper.errors import Interrupted
 from wrapper.profiles import LocalProfile
 from wrapper.scene import load_scene
 from wrapper.sweep import Sweep, grid_points, run_local
@@ -90,6 +91,23 @@ def wait_point_ok(proc: subprocess.Popen, out: Path, index: int) -> tuple[Path, 
     pytest.fail(f"point {index} not ok within {POINT_TIMEOUT_S} s")
 
 
+def wait_point_running(proc: subprocess.Popen, sweep_dir: Path, index: int) -> None:
+    """Poll until point ``index``'s run.json says running (its run has started)."""
+    run_dir = Path(read_summary(sweep_dir).loc[index, "run_dir"])
+    deadline = time.monotonic() + POINT_TIMEOUT_S
+    while time.monotonic() < deadline:
+        try:
+            if run_json(run_dir)["status"] == "running":
+                return
+        except (OSError, ValueError):
+            pass  # not written yet
+        if proc.poll() is not None:
+            pytest.fail(f"sweep ended early ({proc.returncode}): {proc.stderr.read()}")
+        time.sleep(0.02)
+    proc.kill()
+    pytest.fail(f"point {index} not running within {POINT_TIMEOUT_S} s")
+
+
 def engines_in(folder: Path) -> list[int]:
     """Pids of processes whose working directory is under ``folder`` (orphaned engines)."""
     pids = []
@@ -104,10 +122,12 @@ def engines_in(folder: Path) -> list[int]:
 
 
 def test_killed_sweep_resumes_without_redoing_finished_points(mini_case, tmp_path):
-    # 1. SIGTERM once the first point is ok: the point in progress is stopped and
-    #    recorded as interrupted, the rest stay pending, lgh exits 130.
+    # 1. SIGTERM once the first point is ok and the second has started: the point in
+    #    progress is stopped and recorded as interrupted, the rest stay pending, lgh
+    #    exits 130.  (A signal between two points is the next test.)
     proc = start_sweep(mini_case, tmp_path)
     sweep_dir, _ = wait_point_ok(proc, tmp_path, 0)
+    wait_point_running(proc, sweep_dir, 1)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=POINT_TIMEOUT_S)
     table = read_summary(sweep_dir)
@@ -155,6 +175,22 @@ def test_killed_sweep_resumes_without_redoing_finished_points(mini_case, tmp_pat
     assert list(final["seed"]) == [1, 2, 3]
     assert len(set(final["run_dir"])) == 3
     assert all(run_json(d)["status"] == "ok" for d in final["run_dir"])
+
+
+def test_interrupt_between_points_records_nothing_as_failed(mini_case, tmp_path):
+    # Ctrl-C after point 1 is written and before point 2 starts: nothing was running,
+    # so no point may be called failed; the finished one is kept, the other is pending.
+    scene = load_scene(mini_case)
+    sweep = Sweep(grid_points(scene, seeds=[1, 2]), tmp_path)
+
+    def interrupt(i, outcome):
+        raise KeyboardInterrupt
+
+    with pytest.raises(Interrupted, match="between two points"):
+        run_local(sweep, on_point=interrupt)
+    table = read_summary(sweep.dir)
+    assert list(table["status"]) == ["ok", "pending"]
+    assert not Path(table.loc[1, "run_dir"], "run.json").exists()
 
 
 def test_dry_run_writes_nothing(mini_case, tmp_path):

@@ -23,3 +23,7 @@ class ProfileError(LghError):
 
 class SchedulerError(LghError):
     """The batch scheduler (Slurm) is missing or refused a command; carries its own message."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM; the message says what was recorded (the CLI prints it)."""

@@ -26,7 +26,7 @@ from typing import Callable, Iterable
 
 import pandas as pd
 
-from .errors import LghError
+from .errors import Interrupted, LghError
 from .launch import now_iso
 from .result import write_csv_atomic, write_json_atomic
 from .runs import finished_ok, run_dir_for, run_scene
@@ -218,39 +218,56 @@ def run_local(sweep: Sweep, *, mpi_args: tuple[str, ...] = (), timeout: float | 
     whose run directory waits for an uncollected batch job is left alone.
     ``sweep.csv`` is rewritten after each point.  KeyboardInterrupt (Ctrl-C,
     or SIGTERM turned into it by the CLI) stops the engine, records the point
-    as failed and is raised again after the summary is written.
+    as failed and is raised again, as Interrupted, after the summary is
+    written; one that lands between two points records nothing as failed.
     """
     sweep.write_manifest()
     outcomes = sweep.outcomes_on_disk()
     write_summary(outcomes, sweep.dir)
-    for i, (point, (run_dir, case_hash)) in enumerate(zip(sweep.points, sweep.located)):
-        outcome = outcomes[i]
-        if not force and outcome.status == "submitted":
-            outcome.error = (f"submitted to Slurm as job {outcome.job_id}: "
-                             f"run 'lgh collect {run_dir}' first (or --force)")
-        elif not force and finished_ok(run_dir, case_hash):
-            outcome.skipped = True
-        else:
-            try:
-                res = run_scene(point.scene, point.settings["engine"], out=sweep.out, np=point.np,
-                                threads=int(point.settings.get("threads", 1)),
-                                strategy=point.settings.get("strategy", "owner"),
-                                force=force, timeout=timeout, progress=progress, mpi_args=mpi_args)
-                outcome.status = res.meta["status"]
-                outcome.error = res.meta.get("error")
-                outcome.wall_s = res.meta.get("wall_s")
-                outcome.skipped = bool(res.meta.get("skipped"))
-                outcome.job_id = None
-            except KeyboardInterrupt:
-                outcome.status, outcome.error = "failed", "interrupted by the user (killed)"
-                _mark_failed(run_dir, outcome.error)
-                write_summary(outcomes, sweep.dir)
-                raise
-            except Exception as err:  # noqa: BLE001 - any cause is recorded; the sweep goes on
-                outcome.status = "failed"
-                outcome.error = str(err) if isinstance(err, LghError) else f"{type(err).__name__}: {err}"
-                _mark_failed(run_dir, outcome.error)
-        write_summary(outcomes, sweep.dir)
-        if on_point is not None:
-            on_point(i, outcome)
+    for i in range(len(sweep.points)):
+        try:
+            _run_point(sweep, i, outcomes[i], mpi_args=mpi_args, timeout=timeout, force=force,
+                       progress=progress)
+            write_summary(outcomes, sweep.dir)
+            if on_point is not None:
+                on_point(i, outcomes[i])
+        except Interrupted:  # the point in progress, recorded as failed
+            write_summary(outcomes, sweep.dir)
+            raise
+        except KeyboardInterrupt:
+            write_summary(outcomes, sweep.dir)
+            # Between two points nothing runs: the finished ones are kept, the rest stay pending.
+            raise Interrupted("between two points; the finished points are kept, "
+                              "the others stay pending") from None
     return outcomes
+    return outcomes
+
+
+def _run_point(sweep: Sweep, i: int, outcome: Outcome, *, mpi_args: tuple[str, ...],
+               timeout: float | None, force: bool, progress: bool | None) -> None:
+    """Run point ``i`` (or skip it) and record the result in ``outcome``."""
+    point, (run_dir, case_hash) = sweep.points[i], sweep.located[i]
+    if not force and outcome.status == "submitted":
+        outcome.error = (f"submitted to Slurm as job {outcome.job_id}: "
+                         f"run 'lgh collect {run_dir}' first (or --force)")
+    elif not force and finished_ok(run_dir, case_hash):
+        outcome.skipped = True
+    else:
+        try:
+            res = run_scene(point.scene, point.settings["engine"], out=sweep.out, np=point.np,
+                            threads=int(point.settings.get("threads", 1)),
+                            strategy=point.settings.get("strategy", "owner"),
+                            force=force, timeout=timeout, progress=progress, mpi_args=mpi_args)
+            outcome.status = res.meta["status"]
+            outcome.error = res.meta.get("error")
+            outcome.wall_s = res.meta.get("wall_s")
+            outcome.skipped = bool(res.meta.get("skipped"))
+            outcome.job_id = None
+        except KeyboardInterrupt:
+            outcome.status, outcome.error = "failed", "interrupted by the user (killed)"
+            _mark_failed(run_dir, outcome.error)
+            raise Interrupted("the run is recorded as failed") from None
+        except Exception as err:  # noqa: BLE001 - any cause is recorded; the sweep goes on
+            outcome.status = "failed"
+            outcome.error = str(err) if isinstance(err, LghError) else f"{type(err).__name__}: {err}"
+            _mark_failed(run_dir, outcome.error)

@@ -10,7 +10,7 @@ import argparse
 import sys
 import warnings
 
-from ..errors import LghError
+from ..errors import Interrupted, LghError
 from . import (accuracy, bench, beverloo, check, collect, compare, demo, diefill, doctor, profiles, render,
                run, run_deck, status, scaling, stress, submit, sweep, verify)
 
@@ -61,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # output piped into head & co.
         return 0
-    except KeyboardInterrupt:
-        print("lgh: interrupted; the run is recorded as failed", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        said = str(err) if isinstance(err, Interrupted) else "the run is recorded as failed"
+        print(f"lgh: interrupted; {said}", file=sys.stderr)
         return 130
 
 
