@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import TEST_CASES, case_dict, lgh_command
+from helpers import TEST_CASES, case_dict, endless_hopper, lgh_command, to_toml
 from wrapper.logparse import parse_log_file
 from wrapper.runs import run_deck, run_scene
 from wrapper.scene import load_scene, scene_from_dict
@@ -120,8 +120,14 @@ def test_engine_error_recorded(tmp_path):
     assert json.loads((Path(res.meta["run_dir"]) / "run.json").read_text())["status"] == "failed"
 
 
+def endless_case(tmp_path) -> Path:
+    path = tmp_path / "endless_hopper.toml"
+    path.write_text(to_toml(endless_hopper()))
+    return path
+
+
 def test_timeout_recorded(tmp_path):
-    scene = load_scene(TEST_CASES / "tiny_hopper.toml")
+    scene = load_scene(endless_case(tmp_path))
     res = run_scene(scene, "liggghts", out=tmp_path, timeout=0.5)
     assert not res.ok and res.meta["error"].startswith("timed out after")
     # A failed run is not skipped on rerun.
@@ -157,7 +163,7 @@ def test_cli_run_prints_run_dir_last(tmp_path):
 
 
 def test_cli_failure_one_line(tmp_path):
-    proc = subprocess.run([*lgh_command(), "run", str(TEST_CASES / "tiny_hopper.toml"),
+    proc = subprocess.run([*lgh_command(), "run", str(endless_case(tmp_path)),
                            "--out", str(tmp_path), "--timeout", "0.5"], capture_output=True, text=True)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
