@@ -215,11 +215,15 @@ def test_owner_strategy_bit_identical_with_dynamic_chunks():
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
-def test_pair_strategy_agrees_with_owner_to_rounding():
+@pytest.mark.parametrize("chunks_per_thread", [1, 8])
+def test_pair_strategy_agrees_with_owner_to_rounding(chunks_per_thread):
+    # 2 chunks, and 16 handed out dynamically (16 buffers summed per particle)
     owner = load_bed(strategy="owner", threads=1)
-    pair2 = load_bed(strategy="pair", threads=2)
+    pair2 = load_bed(strategy="pair", threads=2, chunks_per_thread=chunks_per_thread)
     owner.run(150)
     pair2.run(150)
+    assert pair2._nchunk == 2 * chunks_per_thread and pair2.neigh_builds > 1
+    assert not pair2._buf.any()  # the reduction leaves the buffers zero for the next step
     rmin = owner.radii.min()
     dx = np.abs(owner.positions - pair2.positions).max()
     dv = np.abs(owner.velocities - pair2.velocities).max()
