@@ -51,7 +51,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit, njit_inline, njit_parallel, prange
+from ._jit import njit, njit_always_inline, njit_inline, njit_parallel, prange
 from .contact import hertz_history_wall
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
@@ -62,10 +62,15 @@ CYLINDER = 1
 #: relative tolerance of the "same contact" (shadow) test, times the radius
 SHADOW_TOL = 1e-9
 
+# The per-candidate helpers below are inlined by numba (``njit_always_inline``):
+# compiled apart, LLVM left them as calls, and on the hopper_small bed (3098 triangle
+# candidates, ~420 contacts) the mesh kernel took 58.5 against 48.7 us per call on one
+# thread.  Same bits (no FP contraction is allowed, see _jit.FASTMATH).
+
 
 # --------------------------------------------------------------------------- primitives
 
-@njit_inline
+@njit_always_inline
 def primitive_distance(kind, axis, p0, p1, p2, px, py, pz):
     """Distance (m) from point (px,py,pz) to a primitive wall and ``delta_w`` = wall point - point."""
     if axis == 0:
@@ -111,7 +116,7 @@ def primitive_distance(kind, axis, p0, p1, p2, px, py, pz):
     return dist, db, dc, da
 
 
-@njit_inline
+@njit_always_inline
 def primitive_side(kind, axis, p0, p1, p2, px, py, pz):
     """Signed side of a point w.r.t. a primitive wall surface (m): sign changes = crossing."""
     if axis == 0:
@@ -235,7 +240,7 @@ def triangle_normals(tri):
     return np.ascontiguousarray(n / norm[:, None])
 
 
-@njit_inline
+@njit_always_inline
 def closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz):
     """Closest point (m) of triangle ``tri[t]`` to (px,py,pz); Ericson, Real-Time Collision Detection 5.1.5."""
     ax = tri[t, 0, 0]
@@ -289,7 +294,7 @@ def closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz):
     return px - nx * dn, py - ny * dn, pz - nz * dn
 
 
-@njit_inline
+@njit_always_inline
 def segment_crosses_triangle(ox, oy, oz, px, py, pz, s1, tri, t, nx, ny, nz):
     """True when the segment old->new strictly crosses the plane inside triangle ``t``.
 
@@ -463,7 +468,7 @@ def coplanar_neighbors(tri, normals, mesh_of, tol=1e-10):
 SMALL_TRIMESH = 1e-10
 
 
-@njit_inline
+@njit_always_inline
 def wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen):
     """Velocity (m/s) of triangle ``t`` at the contact of a sphere centred at (px,py,pz).
 
