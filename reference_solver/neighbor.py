@@ -114,19 +114,23 @@ def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, fill, c
             cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
             cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
             pos = start[i] if fill else 0
+            x0 = max(cx - 1, 0)
+            x1 = min(cx + 2, nx)
             for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
                 for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                    for xx in range(max(cx - 1, 0), min(cx + 2, nx)):
-                        cc = (zz * ny + yy) * nx + xx
-                        for j in range(max(cell_start[cc], i + 1), cell_start[cc + 1]):
-                            dx = xi - x[j, 0]
-                            dy = yi - x[j, 1]
-                            dz = zi - x[j, 2]
-                            cut = ri + radius[j]
-                            if dx * dx + dy * dy + dz * dz < cut * cut:
-                                if fill:
-                                    idx[pos] = j
-                                pos += 1
+                    # the (up to) three cells of a row are consecutive in the sorted order:
+                    # one loop over their particles visits the same j in the same order as
+                    # three loops, without two loop set-ups per row
+                    row = (zz * ny + yy) * nx
+                    for j in range(max(cell_start[row + x0], i + 1), cell_start[row + x1]):
+                        dx = xi - x[j, 0]
+                        dy = yi - x[j, 1]
+                        dz = zi - x[j, 2]
+                        cut = ri + radius[j]
+                        if dx * dx + dy * dy + dz * dz < cut * cut:
+                            if fill:
+                                idx[pos] = j
+                            pos += 1
             if not fill:
                 counts[i] = pos
 

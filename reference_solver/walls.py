@@ -51,7 +51,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit, njit_always_inline, njit_inline, njit_parallel, prange
+from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .contact import hertz_history_wall
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
@@ -327,7 +327,7 @@ def segment_crosses_triangle(ox, oy, oz, px, py, pz, s1, tri, t, nx, ny, nz):
     return True
 
 
-@njit
+@njit_always_inline
 def _tri_dist_sq(px, py, pz, tri, normals, t):
     cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, normals[t, 0], normals[t, 1], normals[t, 2])
     return (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
@@ -420,7 +420,7 @@ def fill_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin,
                             pos += 1
 
 
-@njit_inline
+@njit_always_inline
 def _bin_of(px, py, pz, lo, inv, nbin):
     fx = (px - lo[0]) * inv[0]
     fy = (py - lo[1]) * inv[1]
