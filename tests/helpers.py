@@ -36,7 +36,8 @@ def mini_hopper() -> dict:
 
 def endless_hopper() -> dict:
     """tiny_hopper whose settle never meets its threshold and lasts 5 s of simulated time
-    (minutes of LIGGGHTS): for timeout tests, which must not finish first on a fast machine."""
+    (25x its usual 0.2 s: half a minute of LIGGGHTS here): for timeout tests, which must
+    not finish first on a fast machine."""
     data = case_dict("tiny_hopper")
     for path, value in (("stages.1.max_time", 5.0), ("stages.1.ke_threshold", 1e-30)):
         data = mutate(data, path, value)

@@ -240,7 +240,6 @@ def run_local(sweep: Sweep, *, mpi_args: tuple[str, ...] = (), timeout: float | 
             raise Interrupted("between two points; the finished points are kept, "
                               "the others stay pending") from None
     return outcomes
-    return outcomes
 
 
 def _run_point(sweep: Sweep, i: int, outcome: Outcome, *, mpi_args: tuple[str, ...],
