@@ -111,7 +111,9 @@ JIT = dict(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 
 #: serial kernel
 njit = numba.njit(**JIT)
-#: helper function compiled on its own and called (LLVM may still inline it)
+#: helper function compiled on its own and called.  LLVM may inline it, but need not:
+#: the wall-geometry helpers stayed calls (mesh kernel 58.5 against 48.7 us inlined),
+#: so a helper inside a per-candidate or per-contact loop uses njit_always_inline
 njit_inline = numba.njit(inline="never", **JIT)
 #: helper inlined into its caller at numba IR level (needed for SIMD loops)
 njit_always_inline = numba.njit(inline="always", **JIT)
