@@ -4,15 +4,20 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
 
 ``owner`` (owner-computes, no reduction)
     Every pair is evaluated once, in the orientation (smaller id, larger id),
-    the list owner's share is added to it at once and the partner's share is
-    stored in the pair's slot; then each particle adds the slots of the
-    pairs it is the partner of, so that every particle sums *its own*
-    contacts from its full contact list in a fixed order.  No particle is written by two threads, there are
-    no per-thread buffers and no reduction, both owners get exactly opposite
-    forces, and the result is bit-identical for any thread count.  (The
-    literal variant that evaluates every contact twice, once per owner, from
-    a full neighbour list took 1.4x longer in the pair phase -- 2.43 against
-    1.73 ms per step on a 16k-sphere bed, one thread -- and was dropped.)
+    and every particle sums *its own* contacts in one fixed order, that of
+    the list entries.  A chunk adds both shares of a contact at once to the
+    particles that only its own entries name (all of them with one thread:
+    the same additions as the pair strategy with one buffer); the contacts
+    of the few particles that entries of two chunks name are kept in rows and
+    summed again, in the same order, after all chunks are done.  No particle
+    is written by two threads, there are no per-thread buffers and no
+    reduction, both partners get exactly opposite forces, and the result is
+    bit-identical for any thread count.  (Two dropped variants: evaluating
+    every contact twice, once per particle, from a full list took 1.4x
+    longer in the pair phase -- 2.43 against 1.73 ms per step on a 16k-sphere
+    bed, one thread; storing every partner's share in a row and summing all
+    particles' rows in a second pass took 1.1x longer on the hopper bed and
+    1.5x longer on 100k and 900k beds, one thread.)
 
 ``pair`` (pair-once, the method of the OpenMP report)
     Half list (each pair once).  Each chunk of particles (one per thread)
@@ -339,36 +344,53 @@ def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
 
 @njit
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
+                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row, lo, hi, bnd,
                  overlap_fraction, err):
-    """Evaluate a batch; add each contact's force and torque to its list owner
-    (``f``/``torque``, in list order) and store what the partner gets (force,
-    torque) in the next free row of ``res``, the row number in ``row_of[k]``.
-    Returns the next free row."""
+    """Evaluate a batch of the owner strategy, in list order: the list owner
+    ``p`` gets the contact's force F and its torque, the partner ``q`` -F and
+    its torque, added to ``f``/``torque`` at once where ``q`` is an inner
+    particle of this chunk (``lo <= q < hi`` and ``bnd[q] == 0``).  Where ``p``
+    or ``q`` is a boundary particle, the contact's (F, torque on p, torque on
+    q) also goes into the next free row of ``res``, its number into
+    ``row_of[k]``, for :func:`_boundary_sum`.  Returns the next free row."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
             table, roll, pc)
     nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc)
     for m in range(nb):
         k = kk[m]
-        i = owner[k]
+        p = owner[k]
+        q = nb_idx[k]
         fx = S[R_FX * B + m]
         fy = S[R_FY * B + m]
         fz = S[R_FZ * B + m]
-        f[i, 0] += fx
-        f[i, 1] += fy
-        f[i, 2] += fz
-        torque[i, 0] += S[R_TPX * B + m]
-        torque[i, 1] += S[R_TPY * B + m]
-        torque[i, 2] += S[R_TPZ * B + m]
-        res[row, 0] = -fx
-        res[row, 1] = -fy
-        res[row, 2] = -fz
-        res[row, 3] = S[R_TQX * B + m]
-        res[row, 4] = S[R_TQY * B + m]
-        res[row, 5] = S[R_TQZ * B + m]
-        row_of[k] = row
-        row += 1
+        # p is always in this chunk (a boundary p is summed again by _boundary_sum)
+        f[p, 0] += fx
+        f[p, 1] += fy
+        f[p, 2] += fz
+        torque[p, 0] += S[R_TPX * B + m]
+        torque[p, 1] += S[R_TPY * B + m]
+        torque[p, 2] += S[R_TPZ * B + m]
+        inner_q = q >= lo and q < hi and bnd[q] == 0
+        if inner_q:
+            f[q, 0] -= fx
+            f[q, 1] -= fy
+            f[q, 2] -= fz
+            torque[q, 0] += S[R_TQX * B + m]
+            torque[q, 1] += S[R_TQY * B + m]
+            torque[q, 2] += S[R_TQZ * B + m]
+        if bnd[p] != 0 or not inner_q:
+            res[row, 0] = fx
+            res[row, 1] = fy
+            res[row, 2] = fz
+            res[row, 3] = S[R_TPX * B + m]
+            res[row, 4] = S[R_TPY * B + m]
+            res[row, 5] = S[R_TPZ * B + m]
+            res[row, 6] = S[R_TQX * B + m]
+            res[row, 7] = S[R_TQY * B + m]
+            res[row, 8] = S[R_TQZ * B + m]
+            row_of[k] = row
+            row += 1
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
@@ -440,22 +462,82 @@ def make_scratch(nchunk):
             per_chunk_zeros(nchunk, (BATCH,), np.uint8))
 
 
+@njit_always_inline
+def _boundary_sum(i, f, torque, mass, gx, gy, gz, nb_start, res, row_of, rev_start, rev_idx):
+    """Sum particle i's contacts again from their rows of ``res``, in the order of
+    the list entries, then ``m_i * gravity``: the same additions in the same
+    order as for an inner particle, so the result does not depend on the
+    chunking.  Entries are numbered by list owner, so that order is: the entries
+    naming i from lists before its own, its own list, the entries naming i from
+    lists after it.  Branch-free: an entry that is not touching has row 0 (zeros)."""
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    a = nb_start[i]
+    r = rev_start[i]
+    r1 = rev_start[i + 1]
+    while r < r1 and rev_idx[r] < a:
+        rw = row_of[rev_idx[r]]
+        fx -= res[rw, 0]
+        fy -= res[rw, 1]
+        fz -= res[rw, 2]
+        tx += res[rw, 6]
+        ty += res[rw, 7]
+        tz += res[rw, 8]
+        r += 1
+    for k in range(a, nb_start[i + 1]):
+        rw = row_of[k]
+        fx += res[rw, 0]
+        fy += res[rw, 1]
+        fz += res[rw, 2]
+        tx += res[rw, 3]
+        ty += res[rw, 4]
+        tz += res[rw, 5]
+    while r < r1:
+        rw = row_of[rev_idx[r]]
+        fx -= res[rw, 0]
+        fy -= res[rw, 1]
+        fz -= res[rw, 2]
+        tx += res[rw, 6]
+        ty += res[rw, 7]
+        tz += res[rw, 8]
+        r += 1
+    m = mass[i]
+    f[i, 0] = fx + m * gx
+    f[i, 1] = fy + m * gy
+    f[i, 2] = fz + m * gz
+    torque[i, 0] = tx
+    torque[i, 1] = ty
+    torque[i, 2] = tz
+
+
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx):
+                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, bnd, pend):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
-    Pass 1 evaluates every touching entry k of the half list ``nb_start/nb_idx``
-    (``owner[k]`` = its list owner, the smaller-id particle of the pair) once:
-    the list owner's force and torque are added
-    to ``f``/``torque`` in list order, the partner's are stored in a row of
-    ``res`` (E+1, 6), ``row_of[k]`` (row 0 is all zeros and stands for "not
-    touching").  Pass 2 adds to each particle i the rows of the entries of
-    other lists that name i (``rev_start/rev_idx``, in a fixed order), then
-    ``m_i * gravity`` (after the pair forces, as ``fix gravity`` does in
-    ``post_force``).  Every particle is written by one thread only.
+    Every particle sums its contacts in the order of the list entries
+    (``owner[k]`` = the list owner of entry k, the smaller-id particle of the
+    pair; F the force on it), then adds ``m_i * gravity`` (after the pair
+    forces, as ``fix gravity`` does in ``post_force``).  Each chunk of
+    particles (one per thread) evaluates the touching entries of its
+    particles' lists once, in list order, and adds both shares at once to its
+    *inner* particles: those that no entry of another chunk names (``bnd[i]
+    == 0``, set here from ``rev_start/rev_idx``, the entries naming each
+    particle in entry order).  Where the list owner or the partner is a
+    boundary particle the contact is also stored in a row of ``res`` (E+1, 9)
+    (F, torque on the owner, torque on the partner), ``row_of[k]`` (0: no
+    row); after every chunk is done, each boundary particle (listed in
+    ``pend`` (n,), each chunk in its own range, ended by -1 unless full) sums
+    its rows in entry order (:func:`_boundary_sum`).  So the additions and
+    their order are the same for any chunking: the forces are bit-identical
+    for any thread count, with one thread there are no rows at all, and no
+    particle is written by two threads.
     ``hist`` (E, 3) / ``touch`` (E,) are the shear history and "has touched
     since this entry was made" flag: a new contact starts from zero history; a
     contact that ends keeps its history and flag while the pair stays in the
@@ -471,23 +553,40 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     """
     S_all, kk_all, fr_all = scratch
     nchunk = bounds.size - 1
+    gx = gravity[0]
+    gy = gravity[1]
+    gz = gravity[2]
     for c in prange(nchunk):
         S = S_all[c]
         kk = kk_all[c]
         fresh = fr_all[c]
+        lo = bounds[c]
+        hi = bounds[c + 1]
+        klo = nb_start[lo]
+        khi = nb_start[hi]
         nb = 0
+        npend = 0
         # rows of this chunk: one per list entry of the chunk at most, after row 0
-        row = nb_start[bounds[c]] + 1
-        for i in range(bounds[c], bounds[c + 1]):
+        row = klo + 1
+        for i in range(lo, hi):
             f[i, 0] = 0.0
             f[i, 1] = 0.0
             f[i, 2] = 0.0
             torque[i, 0] = 0.0
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
+            a = rev_start[i]
+            b = rev_start[i + 1]
+            out = b > a and (rev_idx[a] < klo or rev_idx[b - 1] >= khi)
+            bnd[i] = 1 if out else 0
+            if out:
+                pend[lo + npend] = i
+                npend += 1
+        if npend < hi - lo:
+            pend[lo + npend] = -1
         # one flat loop over the chunk's entries (a loop per particle, 2-10 entries
         # long, cost a mispredicted exit branch per particle)
-        for k in range(nb_start[bounds[c]], nb_start[bounds[c + 1]]):
+        for k in range(klo, khi):
             i = owner[k]
             j = nb_idx[k]
             dx = x[i, 0] - x[j, 0]
@@ -507,39 +606,25 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             if nb == BATCH:
                 row = _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
                                    owner, nb_idx, hist, table, roll, pc, dt, update, f, torque,
-                                   res, row_of, row, overlap_fraction, err)
+                                   res, row_of, row, lo, hi, bnd, overlap_fraction, err)
                 nb = 0
         if nb:
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                          nb_idx, hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
-                         overlap_fraction, err)
-    gx = gravity[0]
-    gy = gravity[1]
-    gz = gravity[2]
-    for c in prange(nchunk):
-        for i in range(bounds[c], bounds[c + 1]):
-            fx = f[i, 0]
-            fy = f[i, 1]
-            fz = f[i, 2]
-            tx = torque[i, 0]
-            ty = torque[i, 1]
-            tz = torque[i, 2]
-            # branch-free: an entry that is not touching reads row 0 (zeros) and adds +0.0
-            for r in range(rev_start[i], rev_start[i + 1]):
-                rw = row_of[rev_idx[r]]
-                fx += res[rw, 0]
-                fy += res[rw, 1]
-                fz += res[rw, 2]
-                tx += res[rw, 3]
-                ty += res[rw, 4]
-                tz += res[rw, 5]
+                         lo, hi, bnd, overlap_fraction, err)
+        # gravity after the pair forces (boundary particles are summed again below)
+        for i in range(lo, hi):
             m = mass[i]
-            f[i, 0] = fx + m * gx
-            f[i, 1] = fy + m * gy
-            f[i, 2] = fz + m * gz
-            torque[i, 0] = tx
-            torque[i, 1] = ty
-            torque[i, 2] = tz
+            f[i, 0] = f[i, 0] + m * gx
+            f[i, 1] = f[i, 1] + m * gy
+            f[i, 2] = f[i, 2] + m * gz
+    for c in prange(nchunk):
+        for t in range(bounds[c], bounds[c + 1]):
+            i = pend[t]
+            if i < 0:
+                break
+            _boundary_sum(i, f, torque, mass, gx, gy, gz, nb_start, res, row_of, rev_start,
+                          rev_idx)
 
 
 @njit_parallel

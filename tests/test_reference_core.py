@@ -237,6 +237,22 @@ def test_pair_strategy_agrees_with_owner_to_rounding(chunks_per_thread):
     assert dv > 0.0
 
 
+def test_owner_strategy_equals_pair_strategy_on_one_thread():
+    # the owner strategy sums every particle's contacts in list order: with one chunk
+    # these are exactly the pair strategy's additions into its one buffer, so the two
+    # trajectories agree bit for bit (with more chunks only the pair strategy changes)
+    owner = load_bed(strategy="owner", threads=1)
+    pair1 = load_bed(strategy="pair", threads=1)
+    owner.run(150)
+    pair1.run(150)
+    assert owner.neigh_builds > 1
+    np.testing.assert_array_equal(owner.positions, pair1.positions)
+    np.testing.assert_array_equal(owner.velocities, pair1.velocities)
+    np.testing.assert_array_equal(owner.omegas, pair1.omegas)
+    np.testing.assert_array_equal(owner.forces, pair1.forces)
+    np.testing.assert_array_equal(owner.torques, pair1.torques)
+
+
 def test_one_run_equals_single_steps():
     """run(n) (fused final/initial integration between steps) gives the same bits as
     n calls of run(1, setup=False), for both strategies."""
