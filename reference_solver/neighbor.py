@@ -9,14 +9,19 @@ order.
 
 A pair (i, j) is listed when ``|x_i - x_j| < R_i + R_j + skin`` (LIGGGHTS'
 granular list criterion).  Lists are CSR arrays: ``start`` (n+1,) int64,
-``idx`` (E,) int32 and ``owner`` (E,) int32 (the list owner of each entry).
-Each pair is listed once, in the list of the particle with the *smaller
-id*: the orientation in which the contact law is evaluated (the one in which
-the two-body trajectories agree with LIGGGHTS bit for bit,
+``idx`` (E,) int32 and ``owner`` (E,) int32.
+Each pair is listed once, in the list of its particle of *higher index*, and
+oriented by id: ``owner[k]`` is the pair's smaller-id particle, ``idx[k]``
+the other, the orientation in which the contact law is evaluated (the one in
+which the two-body trajectories agree with LIGGGHTS bit for bit,
 tests/test_reference_liggghts.py), so the force kernels never swap an entry
 round: looking up and comparing the ids of every contact cost 3-4 ns of the
-~13 ns that gathering a contact's data took.  Both force strategies use this half list; ``owner`` adds the
-reverse lists of :func:`reference_solver.pair.reverse_list`.  The building
+~13 ns that gathering a contact's data took.  Holding a pair under its higher
+index means that the entries naming a particle from other lists all come
+after its own (the owner strategy relies on it, see
+:func:`reference_solver.pair.pair_forces_owner`).  Both force strategies use
+this half list; the owner strategy adds the reverse lists of
+:func:`reference_solver.pair.reverse_list`.  The building
 order of entries depends only on positions and the particle order, never on
 the thread count.
 
@@ -154,57 +159,54 @@ def build_neighbor_list(x, radius, pid, lo, inv, ncell, cell_start, skin, bounds
 
 @njit
 def _orient_by_id(start, idx, pid):
-    """Move every entry of a half list by index into the list of its pair's smaller-id
-    particle (a stable counting sort by that owner; the order is thread-count free).
-    Finding the pairs by index keeps the half stencil: testing ids during the cell
-    walk would visit twice the candidates.  Returns ``(start, idx, owner)``."""
+    """Move every entry of a half list by index (found under the pair's lower index)
+    into the list of the pair's *higher* index (a stable counting sort; the order is
+    thread-count free), and orient it by id: ``owner[k]`` is the pair's smaller-id
+    particle, ``idx[k]`` the other one.  Finding the pairs by index keeps the half
+    stencil: testing ids during the cell walk would visit twice the candidates.
+    Returns ``(start, idx, owner)``."""
     n = start.size - 1
     nent = idx.size
-    own = np.empty(nent, np.int32)
-    other = np.empty(nent, np.int32)
     counts = np.zeros(n + 1, np.int64)
-    for i in range(n):
-        for k in range(start[i], start[i + 1]):
-            j = idx[k]
-            sw = pid[j] < pid[i]
-            o = j if sw else i
-            own[k] = o
-            other[k] = i if sw else j
-            counts[o + 1] += 1
+    for k in range(nent):
+        counts[idx[k] + 1] += 1
     for i in range(n):
         counts[i + 1] += counts[i]
     fill = counts[:n].copy()
     new_idx = np.empty(nent, np.int32)
     owner = np.empty(nent, np.int32)
-    for k in range(nent):
-        o = own[k]
-        p = fill[o]
-        new_idx[p] = other[k]
-        owner[p] = o
-        fill[o] = p + 1
+    for i in range(n):
+        for k in range(start[i], start[i + 1]):
+            j = idx[k]
+            sw = pid[j] < pid[i]
+            p = fill[j]
+            owner[p] = j if sw else i
+            new_idx[p] = i if sw else j
+            fill[j] = p + 1
     return counts, new_idx, owner
 
 
 @njit_parallel
-def count_touching(x, radius, start, idx, bounds, counts):
+def count_touching(x, radius, start, idx, owner, bounds, counts):
     """``counts[i]`` = how many entries of particle i's list touch now (chunk balancing)."""
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         for i in range(bounds[c], bounds[c + 1]):
             cnt = 0
             for k in range(start[i], start[i + 1]):
+                p = owner[k]
                 j = idx[k]
-                dx = x[i, 0] - x[j, 0]
-                dy = x[i, 1] - x[j, 1]
-                dz = x[i, 2] - x[j, 2]
-                rs = radius[i] + radius[j]
+                dx = x[p, 0] - x[j, 0]
+                dy = x[p, 1] - x[j, 1]
+                dz = x[p, 2] - x[j, 2]
+                rs = radius[p] + radius[j]
                 cnt += 1 if dx * dx + dy * dy + dz * dz < rs * rs else 0
             counts[i] = cnt
 
 
 @njit_parallel
-def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
-                          old_start, old_idx, old_hist, old_touch, bounds):
+def transfer_pair_history(x, radius, start, idx, owner, hist, touch, perm,
+                          old_start, old_idx, old_owner, old_hist, old_touch, bounds):
     """Carry the shear history of touching pairs from the old list to the new one.
 
     As LIGGGHTS' granular list build: a pair gets its old history only if it
@@ -212,27 +214,30 @@ def transfer_pair_history(x, radius, start, idx, hist, touch, perm,
     flag (it touched since that entry was made, maybe not at the last step:
     flags stay set when a contact ends, see :func:`pair.pair_forces_owner`);
     a pair apart at the build loses its history.  ``perm[new] = old``
-    particle index.  Old and new lists both list a pair under its smaller-id
-    particle, so the old entry is in the list of the owner's old index.  New entries without history get ``touch = 0``
-    (their ``hist`` row is never read before being written).
+    particle index.  Both lists orient a pair by id (``owner`` the smaller-id
+    particle) and hold it under its higher index, so the old entry is the one
+    of ``(perm[p], perm[q])`` in the list of the higher of the two.  New
+    entries without history get ``touch = 0`` (their ``hist`` row is never
+    read before being written).
     """
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         for i in range(bounds[c], bounds[c + 1]):
-            oi = perm[i]
-            ri = radius[i]
             for k in range(start[i], start[i + 1]):
                 touch[k] = 0
-                j = idx[k]
-                dx = x[i, 0] - x[j, 0]
-                dy = x[i, 1] - x[j, 1]
-                dz = x[i, 2] - x[j, 2]
-                rs = ri + radius[j]
+                p = owner[k]
+                q = idx[k]
+                dx = x[p, 0] - x[q, 0]
+                dy = x[p, 1] - x[q, 1]
+                dz = x[p, 2] - x[q, 2]
+                rs = radius[p] + radius[q]
                 if dx * dx + dy * dy + dz * dz >= rs * rs:
                     continue
-                oj = perm[j]
-                for m in range(old_start[oi], old_start[oi + 1]):
-                    if old_idx[m] == oj:
+                op = perm[p]
+                oq = perm[q]
+                oh = op if op > oq else oq
+                for m in range(old_start[oh], old_start[oh + 1]):
+                    if old_idx[m] == oq and old_owner[m] == op:
                         if old_touch[m] != 0:
                             hist[k, 0] = old_hist[m, 0]
                             hist[k, 1] = old_hist[m, 1]

@@ -344,15 +344,15 @@ def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
 
 @njit
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row, lo, hi, bnd,
+                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row, lo,
                  overlap_fraction, err):
-    """Evaluate a batch of the owner strategy, in list order: the list owner
-    ``p`` gets the contact's force F and its torque, the partner ``q`` -F and
-    its torque, added to ``f``/``torque`` at once where ``q`` is an inner
-    particle of this chunk (``lo <= q < hi`` and ``bnd[q] == 0``).  Where ``p``
-    or ``q`` is a boundary particle, the contact's (F, torque on p, torque on
-    q) also goes into the next free row of ``res``, its number into
-    ``row_of[k]``, for :func:`_boundary_sum`.  Returns the next free row."""
+    """Evaluate a batch of the owner strategy, in list order: ``p = owner[k]``
+    gets the contact's force F and its torque, ``q = nb_idx[k]`` -F and its
+    torque, added to ``f``/``torque`` at once for a particle of this chunk.
+    One of the two holds the entry and is in the chunk; the other may be in an
+    earlier chunk (index below ``lo``): its share goes into the next free row
+    of ``res`` (force, torque), the row number into ``row_of[k]``, for
+    :func:`pair_forces_owner`'s second loop.  Returns the next free row."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
             table, roll, pc)
@@ -364,31 +364,36 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
         fx = S[R_FX * B + m]
         fy = S[R_FY * B + m]
         fz = S[R_FZ * B + m]
-        # p is always in this chunk (a boundary p is summed again by _boundary_sum)
-        f[p, 0] += fx
-        f[p, 1] += fy
-        f[p, 2] += fz
-        torque[p, 0] += S[R_TPX * B + m]
-        torque[p, 1] += S[R_TPY * B + m]
-        torque[p, 2] += S[R_TPZ * B + m]
-        inner_q = q >= lo and q < hi and bnd[q] == 0
-        if inner_q:
-            f[q, 0] -= fx
-            f[q, 1] -= fy
-            f[q, 2] -= fz
-            torque[q, 0] += S[R_TQX * B + m]
-            torque[q, 1] += S[R_TQY * B + m]
-            torque[q, 2] += S[R_TQZ * B + m]
-        if bnd[p] != 0 or not inner_q:
+        if p >= lo:
+            f[p, 0] += fx
+            f[p, 1] += fy
+            f[p, 2] += fz
+            torque[p, 0] += S[R_TPX * B + m]
+            torque[p, 1] += S[R_TPY * B + m]
+            torque[p, 2] += S[R_TPZ * B + m]
+        else:
             res[row, 0] = fx
             res[row, 1] = fy
             res[row, 2] = fz
             res[row, 3] = S[R_TPX * B + m]
             res[row, 4] = S[R_TPY * B + m]
             res[row, 5] = S[R_TPZ * B + m]
-            res[row, 6] = S[R_TQX * B + m]
-            res[row, 7] = S[R_TQY * B + m]
-            res[row, 8] = S[R_TQZ * B + m]
+            row_of[k] = row
+            row += 1
+        if q >= lo:
+            f[q, 0] -= fx
+            f[q, 1] -= fy
+            f[q, 2] -= fz
+            torque[q, 0] += S[R_TQX * B + m]
+            torque[q, 1] += S[R_TQY * B + m]
+            torque[q, 2] += S[R_TQZ * B + m]
+        else:
+            res[row, 0] = -fx
+            res[row, 1] = -fy
+            res[row, 2] = -fz
+            res[row, 3] = S[R_TQX * B + m]
+            res[row, 4] = S[R_TQY * B + m]
+            res[row, 5] = S[R_TQZ * B + m]
             row_of[k] = row
             row += 1
         hist[k, 0] = S[R_N0 * B + m]
@@ -462,58 +467,6 @@ def make_scratch(nchunk):
             per_chunk_zeros(nchunk, (BATCH,), np.uint8))
 
 
-@njit_always_inline
-def _boundary_sum(i, f, torque, mass, gx, gy, gz, nb_start, res, row_of, rev_start, rev_idx):
-    """Sum particle i's contacts again from their rows of ``res``, in the order of
-    the list entries, then ``m_i * gravity``: the same additions in the same
-    order as for an inner particle, so the result does not depend on the
-    chunking.  Entries are numbered by list owner, so that order is: the entries
-    naming i from lists before its own, its own list, the entries naming i from
-    lists after it.  Branch-free: an entry that is not touching has row 0 (zeros)."""
-    fx = 0.0
-    fy = 0.0
-    fz = 0.0
-    tx = 0.0
-    ty = 0.0
-    tz = 0.0
-    a = nb_start[i]
-    r = rev_start[i]
-    r1 = rev_start[i + 1]
-    while r < r1 and rev_idx[r] < a:
-        rw = row_of[rev_idx[r]]
-        fx -= res[rw, 0]
-        fy -= res[rw, 1]
-        fz -= res[rw, 2]
-        tx += res[rw, 6]
-        ty += res[rw, 7]
-        tz += res[rw, 8]
-        r += 1
-    for k in range(a, nb_start[i + 1]):
-        rw = row_of[k]
-        fx += res[rw, 0]
-        fy += res[rw, 1]
-        fz += res[rw, 2]
-        tx += res[rw, 3]
-        ty += res[rw, 4]
-        tz += res[rw, 5]
-    while r < r1:
-        rw = row_of[rev_idx[r]]
-        fx -= res[rw, 0]
-        fy -= res[rw, 1]
-        fz -= res[rw, 2]
-        tx += res[rw, 6]
-        ty += res[rw, 7]
-        tz += res[rw, 8]
-        r += 1
-    m = mass[i]
-    f[i, 0] = fx + m * gx
-    f[i, 1] = fy + m * gy
-    f[i, 2] = fz + m * gz
-    torque[i, 0] = tx
-    torque[i, 1] = ty
-    torque[i, 2] = tz
-
-
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc,
@@ -521,23 +474,25 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, bnd, pend):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
-    Every particle sums its contacts in the order of the list entries
-    (``owner[k]`` = the list owner of entry k, the smaller-id particle of the
-    pair; F the force on it), then adds ``m_i * gravity`` (after the pair
-    forces, as ``fix gravity`` does in ``post_force``).  Each chunk of
-    particles (one per thread) evaluates the touching entries of its
-    particles' lists once, in list order, and adds both shares at once to its
-    *inner* particles: those that no entry of another chunk names (``bnd[i]
-    == 0``, set here from ``rev_start/rev_idx``, the entries naming each
-    particle in entry order).  Where the list owner or the partner is a
-    boundary particle the contact is also stored in a row of ``res`` (E+1, 9)
-    (F, torque on the owner, torque on the partner), ``row_of[k]`` (0: no
-    row); after every chunk is done, each boundary particle (listed in
-    ``pend`` (n,), each chunk in its own range, ended by -1 unless full) sums
-    its rows in entry order (:func:`_boundary_sum`).  So the additions and
-    their order are the same for any chunking: the forces are bit-identical
-    for any thread count, with one thread there are no rows at all, and no
-    particle is written by two threads.
+    Every particle sums its contacts in the order of the list entries (entry
+    k: the pair ``owner[k]``, the smaller-id particle, which gets the force F,
+    and ``nb_idx[k]``; each pair is held in the list of its higher index, see
+    neighbor.py), then adds ``m_i * gravity`` (after the pair forces, as
+    ``fix gravity`` does in ``post_force``).  Each chunk of particles (one per
+    thread) evaluates its lists' touching entries once, in list order, and adds
+    both shares at once to the particles of the chunk.  The entries naming a
+    particle from other lists come after its own (``rev_start/rev_idx``, in
+    entry order), so the only additions missing at the end of a chunk are those
+    of entries of *later* chunks, to the chunk's *boundary* particles (``bnd[i]
+    = 1``, listed in ``pend`` (n,), each chunk in its own range, ended by -1
+    unless full).  Those shares are stored in rows of ``res`` (E+1, 6) (force,
+    torque), ``row_of[k]``, and added after every chunk is done, in entry
+    order; an entry counts there if it touches by the scan's own test (same
+    operations, same bits), else it reads row 0 (zeros).  So the
+    additions and their order are the same for any chunking: the forces are
+    bit-identical for any thread count (with one thread there are no rows,
+    and the additions are those of the pair strategy), and no particle is
+    written by two threads.
     ``hist`` (E, 3) / ``touch`` (E,) are the shear history and "has touched
     since this entry was made" flag: a new contact starts from zero history; a
     contact that ends keeps its history and flag while the pair stays in the
@@ -575,9 +530,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             torque[i, 0] = 0.0
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
-            a = rev_start[i]
-            b = rev_start[i + 1]
-            out = b > a and (rev_idx[a] < klo or rev_idx[b - 1] >= khi)
+            r1 = rev_start[i + 1]
+            out = r1 > rev_start[i] and rev_idx[r1 - 1] >= khi
             bnd[i] = 1 if out else 0
             if out:
                 pend[lo + npend] = i
@@ -601,30 +555,62 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             # stays in the list, separated or not, as the real engine does (bitwise "|":
             # a short-circuit "or" is a branch that stops the scan loop vectorising)
             touch[k] = 1 if (hit | (t != 0)) else 0
-            row_of[k] = 0
             nb += 1 if hit else 0
             if nb == BATCH:
                 row = _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
                                    owner, nb_idx, hist, table, roll, pc, dt, update, f, torque,
-                                   res, row_of, row, lo, hi, bnd, overlap_fraction, err)
+                                   res, row_of, row, lo, overlap_fraction, err)
                 nb = 0
         if nb:
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                          nb_idx, hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
-                         lo, hi, bnd, overlap_fraction, err)
-        # gravity after the pair forces (boundary particles are summed again below)
+                         lo, overlap_fraction, err)
+        # gravity after the pair forces (boundary particles: after the loop below)
         for i in range(lo, hi):
-            m = mass[i]
-            f[i, 0] = f[i, 0] + m * gx
-            f[i, 1] = f[i, 1] + m * gy
-            f[i, 2] = f[i, 2] + m * gz
+            if bnd[i] == 0:
+                m = mass[i]
+                f[i, 0] = f[i, 0] + m * gx
+                f[i, 1] = f[i, 1] + m * gy
+                f[i, 2] = f[i, 2] + m * gz
     for c in prange(nchunk):
+        khi = nb_start[bounds[c + 1]]
         for t in range(bounds[c], bounds[c + 1]):
             i = pend[t]
             if i < 0:
                 break
-            _boundary_sum(i, f, torque, mass, gx, gy, gz, nb_start, res, row_of, rev_start,
-                          rev_idx)
+            fx = f[i, 0]
+            fy = f[i, 1]
+            fz = f[i, 2]
+            tx = torque[i, 0]
+            ty = torque[i, 1]
+            tz = torque[i, 2]
+            r0 = rev_start[i]
+            while rev_idx[r0] < khi:
+                r0 += 1
+            # the entries of later chunks naming i, in entry order; one that is not
+            # touching now (the scan's test: row_of is not cleared) reads row 0 (zeros)
+            for r in range(r0, rev_start[i + 1]):
+                k = rev_idx[r]
+                p = owner[k]
+                q = nb_idx[k]
+                dx = x[p, 0] - x[q, 0]
+                dy = x[p, 1] - x[q, 1]
+                dz = x[p, 2] - x[q, 2]
+                rs = radius[p] + radius[q]
+                rw = row_of[k] if dx * dx + dy * dy + dz * dz < rs * rs else 0
+                fx += res[rw, 0]
+                fy += res[rw, 1]
+                fz += res[rw, 2]
+                tx += res[rw, 3]
+                ty += res[rw, 4]
+                tz += res[rw, 5]
+            m = mass[i]
+            f[i, 0] = fx + m * gx
+            f[i, 1] = fy + m * gy
+            f[i, 2] = fz + m * gz
+            torque[i, 0] = tx
+            torque[i, 1] = ty
+            torque[i, 2] = tz
 
 
 @njit_parallel
@@ -709,19 +695,21 @@ def reduce_buffers(buf, mass, gravity, f, torque, bounds):
 
 
 @njit
-def reverse_list(start, idx, n):
-    """For a half list, the CSR ``(rev_start, rev_idx)`` of entries naming each particle
-    as partner: ``rev_idx`` holds entry indices k, ordered by the list owner."""
+def reverse_list(start, idx, owner, n):
+    """For a half list held by the pairs' higher index (neighbor.py), the CSR
+    ``(rev_start, rev_idx)`` of the entries naming each particle from other
+    lists: ``rev_idx`` holds entry indices k, in increasing order."""
     counts = np.zeros(n + 1, np.int64)
-    for k in range(idx.size):
-        counts[idx[k] + 1] += 1
+    for i in range(n):
+        for k in range(start[i], start[i + 1]):
+            counts[owner[k] + idx[k] - i + 1] += 1
     for i in range(n):
         counts[i + 1] += counts[i]
     rev = np.empty(idx.size, np.int64)
     fill = counts[:n].copy()
     for i in range(n):
         for k in range(start[i], start[i + 1]):
-            j = idx[k]
+            j = owner[k] + idx[k] - i
             rev[fill[j]] = k
             fill[j] += 1
     return counts, rev

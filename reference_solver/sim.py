@@ -791,7 +791,7 @@ class Simulation:
         self._pconst = None
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
-        self._res = np.zeros((1, 9))
+        self._res = np.zeros((1, 6))
         self._row_of = np.zeros(0, np.int64)
         self._bnd = np.zeros(0, np.uint8)
         self._pend = np.zeros(0, np.int64)
@@ -816,6 +816,7 @@ class Simulation:
         old = (self._nb_start, self._nb_idx, self._hist, self._touch,
                self._wp_start, self._wp_code, self._wp_hist, self._wp_touch,
                self._wt_start, self._wt_code, self._wt_hist, self._wt_touch)
+        old_owner = self._nb_owner
         n_old = self._dead.size
         if nkeep == 0:
             perm = np.zeros(0, np.int64)
@@ -842,24 +843,25 @@ class Simulation:
         n = nkeep
         bounds0 = balanced_bounds(np.ones(n), nchunk)
 
-        # both strategies evaluate each pair once from a half list (each pair under its
-        # smaller-id particle); "owner" adds the reverse (partner) lists so that every
-        # particle can sum its own contacts
+        # both strategies evaluate each pair once from a half list (each pair held by its
+        # higher index, oriented by id); "owner" adds the reverse lists (the entries
+        # naming each particle from other lists) so that every particle can sum its own
+        # contacts
         start, idx, owner = build_neighbor_list(self._x, self._radius, self._pid, lo, inv, ncell,
                                                 cell_start, self.skin, bounds0)
         hist = np.empty((idx.size, 3))
         touch = np.zeros(idx.size, np.uint8)
         if n:
-            transfer_pair_history(self._x, self._radius, start, idx, hist, touch, perm,
-                                  old[0], old[1], old[2], old[3], bounds0)
+            transfer_pair_history(self._x, self._radius, start, idx, owner, hist, touch, perm,
+                                  old[0], old[1], old_owner, old[2], old[3], bounds0)
         self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
         self._nb_owner = owner
         self._pconst = self._one_type_constants()
         if self.strategy == "owner":
-            self._rev_start, self._rev_idx = reverse_list(start, idx, n)
+            self._rev_start, self._rev_idx = reverse_list(start, idx, owner, n)
             # every evaluation writes the rows it reads; row 0 stays zero and stands
             # for "no contact"
-            self._res = np.empty((idx.size + 1, 9))
+            self._res = np.empty((idx.size + 1, 6))
             self._res[0] = 0.0
             self._row_of = np.zeros(idx.size, np.int64)
             self._bnd = np.zeros(n, np.uint8)
@@ -930,7 +932,8 @@ class Simulation:
         # Weights: a touching pair costs ~6 list entries, a triangle ~3 planes.
         touching = np.zeros(n, np.int64)
         if n:
-            count_touching(self._x, self._radius, self._nb_start, self._nb_idx, bounds0, touching)
+            count_touching(self._x, self._radius, self._nb_start, self._nb_idx, self._nb_owner,
+                           bounds0, touching)
         self._bounds = bounds0
         self._bounds_pair = balanced_bounds(1.0 + np.diff(self._nb_start) + 6.0 * touching, nchunk)
         self._bounds_wall = balanced_bounds(0.1 + np.diff(self._wp_start)
