@@ -5,11 +5,13 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
 ``owner`` (owner-computes, no reduction)
     Every pair is evaluated once, in the orientation (smaller id, larger id),
     and every particle sums *its own* contacts in one fixed order, that of
-    the list entries.  A chunk adds both shares of a contact at once to the
-    particles that only its own entries name (all of them with one thread:
-    the same additions as the pair strategy with one buffer); the contacts
-    of the few particles that entries of two chunks name are kept in rows and
-    summed again, in the same order, after all chunks are done.  No particle
+    the list entries.  A pair is held in the list of its higher index, so the
+    entries naming a particle from other lists come after its own: a chunk
+    adds both shares of each of its contacts at once to its own particles
+    (with one thread: the same additions as the pair strategy with one
+    buffer), and only the shares that entries of *later* chunks give to a
+    chunk's boundary particles are kept in rows and added, in entry order,
+    after all chunks are done.  No particle
     is written by two threads, there are no per-thread buffers and no
     reduction, both partners get exactly opposite forces, and the result is
     bit-identical for any thread count.  (Two dropped variants: evaluating
@@ -274,7 +276,7 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None):
 @njit_always_inline
 def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
             table, roll, pc):
-    """Copy the data of ``nb`` touching entries into ``S``: the list owner is
+    """Copy the data of ``nb`` touching entries into ``S``: ``owner[k]`` is
     the first particle of the pair (it has the smaller id, see neighbor.py).
     With ``pc`` (one particle type) the type-pair constants are not copied:
     five loads and stores fewer per contact, and five loads fewer in the

@@ -102,8 +102,8 @@ class Simulation:
         Worker threads (numba prange).
     strategy : {"owner", "pair"}
         ``"owner"``: every pair evaluated once (canonical orientation), each
-        particle sums its own contacts from its full contact list -- no
-        reduction, bit-identical results for any thread count.  ``"pair"``:
+        particle sums its own contacts in list order -- no reduction,
+        bit-identical results for any thread count.  ``"pair"``:
         pair-once from a half list with one force buffer per thread and a
         parallel reduction (the report's OpenMP method).
     overlap_fraction : float
