@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import njit, njit_parallel, prange
+from ._jit import njit, njit_always_inline, njit_parallel, prange
 
 
 def cell_grid(x, rcut, n_max_cells):
@@ -186,6 +186,18 @@ def _orient_by_id(start, idx, pid):
     return counts, new_idx, owner
 
 
+@njit_always_inline
+def touching(x, radius, p, q):
+    """Whether spheres p and q overlap now.  The scan loops of the pair kernels
+    (pair.py) make the same test written out, with the same operations in the
+    same order, so that both always agree to the bit."""
+    dx = x[p, 0] - x[q, 0]
+    dy = x[p, 1] - x[q, 1]
+    dz = x[p, 2] - x[q, 2]
+    rs = radius[p] + radius[q]
+    return dx * dx + dy * dy + dz * dz < rs * rs
+
+
 @njit_parallel
 def count_touching(x, radius, start, idx, owner, bounds, counts):
     """``counts[i]`` = how many entries of particle i's list touch now (chunk balancing)."""
@@ -194,13 +206,7 @@ def count_touching(x, radius, start, idx, owner, bounds, counts):
         for i in range(bounds[c], bounds[c + 1]):
             cnt = 0
             for k in range(start[i], start[i + 1]):
-                p = owner[k]
-                j = idx[k]
-                dx = x[p, 0] - x[j, 0]
-                dy = x[p, 1] - x[j, 1]
-                dz = x[p, 2] - x[j, 2]
-                rs = radius[p] + radius[j]
-                cnt += 1 if dx * dx + dy * dy + dz * dz < rs * rs else 0
+                cnt += 1 if touching(x, radius, owner[k], idx[k]) else 0
             counts[i] = cnt
 
 
@@ -227,11 +233,7 @@ def transfer_pair_history(x, radius, start, idx, owner, hist, touch, perm,
                 touch[k] = 0
                 p = owner[k]
                 q = idx[k]
-                dx = x[p, 0] - x[q, 0]
-                dy = x[p, 1] - x[q, 1]
-                dz = x[p, 2] - x[q, 2]
-                rs = radius[p] + radius[q]
-                if dx * dx + dy * dy + dz * dz >= rs * rs:
+                if not touching(x, radius, p, q):
                     continue
                 op = perm[p]
                 oq = perm[q]

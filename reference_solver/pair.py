@@ -62,6 +62,7 @@ import numpy as np
 from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .errors import OVERLAP_PAIR
 from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
+from .neighbor import touching
 
 #: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, 20 kB: stays in L1)
 BATCH = 64
@@ -344,6 +345,16 @@ def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
             err[c, 2] = dn / rmin
 
 
+@njit_always_inline
+def _store_row(res, row, fx, fy, fz, tx, ty, tz):
+    res[row, 0] = fx
+    res[row, 1] = fy
+    res[row, 2] = fz
+    res[row, 3] = tx
+    res[row, 4] = ty
+    res[row, 5] = tz
+
+
 @njit
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
                  hist, table, roll, pc, dt, update, f, torque, res, row_of, row, lo,
@@ -374,12 +385,8 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
             torque[p, 1] += S[R_TPY * B + m]
             torque[p, 2] += S[R_TPZ * B + m]
         else:
-            res[row, 0] = fx
-            res[row, 1] = fy
-            res[row, 2] = fz
-            res[row, 3] = S[R_TPX * B + m]
-            res[row, 4] = S[R_TPY * B + m]
-            res[row, 5] = S[R_TPZ * B + m]
+            _store_row(res, row, fx, fy, fz, S[R_TPX * B + m], S[R_TPY * B + m],
+                       S[R_TPZ * B + m])
             row_of[k] = row
             row += 1
         if q >= lo:
@@ -390,12 +397,8 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
             torque[q, 1] += S[R_TQY * B + m]
             torque[q, 2] += S[R_TQZ * B + m]
         else:
-            res[row, 0] = -fx
-            res[row, 1] = -fy
-            res[row, 2] = -fz
-            res[row, 3] = S[R_TQX * B + m]
-            res[row, 4] = S[R_TQY * B + m]
-            res[row, 5] = S[R_TQZ * B + m]
+            _store_row(res, row, -fx, -fy, -fz, S[R_TQX * B + m], S[R_TQY * B + m],
+                       S[R_TQZ * B + m])
             row_of[k] = row
             row += 1
         hist[k, 0] = S[R_N0 * B + m]
@@ -549,7 +552,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             dy = x[i, 1] - x[j, 1]
             dz = x[i, 2] - x[j, 2]
             rs = radius[i] + radius[j]
-            hit = dx * dx + dy * dy + dz * dz < rs * rs
+            hit = dx * dx + dy * dy + dz * dz < rs * rs  # neighbor.touching, written out
             kk[nb] = k
             t = touch[k]
             fresh[nb] = 1 if t == 0 else 0
@@ -593,13 +596,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             # touching now (the scan's test: row_of is not cleared) reads row 0 (zeros)
             for r in range(r0, rev_start[i + 1]):
                 k = rev_idx[r]
-                p = owner[k]
-                q = nb_idx[k]
-                dx = x[p, 0] - x[q, 0]
-                dy = x[p, 1] - x[q, 1]
-                dz = x[p, 2] - x[q, 2]
-                rs = radius[p] + radius[q]
-                rw = row_of[k] if dx * dx + dy * dy + dz * dz < rs * rs else 0
+                rw = row_of[k] if touching(x, radius, owner[k], nb_idx[k]) else 0
                 fx += res[rw, 0]
                 fy += res[rw, 1]
                 fz += res[rw, 2]
@@ -641,7 +638,7 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
             dy = x[i, 1] - x[j, 1]
             dz = x[i, 2] - x[j, 2]
             rs = radius[i] + radius[j]
-            hit = dx * dx + dy * dy + dz * dz < rs * rs
+            hit = dx * dx + dy * dy + dz * dz < rs * rs  # neighbor.touching, written out
             kk[nb] = k
             t = touch[k]
             fresh[nb] = 1 if t == 0 else 0
