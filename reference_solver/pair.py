@@ -476,7 +476,7 @@ def make_scratch(nchunk):
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, bnd, pend):
+                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, pend):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
     Every particle sums its contacts in the order of the list entries (entry
@@ -488,9 +488,9 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     both shares at once to the particles of the chunk.  The entries naming a
     particle from other lists come after its own (``rev_start/rev_idx``, in
     entry order), so the only additions missing at the end of a chunk are those
-    of entries of *later* chunks, to the chunk's *boundary* particles (``bnd[i]
-    = 1``, listed in ``pend`` (n,), each chunk in its own range, ended by -1
-    unless full).  Those shares are stored in rows of ``res`` (E+1, 6) (force,
+    of entries of *later* chunks, to the chunk's *boundary* particles (listed
+    in ``pend`` (n,), each chunk in its own range in increasing order, ended
+    by -1 unless full).  Those shares are stored in rows of ``res`` (E+1, 6) (force,
     torque), ``row_of[k]``, and added after every chunk is done, in entry
     order; an entry counts there if it touches by the scan's own test (same
     operations, same bits), else it reads row 0 (zeros).  So the
@@ -536,9 +536,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
             r1 = rev_start[i + 1]
-            out = r1 > rev_start[i] and rev_idx[r1 - 1] >= khi
-            bnd[i] = 1 if out else 0
-            if out:
+            if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
                 pend[lo + npend] = i
                 npend += 1
         if npend < hi - lo:
@@ -570,13 +568,17 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                          nb_idx, hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
                          lo, overlap_fraction, err)
-        # gravity after the pair forces (boundary particles: after the loop below)
+        # gravity after the pair forces (boundary particles, in ``pend`` in increasing
+        # order: after the loop below)
+        pp = lo
         for i in range(lo, hi):
-            if bnd[i] == 0:
-                m = mass[i]
-                f[i, 0] = f[i, 0] + m * gx
-                f[i, 1] = f[i, 1] + m * gy
-                f[i, 2] = f[i, 2] + m * gz
+            if pp < lo + npend and pend[pp] == i:
+                pp += 1
+                continue
+            m = mass[i]
+            f[i, 0] = f[i, 0] + m * gx
+            f[i, 1] = f[i, 1] + m * gy
+            f[i, 2] = f[i, 2] + m * gz
     for c in prange(nchunk):
         khi = nb_start[bounds[c + 1]]
         for t in range(bounds[c], bounds[c + 1]):

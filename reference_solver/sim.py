@@ -624,8 +624,8 @@ class Simulation:
                 self._tlen)
         t0 = _time.perf_counter()
         done, why = stepper.drive(
-            nmax, (self._res, self._row_of, self._rev_start, self._rev_idx, self._bnd,
-                   self._pend) if owner else None,
+            nmax, (self._res, self._row_of, self._rev_start, self._rev_idx, self._pend)
+            if owner else None,
             None if owner else self._buf, self._x, self._x_old, self._v, self._omega, self._f,
             self._torque, self._radius, self._mass, self._ptype, self._dead, self._dtfm,
             self._dtirot, self._x_build, self._exit, self._nb_owner, self._nb_start,
@@ -694,7 +694,7 @@ class Simulation:
                               self._f, self._torque, self._bounds_pair, self.overlap_fraction,
                               self._err,
                               self._pair_scratch, self._res, self._row_of,
-                              self._rev_start, self._rev_idx, self._bnd, self._pend)
+                              self._rev_start, self._rev_idx, self._pend)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
@@ -793,7 +793,6 @@ class Simulation:
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
         self._row_of = np.zeros(0, np.int64)
-        self._bnd = np.zeros(0, np.uint8)
         self._pend = np.zeros(0, np.int64)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
@@ -864,7 +863,6 @@ class Simulation:
             self._res = np.empty((idx.size + 1, 6))
             self._res[0] = 0.0
             self._row_of = np.zeros(idx.size, np.int64)
-            self._bnd = np.zeros(n, np.uint8)
             self._pend = np.empty(n, np.int64)
 
         # primitive wall candidates

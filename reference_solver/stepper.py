@@ -65,7 +65,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     step needs a list rebuild first: nothing of it was done), or
     :data:`EVENT` (the next step ran its forces and fused integration, and an
     error flag or an outlet crossing needs the caller: it finishes that step).
-    ``owner_data`` = ``(res, row_of, rev_start, rev_idx, bnd, pend)`` for the owner
+    ``owner_data`` = ``(res, row_of, rev_start, rev_idx, pend)`` for the owner
     strategy, with ``buf`` None; None with the pair strategy's ``buf``.
     ``prim`` / ``mesh``: a flag (walls of that kind to evaluate) and the
     arguments of :func:`primitive_wall_forces` / :func:`mesh_wall_forces`.
@@ -96,11 +96,11 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                                  overlap_fraction, err, scratch)
                 reduce_buffers(buf, mass, gravity, f, torque, bounds)
         else:
-            res, row_of, rev_start, rev_idx, bnd, pend = owner_data
+            res, row_of, rev_start, rev_idx, pend = owner_data
             pair_forces_owner(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
                               hist, touch, table, roll, pc, dt, update, gravity, f, torque,
                               bounds_pair, overlap_fraction, err, scratch, res, row_of,
-                              rev_start, rev_idx, bnd, pend)
+                              rev_start, rev_idx, pend)
         c2 = _cycles()
         cyc[C_PAIR] += c2 - c1
         if do_prim:
