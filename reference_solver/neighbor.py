@@ -188,9 +188,9 @@ def _orient_by_id(start, idx, pid):
 
 @njit_always_inline
 def touching(x, radius, p, q):
-    """Whether spheres p and q overlap now.  The scan loops of the pair kernels
-    (pair.py) make the same test written out, with the same operations in the
-    same order, so that both always agree to the bit."""
+    """Whether spheres p and q overlap now: the one test of the pair kernels' scan
+    (pair._touch_mask), the owner strategy's boundary sums, count_touching and
+    transfer_pair_history, so that all of them always agree to the bit."""
     dx = x[p, 0] - x[q, 0]
     dy = x[p, 1] - x[q, 1]
     dz = x[p, 2] - x[q, 2]

@@ -30,11 +30,14 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
 
 How a chunk is processed (both strategies)
 ------------------------------------------
-1. *Scan*: for every list entry the distance test ``|x_i - x_j| < R_i + R_j``
-   is done and touching entries are appended, branch-free, to a batch of
-   ``BATCH`` contacts (list order is kept).
+1. *Scan*: in blocks of 64 list entries, the distance test
+   ``|x_i - x_j| < R_i + R_j`` of every entry sets a bit of a mask (a SIMD
+   loop); the touching entries are then appended, in list order, to a batch
+   of ``BATCH`` contacts.
 2. *Gather*: for each contact of a full batch, the data of the pair in its
-   canonical orientation is copied into a flat per-chunk scratch array.
+   canonical orientation is copied into a flat per-chunk scratch array
+   (without the type-pair constants when all particles have one type, and
+   without radii and masses when all have one size and mass).
 3. *Compute*: :func:`compute_batch_plain` / :func:`compute_batch_rolling`
    evaluate the contact law (:mod:`reference_solver.contact`, same formulas
    and operation order) for the whole batch in one branch-free loop that LLVM
@@ -58,6 +61,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .errors import OVERLAP_PAIR
@@ -86,11 +91,14 @@ _B = BATCH
 
 
 @njit_always_inline
-def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu):
+def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff):
     """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
 
     The type-pair constants come from the scratch rows, or, when ``pc`` is not
-    None (all particles of one type), from the scalars ``pkn .. pmu``.
+    None (all particles of one type), from the scalars ``pkn .. pmu``.  Radii
+    and masses likewise, or, when ``mono`` is not None (all particles of one
+    size and mass), the scalars ``mr, mm`` with the effective radius and mass
+    ``mreff, mmeff`` computed once (the same operations, so the same bits).
     Returns ``(kn, deltan, enx, eny, enz)`` for the rolling-friction term.
     """
     B = _B
@@ -102,11 +110,18 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu):
     enx = ddx * rinv
     eny = ddy * rinv
     enz = ddz * rinv
-    mi = S[R_MI * B + m]
-    mj = S[R_MJ * B + m]
-    meff = mi * mj / (mi + mj)
-    ri = S[R_RI * B + m]
-    rj = S[R_RJ * B + m]
+    if mono is None:
+        mi = S[R_MI * B + m]
+        mj = S[R_MJ * B + m]
+        meff = mi * mj / (mi + mj)
+        ri = S[R_RI * B + m]
+        rj = S[R_RJ * B + m]
+        reff = ri * rj / (ri + rj)
+    else:
+        meff = mmeff
+        ri = mr
+        rj = mr
+        reff = mreff
     radsum = ri + rj
     vr1 = S[R_VR1 * B + m]
     vr2 = S[R_VR2 * B + m]
@@ -125,7 +140,6 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu):
     vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
     vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
 
-    reff = ri * rj / (ri + rj)
     sqrtval = math.sqrt(reff * deltan)
     if pc is None:
         csn = S[R_SN * B + m]
@@ -198,7 +212,69 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu):
     S[R_N0 * B + m] = s0
     S[R_N1 * B + m] = s1
     S[R_N2 * B + m] = s2
-    return kn, deltan, enx, eny, enz, ri, rj
+    return kn, deltan, enx, eny, enz, ri, rj, reff
+
+
+@njit_always_inline
+def _mono_values(mono):
+    """``(R, m, R R/(R+R), m m/(m+m))`` of the one particle size and mass, or zeros when
+    ``mono`` is None (then the kernels read radii and masses from the scratch rows)."""
+    if mono is None:
+        return 0.0, 0.0, 0.0, 0.0
+    return mono[0], mono[1], mono[2], mono[3]
+
+
+def mono_values(radius, mass):
+    """The pair kernels' ``mono`` argument: ``[R, m, R R/(R+R), m m/(m+m)]`` when every
+    particle has the radius R and the mass m, else None.  The effective radius and
+    mass are computed with the kernels' own operations (contact.hertz_history_pair),
+    so a contact gets the bits it would get from the particles' own values."""
+    if radius.size == 0 or np.any(radius != radius[0]) or np.any(mass != mass[0]):
+        return None
+    r = float(radius[0])
+    m = float(mass[0])
+    return np.array([r, m, r * r / (r + r), m * m / (m + m)])
+
+
+@njit_always_inline
+def _touch_mask(x, radius, owner, nb_idx, k0, k1):
+    """Bit ``k - k0`` set for each entry k in ``[k0, k1)`` (at most 64) whose pair touches.
+
+    A loop of loads, the test (:func:`neighbor.touching`) and an OR: no
+    stores, so LLVM turns it into SIMD code with gathers (the scan that
+    appended touching entries as it went stayed scalar: on the hopper_small
+    bed 86 against 74 us per pass over its 19158 entries, one thread)."""
+    mask = np.uint64(0)
+    for k in range(k0, k1):
+        hit = touching(x, radius, owner[k], nb_idx[k])
+        mask |= np.uint64(1 if hit else 0) << np.uint64(k - k0)
+    return mask
+
+
+@njit_always_inline
+def _append_touching(x, radius, owner, nb_idx, touch, k0, k1, kk, fresh, nb):
+    """Append the touching entries of ``[k0, k1)`` (at most 64) to ``kk`` from slot
+    ``nb``, in entry order, with ``fresh`` = "no history yet", and set their sticky
+    touch flag: a pair that touched keeps its history (and the flag) while it stays
+    in the list, separated or not, as the real engine does.  Returns the new count."""
+    mask = _touch_mask(x, radius, owner, nb_idx, k0, k1)
+    while mask != 0:
+        k = k0 + trailing_zeros(mask)
+        mask &= mask - np.uint64(1)
+        kk[nb] = k
+        fresh[nb] = 1 if touch[k] == 0 else 0
+        touch[k] = 1
+        nb += 1
+    return nb
+
+
+@njit_always_inline
+def _carry_over(kk, fresh, nb):
+    """After a flush of the first BATCH slots, move slots ``BATCH..nb-1`` to the front."""
+    for m in range(BATCH, nb):
+        kk[m - BATCH] = kk[m]
+        fresh[m - BATCH] = fresh[m]
+    return nb - BATCH
 
 
 @njit_always_inline
@@ -218,25 +294,27 @@ def _constants(pc):
 
 
 @njit
-def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None):
+def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
     """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction).
 
     Returns how many of the first ``nb`` columns overlap by more than ``frac``
     of the smaller radius (counted in the same SIMD loop; the caller finds
     which one only when there is one).  ``pc``: the contact constants (NCOL,)
-    when every particle has the same type, else None (see :func:`_gather`).
+    when every particle has the same type, else None (see :func:`_gather`);
+    ``mono``: see :func:`mono_values`.
     """
     pkn, psn, pst, pg, pmu, prmu = _constants(pc)
+    mr, mm, mreff, mmeff = _mono_values(mono)
     nover = 0
     for m in range(_B):
-        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update, pc, pkn, psn, pst,
-                                                          pg, pmu)
+        kn, deltan, enx, eny, enz, ri, rj, reff = _contact_math(
+            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
     return nover
 
 
 @njit
-def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None):
+def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
     ``Tr = (w_i - w_j) * (rmu kn deltan reff / |w_i - w_j|)`` minus its normal
@@ -245,17 +323,17 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None):
     """
     B = _B
     pkn, psn, pst, pg, pmu, prmu = _constants(pc)
+    mr, mm, mreff, mmeff = _mono_values(mono)
     nover = 0
     for m in range(B):
-        kn, deltan, enx, eny, enz, ri, rj = _contact_math(S, m, dt, update, pc, pkn, psn, pst,
-                                                          pg, pmu)
+        kn, deltan, enx, eny, enz, ri, rj, reff = _contact_math(
+            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
         crmu = S[R_RMU * B + m] if pc is None else prmu
         w1 = S[R_WIX * B + m] - S[R_WJX * B + m]
         w2 = S[R_WIY * B + m] - S[R_WJY * B + m]
         w3 = S[R_WIZ * B + m] - S[R_WJZ * B + m]
         wmag = math.sqrt(w1 * w1 + w2 * w2 + w3 * w3)
-        reff = ri * rj / (ri + rj)
         scale = crmu * kn * deltan * reff / wmag
         t1 = w1 * scale
         t2 = w2 * scale
@@ -276,12 +354,14 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None):
 
 @njit_always_inline
 def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc):
+            table, roll, pc, mono):
     """Copy the data of ``nb`` touching entries into ``S``: ``owner[k]`` is
     the first particle of the pair (it has the smaller id, see neighbor.py).
     With ``pc`` (one particle type) the type-pair constants are not copied:
     five loads and stores fewer per contact, and five loads fewer in the
-    contact loop."""
+    contact loop.  With ``mono`` (one size and mass) radii and masses are not
+    copied either, and the contact loop has two divisions fewer (on the
+    hopper_small bed, one thread: 236 against 221 us per pair kernel call)."""
     B = _B
     for m in range(nb):
         k = kk[m]
@@ -294,10 +374,11 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
         S[R_DY * B + m] = dy
         S[R_DZ * B + m] = dz
         S[R_RSQ * B + m] = dx * dx + dy * dy + dz * dz
-        S[R_RI * B + m] = radius[p]
-        S[R_RJ * B + m] = radius[q]
-        S[R_MI * B + m] = mass[p]
-        S[R_MJ * B + m] = mass[q]
+        if mono is None:
+            S[R_RI * B + m] = radius[p]
+            S[R_RJ * B + m] = radius[q]
+            S[R_MI * B + m] = mass[p]
+            S[R_MJ * B + m] = mass[q]
         S[R_VR1 * B + m] = v[p, 0] - v[q, 0]
         S[R_VR2 * B + m] = v[p, 1] - v[q, 1]
         S[R_VR3 * B + m] = v[p, 2] - v[q, 2]
@@ -324,20 +405,23 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
 
 
 @njit_always_inline
-def _compute(S, dt, update, roll, nb, frac, pc):
+def _compute(S, dt, update, roll, nb, frac, pc, mono):
     if roll is not None:
-        return compute_batch_rolling(S, dt, update, nb, frac, pc)
-    return compute_batch_plain(S, dt, update, nb, frac, pc)
+        return compute_batch_rolling(S, dt, update, nb, frac, pc, mono)
+    return compute_batch_plain(S, dt, update, nb, frac, pc, mono)
 
 
 @njit
-def _report_overlap(nb, c, kk, owner, S, overlap_fraction, err):
+def _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err):
     """The slow path of the overlap check: record the first offending contact of the batch."""
     B = _B
     for m in range(nb):
-        ri = S[R_RI * B + m]
-        rj = S[R_RJ * B + m]
-        rmin = ri if ri < rj else rj
+        if mono is None:
+            ri = S[R_RI * B + m]
+            rj = S[R_RJ * B + m]
+            rmin = ri if ri < rj else rj
+        else:
+            rmin = mono[0]
         dn = S[R_DELTAN * B + m]
         if dn > overlap_fraction * rmin and err[c, 0] == 0.0:
             err[c, 0] = OVERLAP_PAIR
@@ -357,7 +441,7 @@ def _store_row(res, row, fx, fy, fz, tx, ty, tz):
 
 @njit
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, pc, dt, update, f, torque, res, row_of, row, lo,
+                 hist, table, roll, pc, mono, dt, update, f, torque, res, row_of, row, lo,
                  overlap_fraction, err):
     """Evaluate a batch of the owner strategy, in list order: ``p = owner[k]``
     gets the contact's force F and its torque, ``q = nb_idx[k]`` -F and its
@@ -368,8 +452,8 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
     :func:`pair_forces_owner`'s second loop.  Returns the next free row."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc)
+            table, roll, pc, mono)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -405,17 +489,17 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
     if nover:
-        _report_overlap(nb, c, kk, owner, S, overlap_fraction, err)
+        _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
     return row
 
 
 @njit
 def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                hist, table, roll, pc, dt, update, b, overlap_fraction, err):
+                hist, table, roll, pc, mono, dt, update, b, overlap_fraction, err):
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc)
+            table, roll, pc, mono)
+    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -439,7 +523,7 @@ def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
     if nover:
-        _report_overlap(nb, c, kk, owner, S, overlap_fraction, err)
+        _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
 
 
 def per_chunk_zeros(nchunk, tail, dtype=np.float64, page=4096):
@@ -468,13 +552,14 @@ def per_chunk_zeros(nchunk, tail, dtype=np.float64, page=4096):
 
 def make_scratch(nchunk):
     """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)`` (see :func:`per_chunk_zeros`)."""
-    return (per_chunk_zeros(nchunk, (NROW * BATCH,)), per_chunk_zeros(nchunk, (BATCH,), np.int64),
-            per_chunk_zeros(nchunk, (BATCH,), np.uint8))
+    return (per_chunk_zeros(nchunk, (NROW * BATCH,)),
+            per_chunk_zeros(nchunk, (BATCH + 64,), np.int64),
+            per_chunk_zeros(nchunk, (BATCH + 64,), np.uint8))
 
 
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
-                      nb_start, nb_idx, hist, touch, table, roll, pc,
+                      nb_start, nb_idx, hist, touch, table, roll, pc, mono,
                       dt, update, gravity, f, torque, bounds,
                       overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, pend):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
@@ -505,7 +590,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     LIGGGHTS-PUBLIC 3.8.0 does (measured against the binary:
     ``tests/test_reference_liggghts.py::test_retouching_pair_matches_liggghts``).
     ``pc``: the contact constants (NCOL,) of the one particle type pair when
-    all particles have the same type, else None (numba compiles each case apart).
+    all particles have the same type, else None; ``mono``: :func:`mono_values`
+    (numba compiles each case apart).
     ``bounds`` (nchunk+1,) splits particles into chunks, one per thread;
     ``scratch`` comes from :func:`make_scratch`.  ``err`` (nchunk, 3) receives
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
@@ -541,33 +627,20 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                 npend += 1
         if npend < hi - lo:
             pend[lo + npend] = -1
-        # one flat loop over the chunk's entries (a loop per particle, 2-10 entries
-        # long, cost a mispredicted exit branch per particle)
-        for k in range(klo, khi):
-            i = owner[k]
-            j = nb_idx[k]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
-            rs = radius[i] + radius[j]
-            hit = dx * dx + dy * dy + dz * dz < rs * rs  # neighbor.touching, written out
-            kk[nb] = k
-            t = touch[k]
-            fresh[nb] = 1 if t == 0 else 0
-            # sticky: a pair that touched keeps its history (and the flag) while it
-            # stays in the list, separated or not, as the real engine does (bitwise "|":
-            # a short-circuit "or" is a branch that stops the scan loop vectorising)
-            touch[k] = 1 if (hit | (t != 0)) else 0
-            nb += 1 if hit else 0
-            if nb == BATCH:
-                row = _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                                   owner, nb_idx, hist, table, roll, pc, dt, update, f, torque,
-                                   res, row_of, row, lo, overlap_fraction, err)
-                nb = 0
+        # the chunk's entries in blocks of 64, one flat pass over all of them (a loop
+        # per particle, 2-10 entries long, cost a mispredicted exit branch per particle)
+        for k0 in range(klo, khi, 64):
+            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + 64, khi), kk,
+                                  fresh, nb)
+            if nb >= BATCH:
+                row = _flush_slots(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
+                                   owner, nb_idx, hist, table, roll, pc, mono, dt, update, f,
+                                   torque, res, row_of, row, lo, overlap_fraction, err)
+                nb = _carry_over(kk, fresh, nb)
         if nb:
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                         nb_idx, hist, table, roll, pc, dt, update, f, torque, res, row_of, row,
-                         lo, overlap_fraction, err)
+                         nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, row_of,
+                         row, lo, overlap_fraction, err)
         # gravity after the pair forces (boundary particles, in ``pend`` in increasing
         # order: after the loop below)
         pp = lo
@@ -616,7 +689,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
 
 @njit_parallel
 def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
-                     nb_start, nb_idx, hist, touch, table, roll, pc,
+                     nb_start, nb_idx, hist, touch, table, roll, pc, mono,
                      dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Pair-once forces from a half neighbour list into per-thread buffers.
 
@@ -633,27 +706,19 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
         kk = kk_all[c]
         fresh = fr_all[c]
         nb = 0
-        for k in range(nb_start[bounds[c]], nb_start[bounds[c + 1]]):
-            i = owner[k]
-            j = nb_idx[k]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
-            rs = radius[i] + radius[j]
-            hit = dx * dx + dy * dy + dz * dz < rs * rs  # neighbor.touching, written out
-            kk[nb] = k
-            t = touch[k]
-            fresh[nb] = 1 if t == 0 else 0
-            # sticky flag, bitwise "|": see pair_forces_owner
-            touch[k] = 1 if (hit | (t != 0)) else 0
-            nb += 1 if hit else 0
-            if nb == BATCH:
-                _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                            nb_idx, hist, table, roll, pc, dt, update, b, overlap_fraction, err)
-                nb = 0
+        khi = nb_start[bounds[c + 1]]
+        for k0 in range(nb_start[bounds[c]], khi, 64):
+            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + 64, khi), kk,
+                                  fresh, nb)
+            if nb >= BATCH:
+                _flush_half(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
+                            nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
+                            err)
+                nb = _carry_over(kk, fresh, nb)
         if nb:
             _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                        nb_idx, hist, table, roll, pc, dt, update, b, overlap_fraction, err)
+                        nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
+                            err)
 
 
 @njit_parallel

@@ -44,7 +44,7 @@ from .integrate import (final_integrate, final_then_initial, initial_integrate,
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        sort_by_cell, transfer_pair_history, transfer_wall_history)
-from .pair import (make_scratch, pair_forces_half, pair_forces_owner, per_chunk_zeros,
+from .pair import (make_scratch, mono_values, pair_forces_half, pair_forces_owner, per_chunk_zeros,
                    reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
@@ -630,8 +630,8 @@ class Simulation:
             self._torque, self._radius, self._mass, self._ptype, self._dead, self._dtfm,
             self._dtirot, self._x_build, self._exit, self._nb_owner, self._nb_start,
             self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
-            self.gravity, self._bounds, self._bounds_pair, self._bounds_wall, self._pair_scratch,
-            prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt, True, self.skin,
+            self._mono, self.gravity, self._bounds, self._bounds_pair, self._bounds_wall,
+            self._pair_scratch, prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt, True, self.skin,
             self.overlap_fraction, self._err, self._err_next, self._nexit, self._maxdisp, cyc)
         wall = _time.perf_counter() - t0
         self.step_count += done
@@ -690,17 +690,16 @@ class Simulation:
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                              self.table, self._roll, self._pconst, self.dt, update, self.gravity,
-                              self._f, self._torque, self._bounds_pair, self.overlap_fraction,
-                              self._err,
-                              self._pair_scratch, self._res, self._row_of,
-                              self._rev_start, self._rev_idx, self._pend)
+                              self.table, self._roll, self._pconst, self._mono, self.dt, update,
+                              self.gravity, self._f, self._torque, self._bounds_pair,
+                              self.overlap_fraction, self._err, self._pair_scratch, self._res,
+                              self._row_of, self._rev_start, self._rev_idx, self._pend)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                             self.table, self._roll, self._pconst, self.dt, update, self._buf,
-                             self._bounds_pair,
-                             self.overlap_fraction, self._err, self._pair_scratch)
+                             self.table, self._roll, self._pconst, self._mono, self.dt, update,
+                             self._buf, self._bounds_pair, self.overlap_fraction, self._err,
+                             self._pair_scratch)
             reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
         t1 = perf()
         if self._pkind.size and self._wp_code.size:
@@ -789,6 +788,7 @@ class Simulation:
         self._nb_idx = np.zeros(0, np.int32)
         self._nb_owner = np.zeros(0, np.int32)
         self._pconst = None
+        self._mono = None
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
@@ -856,6 +856,7 @@ class Simulation:
         self._nb_start, self._nb_idx, self._hist, self._touch = start, idx, hist, touch
         self._nb_owner = owner
         self._pconst = self._one_type_constants()
+        self._mono = mono_values(self._radius, self._mass)
         if self.strategy == "owner":
             self._rev_start, self._rev_idx = reverse_list(start, idx, owner, n)
             # every evaluation writes the rows it reads; row 0 stays zero and stands

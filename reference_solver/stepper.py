@@ -56,7 +56,7 @@ def _any_nonzero(a):
 @njit
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, dead,
           dtfm, dtirot, x_build, exit_flag, nb_owner, nb_start, nb_idx, hist, touch, table,
-          roll, pc, gravity, bounds, bounds_pair, bounds_wall, scratch, prim, mesh, lo, hi,
+          roll, pc, mono, gravity, bounds, bounds_pair, bounds_wall, scratch, prim, mesh, lo, hi,
           outlet, dt, update, skin, overlap_fraction, err, err_next, nexit, maxdisp, cyc):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
@@ -92,13 +92,13 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         if owner_data is None:
             if buf is not None:
                 pair_forces_half(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
-                                 hist, touch, table, roll, pc, dt, update, buf, bounds_pair,
+                                 hist, touch, table, roll, pc, mono, dt, update, buf, bounds_pair,
                                  overlap_fraction, err, scratch)
                 reduce_buffers(buf, mass, gravity, f, torque, bounds)
         else:
             res, row_of, rev_start, rev_idx, pend = owner_data
             pair_forces_owner(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
-                              hist, touch, table, roll, pc, dt, update, gravity, f, torque,
+                              hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque,
                               bounds_pair, overlap_fraction, err, scratch, res, row_of,
                               rev_start, rev_idx, pend)
         c2 = _cycles()

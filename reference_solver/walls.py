@@ -537,6 +537,18 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
             pz = x[i, 2]
             ri = radius[i]
             ti = ptype[i]
+            ox = x_old[i, 0]
+            oy = x_old[i, 1]
+            oz = x_old[i, 2]
+            # The step's segment can only cross a plane that the new position is closer
+            # to than the step is long (|s_new - s_old| <= |x - x_old| for a unit
+            # normal), so the crossing test runs only for those candidates; the margin
+            # (1e-6 relative) covers the rounding of both sides many times over.  On
+            # hopper_small that is none of 3098 candidates: mesh kernel 48.8 -> 46.6 us.
+            mvx = px - ox
+            mvy = py - oy
+            mvz = pz - oz
+            reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
             # 1) geometry of every candidate; collect touching ones
             nc = 0
             for k in range(k0, k1):
@@ -547,8 +559,9 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                 # signed distance to the triangle's plane (unit normal)
                 sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
                       + nz * (pz - tri[t, 0, 2]))
-                if segment_crosses_triangle(x_old[i, 0], x_old[i, 1], x_old[i, 2], px, py, pz,
-                                            sp, tri, t, nx, ny, nz) and err[c, 0] == 0.0:
+                if (sp * sp <= reach
+                        and segment_crosses_triangle(ox, oy, oz, px, py, pz, sp, tri, t, nx, ny, nz)
+                        and err[c, 0] == 0.0):
                     err[c, 0] = CROSSED_WALL
                     err[c, 1] = i
                     err[c, 2] = t

@@ -595,6 +595,47 @@ def test_simd_batch_equals_scalar_contact_law(update):
     assert 0 < sliding.sum() < B - 8
 
 
+@pytest.mark.parametrize("rolling", [False, True])
+def test_one_size_batch_equals_general_batch(rolling):
+    """With one particle size and mass (``mono``) the batch reads neither radius nor
+    mass rows and does two divisions fewer; its forces, torques, overlaps and new
+    history must be the general batch's, bit for bit (the rows are zeroed for the
+    ``mono`` call, so a path that still read them would give other numbers)."""
+    from reference_solver import pair as P
+    from reference_solver.materials import NCOL
+    rng = np.random.default_rng(11)
+    B = P.BATCH
+    R, M = 1.5e-3, 3.5e-5
+    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
+    S = np.zeros(P.NROW * B)
+    d = rng.normal(size=(B, 3))
+    d *= (2 * R * rng.uniform(0.95, 0.9999, B) / np.linalg.norm(d, axis=1))[:, None]
+    S[row(P.R_DX)], S[row(P.R_DY)], S[row(P.R_DZ)] = d.T
+    S[row(P.R_RSQ)] = (d * d).sum(axis=1)
+    S[row(P.R_RI)] = S[row(P.R_RJ)] = R
+    S[row(P.R_MI)] = S[row(P.R_MJ)] = M
+    S[row(P.R_VR1)], S[row(P.R_VR2)], S[row(P.R_VR3)] = rng.normal(0, 0.5, (B, 3)).T
+    for r in (P.R_WIX, P.R_WIY, P.R_WIZ, P.R_WJX, P.R_WJY, P.R_WJZ):
+        S[row(r)] = rng.normal(0, 50, B)
+    S[row(P.R_S0)], S[row(P.R_S1)], S[row(P.R_S2)] = rng.normal(0, 2e-5, (B, 3)).T
+    pc = np.zeros(NCOL)
+    pc[[P.C_KN, P.C_SN, P.C_ST, P.C_GAMMA, P.C_MU, P.C_RMU]] = 1e7, 2e7, 1.5e7, -0.3, 0.5, 0.1
+    mono = P.mono_values(np.full(3, R), np.full(3, M))
+    assert P.mono_values(np.array([R, R, 1.01 * R]), np.full(3, M)) is None
+    assert P.mono_values(np.full(3, R), np.array([M, M, 1.01 * M])) is None
+    fn = P.compute_batch_rolling if rolling else P.compute_batch_plain
+    general = S.copy()
+    one = S.copy()
+    for r in (P.R_RI, P.R_RJ, P.R_MI, P.R_MJ):
+        one[row(r)] = 0.0
+    assert fn(general, 1e-6, True, B, 0.01, pc) == fn(one, 1e-6, True, B, 0.01, pc, mono)
+    outputs = (P.R_FX, P.R_FY, P.R_FZ, P.R_TPX, P.R_TPY, P.R_TPZ, P.R_TQX, P.R_TQY, P.R_TQZ,
+               P.R_DELTAN, P.R_N0, P.R_N1, P.R_N2)
+    for r in outputs:
+        assert np.array_equal(general[row(r)], one[row(r)]), r
+    assert np.all(general[row(P.R_FX)] != 0.0)
+
+
 def test_wait_policy_passive_only_when_cores_are_busy_now():
     """A load average left by finished jobs must not make OpenMP workers sleep at every
     barrier (that made 2 threads 2.3x slower on free cores); cores busy now must."""
