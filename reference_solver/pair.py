@@ -599,6 +599,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     """
     S_all, kk_all, fr_all = scratch
     nchunk = bounds.size - 1
+    kend = nb_start[bounds[nchunk]]
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
@@ -621,10 +622,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             torque[i, 0] = 0.0
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
-            r1 = rev_start[i + 1]
-            if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
-                pend[lo + npend] = i
-                npend += 1
+        if khi < kend:
+            # only a chunk with later entries has boundary particles (one thread: none)
+            for i in range(lo, hi):
+                r1 = rev_start[i + 1]
+                if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
+                    pend[lo + npend] = i
+                    npend += 1
         if npend < hi - lo:
             pend[lo + npend] = -1
         # the chunk's entries in blocks of 64, one flat pass over all of them (a loop
