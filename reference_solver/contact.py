@@ -275,3 +275,58 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
             ty -= t2 - eny * dot
             tz -= t3 - enz * dot
     return fx, fy, fz, tx, ty, tz, deltan
+
+
+@njit_always_inline
+def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
+                      c_kn, c_sn, c_st, c_gamma, mu, s0, s1, s2, update, dt):
+    """:func:`hertz_history_core` in branch-free form, for the SIMD batch loops.
+
+    ``sqrtval = sqrt(reff deltan)`` is the caller's; the shear history ``s``
+    (m) comes in as scalars and the new history goes out (it is ``s``
+    unchanged when ``update`` is False).  The Coulomb branches are both
+    evaluated and the right one selected, which gives the bits of the
+    if/else form (test_reference_core checks both laws against each other).
+    Returns ``(Fx, Fy, Fz, (en x Ft)x, (en x Ft)y, (en x Ft)z, kn, s0, s1, s2)``.
+    """
+    sn = c_sn * sqrtval
+    st = c_st * sqrtval
+    kn = c_kn * sqrtval
+    kt = st
+    gamman = c_gamma * math.sqrt(sn * meff)
+    gammat = c_gamma * math.sqrt(st * meff)
+    fn = -gamman * vn + kn * deltan
+    if update:
+        s0 = s0 + vtr1 * dt
+        s1 = s1 + vtr2 * dt
+        s2 = s2 + vtr3 * dt
+        rsht = s0 * enx + s1 * eny + s2 * enz
+        s0 -= rsht * enx
+        s1 -= rsht * eny
+        s2 -= rsht * enz
+    shrmag = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    ft1 = -(kt * s0)
+    ft2 = -(kt * s1)
+    ft3 = -(kt * s2)
+    ft_shear = kt * shrmag
+    ft_friction = mu * abs(fn)
+    capped = ft_shear > ft_friction
+    nonzero = shrmag != 0.0
+    ratio = ft_friction / ft_shear
+    c1 = ft1 * ratio if nonzero else 0.0
+    c2 = ft2 * ratio if nonzero else 0.0
+    c3 = ft3 * ratio if nonzero else 0.0
+    d1 = ft1 - gammat * vtr1
+    d2 = ft2 - gammat * vtr2
+    d3 = ft3 - gammat * vtr3
+    ft1 = c1 if capped else d1
+    ft2 = c2 if capped else d2
+    ft3 = c3 if capped else d3
+    rescale = capped & nonzero & update
+    s0 = -ft1 / kt if rescale else s0
+    s1 = -ft2 / kt if rescale else s1
+    s2 = -ft3 / kt if rescale else s2
+    tor1 = eny * ft3 - enz * ft2
+    tor2 = enz * ft1 - enx * ft3
+    tor3 = enx * ft2 - eny * ft1
+    return (fn * enx + ft1, fn * eny + ft2, fn * enz + ft3, tor1, tor2, tor3, kn, s0, s1, s2)

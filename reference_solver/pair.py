@@ -65,6 +65,7 @@ import numpy as np
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
+from .contact import hertz_core_select
 from .errors import OVERLAP_PAIR
 from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
 from .neighbor import touching
@@ -153,55 +154,15 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
         ckn = pkn
         cg = pg
         cmu = pmu
-    sn = csn * sqrtval
-    st = cst * sqrtval
-    kn = ckn * sqrtval
-    kt = st
-    gamman = cg * math.sqrt(sn * meff)
-    gammat = cg * math.sqrt(st * meff)
-    fn = -gamman * vn + kn * deltan
-
     s0 = S[R_S0 * B + m]
     s1 = S[R_S1 * B + m]
     s2 = S[R_S2 * B + m]
-    if update:
-        s0 = s0 + vtr1 * dt
-        s1 = s1 + vtr2 * dt
-        s2 = s2 + vtr3 * dt
-        rsht = s0 * enx + s1 * eny + s2 * enz
-        s0 -= rsht * enx
-        s1 -= rsht * eny
-        s2 -= rsht * enz
-    shrmag = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-    ft1 = -(kt * s0)
-    ft2 = -(kt * s1)
-    ft3 = -(kt * s2)
-    ft_shear = kt * shrmag
-    ft_friction = cmu * abs(fn)
-    # Coulomb: both branches evaluated, the right one selected (same bits as if/else)
-    capped = ft_shear > ft_friction
-    nonzero = shrmag != 0.0
-    ratio = ft_friction / ft_shear
-    c1 = ft1 * ratio if nonzero else 0.0
-    c2 = ft2 * ratio if nonzero else 0.0
-    c3 = ft3 * ratio if nonzero else 0.0
-    d1 = ft1 - gammat * vtr1
-    d2 = ft2 - gammat * vtr2
-    d3 = ft3 - gammat * vtr3
-    ft1 = c1 if capped else d1
-    ft2 = c2 if capped else d2
-    ft3 = c3 if capped else d3
-    rescale = capped & nonzero & update
-    s0 = -ft1 / kt if rescale else s0
-    s1 = -ft2 / kt if rescale else s1
-    s2 = -ft3 / kt if rescale else s2
-
-    tor1 = eny * ft3 - enz * ft2
-    tor2 = enz * ft1 - enx * ft3
-    tor3 = enx * ft2 - eny * ft1
-    S[R_FX * B + m] = fn * enx + ft1
-    S[R_FY * B + m] = fn * eny + ft2
-    S[R_FZ * B + m] = fn * enz + ft3
+    fx, fy, fz, tor1, tor2, tor3, kn, s0, s1, s2 = hertz_core_select(
+        meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz, ckn, csn, cst, cg, cmu,
+        s0, s1, s2, update, dt)
+    S[R_FX * B + m] = fx
+    S[R_FY * B + m] = fy
+    S[R_FZ * B + m] = fz
     S[R_TPX * B + m] = -cri * tor1
     S[R_TPY * B + m] = -cri * tor2
     S[R_TPZ * B + m] = -cri * tor3

@@ -48,7 +48,8 @@ from .pair import (make_scratch, mono_values, pair_forces_half, pair_forces_owne
                    reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
-                    fill_primitive_candidates, fill_triangle_candidates, mesh_wall_forces,
+                    fill_primitive_candidates, fill_triangle_candidates, make_wall_scratch,
+                    mesh_wall_forces,
                     primitive_wall_forces, triangle_edges, triangle_normals)
 
 TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
@@ -223,6 +224,7 @@ class Simulation:
         self._pair_scratch = make_scratch(nchunk)
         self._scr_f = per_chunk_zeros(nchunk, (1, 4))
         self._scr_i = per_chunk_zeros(nchunk, (1, 2), np.int64)
+        self._wall_scratch = make_wall_scratch(nchunk)
         self._maxdisp = np.zeros(nchunk)
         self._nexit = np.zeros(nchunk, np.int64)
         self._err = np.zeros((nchunk, 3))
@@ -621,7 +623,7 @@ class Simulation:
         mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
                 self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
                 self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
-                self._tlen)
+                self._tlen, self._wall_scratch)
         t0 = _time.perf_counter()
         done, why = stepper.drive(
             nmax, (self._res, self._row_of, self._rev_start, self._rev_idx, self._pend)
@@ -716,7 +718,7 @@ class Simulation:
                              self._copl[0], self._copl[1], self.table, self._roll, self.dt,
                              update, self._f, self._torque, self._bounds_wall, self._scr_f,
                              self._scr_i, self.overlap_fraction, self._err,
-                             self._tvel, self._tedge, self._tlen)
+                             self._tvel, self._tedge, self._tlen, self._wall_scratch)
         if timers is not None:
             t2 = perf()
             timers["pair"] += t1 - t0

@@ -76,7 +76,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     """
     (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype) = prim
     (do_mesh, wt_start, wt_code, wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1,
-     scr_f, scr_i, tvel, tedge, tlen) = mesh
+     scr_f, scr_i, tvel, tedge, tlen, wscr) = mesh
     halfsq = 0.25 * skin * skin
     start = _cycles()
     for s in range(nmax):
@@ -111,7 +111,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
             mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code, wt_hist,
                              wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table, roll, dt,
                              update, f, torque, bounds_wall, scr_f, scr_i, overlap_fraction, err,
-                             tvel, tedge, tlen)
+                             tvel, tedge, tlen, wscr)
         c3 = _cycles()
         cyc[C_WALLS] += c3 - c2
         final_then_initial(x, x_old, v, omega, f, torque, dtfm, dtirot, dead, lo, hi,

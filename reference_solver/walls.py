@@ -43,6 +43,13 @@ velocity itself, which for a translating mesh equals LIGGGHTS' mix to rounding.
 Leak detection: a particle centre whose step segment crosses a wall (plane,
 cylinder surface or triangle) raises ``CROSSED_WALL``.
 
+Mesh contact forces are evaluated in batches of WBATCH accepted contacts per
+chunk, in one SIMD loop (:func:`wall_batch`: the wall law in branch-free form,
+the same bits as :func:`contact.hertz_history_wall`); the forces are added in
+the order the contacts were accepted.  An overlap beyond the limit is therefore
+checked when its batch is evaluated: if the same step also has a wall crossing
+later in the chunk, the crossing is the error reported.
+
 Units: m, m/s, rad/s, kg, N, N m.
 """
 from __future__ import annotations
@@ -52,9 +59,10 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
-from .contact import hertz_history_wall
+from .contact import hertz_core_select, hertz_history_wall
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
+from .pair import per_chunk_zeros
 
 PLANE = 0
 CYLINDER = 1
@@ -509,11 +517,120 @@ def triangle_edges(tri):
     return np.ascontiguousarray(vec / length[:, :, None]), np.ascontiguousarray(length)
 
 
+#: accepted mesh contacts per batch of the wall law (the scratch of a chunk: 14 kB)
+WBATCH = 64
+# rows of a chunk's wall scratch (each row WBATCH doubles): inputs ...
+(W_D, W_DX, W_DY, W_DZ, W_RI, W_MI, W_VX, W_VY, W_VZ, W_WX, W_WY, W_WZ,
+ W_KN, W_SN, W_ST, W_G, W_MU, W_RMU, W_S0, W_S1, W_S2) = range(21)
+# ... and outputs (the new history goes back into W_S0..W_S2)
+W_FX, W_FY, W_FZ, W_TX, W_TY, W_TZ, W_DELTAN = range(21, 28)
+NWROW = 28
+
+
+def make_wall_scratch(nchunk):
+    """Per-chunk work arrays of :func:`mesh_wall_forces`: ``(rows, (particle, entry) per slot)``."""
+    return (per_chunk_zeros(nchunk, (NWROW * WBATCH,)),
+            per_chunk_zeros(nchunk, (WBATCH, 2), np.int64))
+
+
+@njit
+def wall_batch(S, dt, update, roll):
+    """The wall law (contact.hertz_history_wall, with the CDT rolling torque when
+    ``roll`` is not None) for all WBATCH columns of ``S``, in one branch-free loop
+    that LLVM turns into SIMD code.  Same operations in the same order as the
+    scalar law, the branches evaluated as selects: the same bits (test).  On the
+    hopper_small bed (~500 mesh contacts) the mesh kernel took 52 -> 46 us."""
+    B = WBATCH
+    for m in range(B):
+        dist = S[W_D * B + m]
+        ri = S[W_RI * B + m]
+        deltan0 = -(dist - ri)
+        ddx = -S[W_DX * B + m]
+        ddy = -S[W_DY * B + m]
+        ddz = -S[W_DZ * B + m]
+        r = ri - deltan0
+        rinv = 1.0 / r
+        enx = ddx * rinv
+        eny = ddy * rinv
+        enz = ddz * rinv
+        vx = S[W_VX * B + m]
+        vy = S[W_VY * B + m]
+        vz = S[W_VZ * B + m]
+        vn = vx * enx + vy * eny + vz * enz
+        vt1 = vx - vn * enx
+        vt2 = vy - vn * eny
+        vt3 = vz - vn * enz
+        deltan = ri - r
+        cr = ri - 0.5 * deltan0
+        wr1 = cr * S[W_WX * B + m] * rinv
+        wr2 = cr * S[W_WY * B + m] * rinv
+        wr3 = cr * S[W_WZ * B + m] * rinv
+        vtr1 = vt1 - (ddz * wr2 - ddy * wr3)
+        vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
+        vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
+        sqrtval = math.sqrt(ri * deltan)
+        fx, fy, fz, tor1, tor2, tor3, kn, s0, s1, s2 = hertz_core_select(
+            S[W_MI * B + m], deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
+            S[W_KN * B + m], S[W_SN * B + m], S[W_ST * B + m], S[W_G * B + m],
+            S[W_MU * B + m], S[W_S0 * B + m], S[W_S1 * B + m], S[W_S2 * B + m], update, dt)
+        tx = -cr * tor1
+        ty = -cr * tor2
+        tz = -cr * tor3
+        if roll is not None:
+            wrmag = math.sqrt(wr1 * wr1 + wr2 * wr2 + wr3 * wr3)
+            fnr = deltan * kn
+            rmu = S[W_RMU * B + m]
+            t1 = rmu * fnr * wr1 / wrmag * ri
+            t2 = rmu * fnr * wr2 / wrmag * ri
+            t3 = rmu * fnr * wr3 / wrmag * ri
+            dot = t1 * enx + t2 * eny + t3 * enz
+            spin = wrmag > 0.0
+            tx = tx - (t1 - enx * dot) if spin else tx
+            ty = ty - (t2 - eny * dot) if spin else ty
+            tz = tz - (t3 - enz * dot) if spin else tz
+        S[W_FX * B + m] = fx
+        S[W_FY * B + m] = fy
+        S[W_FZ * B + m] = fz
+        S[W_TX * B + m] = tx
+        S[W_TY * B + m] = ty
+        S[W_TZ * B + m] = tz
+        S[W_DELTAN * B + m] = deltan
+        S[W_S0 * B + m] = s0
+        S[W_S1 * B + m] = s1
+        S[W_S2 * B + m] = s2
+
+
+@njit
+def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fraction, err):
+    """Evaluate a chunk's batch of ``nb`` mesh contacts; add forces and torques to the
+    particles in batch order, store the new histories, check the overlaps."""
+    wall_batch(S, dt, update, roll)
+    B = WBATCH
+    for m in range(nb):
+        i = I[m, 0]
+        k = I[m, 1]
+        f[i, 0] += S[W_FX * B + m]
+        f[i, 1] += S[W_FY * B + m]
+        f[i, 2] += S[W_FZ * B + m]
+        torque[i, 0] += S[W_TX * B + m]
+        torque[i, 1] += S[W_TY * B + m]
+        torque[i, 2] += S[W_TZ * B + m]
+        hist[k, 0] = S[W_S0 * B + m]
+        hist[k, 1] = S[W_S1 * B + m]
+        hist[k, 2] = S[W_S2 * B + m]
+        ri = S[W_RI * B + m]
+        dn = S[W_DELTAN * B + m]
+        if dn > overlap_fraction * ri and err[c, 0] == 0.0:
+            err[c, 0] = OVERLAP_WALL
+            err[c, 1] = i
+            err[c, 2] = dn / ri
+
+
 @njit_parallel
 def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
                      tri, normals, tri_type, tri_mesh, copl_start, copl_idx,
                      table, roll, dt, update, f, torque, bounds,
-                     scr_f, scr_i, overlap_fraction, err, tvel, tedge, tlen):
+                     scr_f, scr_i, overlap_fraction, err, tvel, tedge, tlen, wscr):
     """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts).
 
     ``start``/``code``: candidate triangles per particle; ``hist``/``touch``:
@@ -522,11 +639,16 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
     (``maxc`` = largest candidate count of a particle).  ``tvel`` (m,3): node
     velocity of each triangle (m/s), ``tedge`` (m,3,3) unit edge vectors and
     ``tlen`` (m,3) edge lengths (m), for the wall velocity at the contact point.
+    ``wscr``: :func:`make_wall_scratch`, where each chunk collects its accepted
+    contacts for :func:`wall_batch` (in the order the scalar law would take them).
     """
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         sf = scr_f[c]
         si = scr_i[c]
+        WS = wscr[0][c]
+        WI = wscr[1][c]
+        nb = 0
         for i in range(bounds[c], bounds[c + 1]):
             k0 = start[i]
             k1 = start[i + 1]
@@ -663,7 +785,8 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                         break
                 if not acc:
                     touch[k] = 0
-            # 6) forces of the accepted contacts
+            # 6) the accepted contacts join the chunk's batch, in this order (their
+            # forces are added in batch order: the same additions in the same order)
             for a in range(nc):
                 if si[a, 1] == 0:
                     continue
@@ -675,24 +798,37 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                     touch[k] = 1
                 t = code[k]
                 tw = tri_type[t]
-                rmu = 0.0
-                if roll is not None:
-                    rmu = roll[ti, tw]
                 vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
-                res = hertz_history_wall(
-                    sf[a, 0], sf[a, 1], sf[a, 2], sf[a, 3], ri, mass[i],
-                    v[i, 0] - vwx, v[i, 1] - vwy, v[i, 2] - vwz,
-                    omega[i, 0], omega[i, 1], omega[i, 2],
-                    table[ti, tw, C_KN], table[ti, tw, C_SN], table[ti, tw, C_ST],
-                    table[ti, tw, C_GAMMA], table[ti, tw, C_MU], rmu, roll is not None,
-                    hist, k, update, dt)
-                f[i, 0] += res[0]
-                f[i, 1] += res[1]
-                f[i, 2] += res[2]
-                torque[i, 0] += res[3]
-                torque[i, 1] += res[4]
-                torque[i, 2] += res[5]
-                if res[6] > overlap_fraction * ri and err[c, 0] == 0.0:
-                    err[c, 0] = OVERLAP_WALL
-                    err[c, 1] = i
-                    err[c, 2] = res[6] / ri
+                B = WBATCH
+                WS[W_D * B + nb] = sf[a, 0]
+                WS[W_DX * B + nb] = sf[a, 1]
+                WS[W_DY * B + nb] = sf[a, 2]
+                WS[W_DZ * B + nb] = sf[a, 3]
+                WS[W_RI * B + nb] = ri
+                WS[W_MI * B + nb] = mass[i]
+                WS[W_VX * B + nb] = v[i, 0] - vwx
+                WS[W_VY * B + nb] = v[i, 1] - vwy
+                WS[W_VZ * B + nb] = v[i, 2] - vwz
+                WS[W_WX * B + nb] = omega[i, 0]
+                WS[W_WY * B + nb] = omega[i, 1]
+                WS[W_WZ * B + nb] = omega[i, 2]
+                WS[W_KN * B + nb] = table[ti, tw, C_KN]
+                WS[W_SN * B + nb] = table[ti, tw, C_SN]
+                WS[W_ST * B + nb] = table[ti, tw, C_ST]
+                WS[W_G * B + nb] = table[ti, tw, C_GAMMA]
+                WS[W_MU * B + nb] = table[ti, tw, C_MU]
+                if roll is not None:
+                    WS[W_RMU * B + nb] = roll[ti, tw]
+                WS[W_S0 * B + nb] = hist[k, 0]
+                WS[W_S1 * B + nb] = hist[k, 1]
+                WS[W_S2 * B + nb] = hist[k, 2]
+                WI[nb, 0] = i
+                WI[nb, 1] = k
+                nb += 1
+                if nb == WBATCH:
+                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                                      overlap_fraction, err)
+                    nb = 0
+        if nb:
+            _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                              overlap_fraction, err)

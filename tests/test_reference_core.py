@@ -636,6 +636,56 @@ def test_one_size_batch_equals_general_batch(rolling):
     assert np.all(general[row(P.R_FX)] != 0.0)
 
 
+@pytest.mark.parametrize("update", [True, False])
+def test_simd_wall_batch_equals_scalar_wall_law(update):
+    """The mesh kernel's batch of wall contacts (walls.wall_batch) gives exactly the
+    bits of the scalar wall law (contact.hertz_history_wall) that the primitive walls
+    use: sliding and sticking contacts, zero shear, zero spin (rolling term off), with
+    and without CDT rolling friction."""
+    from reference_solver import walls as W
+    from reference_solver.contact import hertz_history_wall
+    rng = np.random.default_rng(7)
+    B = W.WBATCH
+    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
+    S = np.zeros(W.NWROW * B)
+    ri = rng.uniform(1e-3, 2e-3, B)
+    dist = ri * rng.uniform(0.95, 0.9999, B)
+    d = rng.normal(size=(B, 3))
+    d *= (dist / np.linalg.norm(d, axis=1))[:, None]
+    S[row(W.W_D)], S[row(W.W_RI)], S[row(W.W_MI)] = dist, ri, rng.uniform(1e-5, 1e-4, B)
+    S[row(W.W_DX)], S[row(W.W_DY)], S[row(W.W_DZ)] = d.T
+    S[row(W.W_VX)], S[row(W.W_VY)], S[row(W.W_VZ)] = rng.normal(0, 0.5, (B, 3)).T
+    w = rng.normal(0, 50, (B, 3))
+    w[:8] = 0.0  # no spin: the rolling torque must vanish exactly
+    S[row(W.W_WX)], S[row(W.W_WY)], S[row(W.W_WZ)] = w.T
+    S[row(W.W_KN)], S[row(W.W_SN)], S[row(W.W_ST)] = 1e7, 2e7, 1.5e7
+    S[row(W.W_G)] = rng.uniform(-0.5, 0.0, B)
+    S[row(W.W_MU)] = rng.uniform(0.0, 0.8, B)
+    S[row(W.W_RMU)] = rng.uniform(0.0, 0.2, B)
+    shear = rng.normal(0, 2e-5, (B, 3))
+    shear[8:16] = 0.0  # zero history
+    S[row(W.W_S0)], S[row(W.W_S1)], S[row(W.W_S2)] = shear.T
+    col = lambda T, r, m: T[r * B + m]  # noqa: E731
+    nslide = 0
+    for roll in (None, np.zeros((1, 1))):
+        T = S.copy()
+        W.wall_batch(T, 1e-6, update, roll)
+        for m in range(B):
+            hist = shear[m:m + 1].copy()
+            res = hertz_history_wall(
+                dist[m], *d[m], ri[m], col(S, W.W_MI, m), *(col(S, r, m) for r in (W.W_VX, W.W_VY, W.W_VZ)),
+                *w[m], 1e7, 2e7, 1.5e7, col(S, W.W_G, m), col(S, W.W_MU, m), col(S, W.W_RMU, m),
+                roll is not None, hist, 0, update, 1e-6)
+            got = [col(T, r, m) for r in (W.W_FX, W.W_FY, W.W_FZ, W.W_TX, W.W_TY, W.W_TZ, W.W_DELTAN)]
+            assert got == list(res), m
+            assert [col(T, r, m) for r in (W.W_S0, W.W_S1, W.W_S2)] == list(hist[0]), m
+            if update and roll is None:
+                nslide += int(not np.array_equal(hist[0], shear[m] + 0.0)
+                              and np.linalg.norm(hist[0]) < np.linalg.norm(shear[m]))
+    # both Coulomb branches occur (a capped contact's history shrinks)
+    assert not update or 0 < nslide < B
+
+
 def test_wait_policy_passive_only_when_cores_are_busy_now():
     """A load average left by finished jobs must not make OpenMP workers sleep at every
     barrier (that made 2 threads 2.3x slower on free cores); cores busy now must."""
