@@ -215,19 +215,15 @@ def cdt_rolling_torque_pair(wix, wiy, wiz, wjx, wjy, wjz, rmu, kn, deltan, ri, r
     return 0.0, 0.0, 0.0
 
 
-@njit_inline
-def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
-                       c_kn, c_sn, c_st, c_gamma, mu, rmu, rolling,
-                       hist, k, update, dt):
-    """Hertz + tangential-history force of a sphere on a static wall.
+@njit_always_inline
+def wall_kinematics(dist, wdx, wdy, wdz, ri, vx, vy, vz, wx, wy, wz):
+    """The normal, relative velocities and lever arm of a sphere-wall contact, as
+    fix_wall_gran and surface_model_default.h (wall branch) compute them.
 
-    ``dist`` = distance from the sphere centre to the closest wall point (m),
-    ``(wdx, wdy, wdz)`` = closest wall point - centre (m), radius ``ri`` (m),
-    mass ``mi`` (kg), velocity (m/s), angular velocity (rad/s); constants as
-    for the pair; ``rmu`` and ``rolling`` select the CDT rolling torque.
-    The history row ``hist[k]`` (m) is updated in place when ``update``.
-
-    Returns ``(Fx, Fy, Fz, Tx, Ty, Tz, deltan)`` on the particle (N, N m, m).
+    Arguments as for :func:`hertz_history_wall` (``v`` relative to the wall).
+    Returns ``(enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3)``:
+    unit normal from the wall to the particle, normal and tangential slip velocity
+    (m/s), overlap (m), lever arm (m) and ``wr = cr w / r`` (m/s).
     """
     # fix_wall_gran.cpp / fix_wall_gran_base.h conventions
     deltan0 = -(dist - ri)
@@ -253,7 +249,25 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
     vtr1 = vt1 - (ddz * wr2 - ddy * wr3)
     vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
     vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
+    return enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3
 
+
+@njit_inline
+def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
+                       c_kn, c_sn, c_st, c_gamma, mu, rmu, rolling,
+                       hist, k, update, dt):
+    """Hertz + tangential-history force of a sphere on a static wall.
+
+    ``dist`` = distance from the sphere centre to the closest wall point (m),
+    ``(wdx, wdy, wdz)`` = closest wall point - centre (m), radius ``ri`` (m),
+    mass ``mi`` (kg), velocity (m/s), angular velocity (rad/s); constants as
+    for the pair; ``rmu`` and ``rolling`` select the CDT rolling torque.
+    The history row ``hist[k]`` (m) is updated in place when ``update``.
+
+    Returns ``(Fx, Fy, Fz, Tx, Ty, Tz, deltan)`` on the particle (N, N m, m).
+    """
+    enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3 = wall_kinematics(
+        dist, wdx, wdy, wdz, ri, vx, vy, vz, wx, wy, wz)
     # normal_model_hertz.h with reff = R_i, meff = m_i
     fx, fy, fz, tor1, tor2, tor3, kn = hertz_history_core(
         ri, mi, deltan, vn, vtr1, vtr2, vtr3, enx, eny, enz,

@@ -59,7 +59,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
-from .contact import hertz_core_select, hertz_history_wall
+from .contact import hertz_core_select, hertz_history_wall, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 from .pair import per_chunk_zeros
@@ -542,32 +542,11 @@ def wall_batch(S, dt, update, roll):
     hopper_small bed (~500 mesh contacts) the mesh kernel took 52 -> 46 us."""
     B = WBATCH
     for m in range(B):
-        dist = S[W_D * B + m]
         ri = S[W_RI * B + m]
-        deltan0 = -(dist - ri)
-        ddx = -S[W_DX * B + m]
-        ddy = -S[W_DY * B + m]
-        ddz = -S[W_DZ * B + m]
-        r = ri - deltan0
-        rinv = 1.0 / r
-        enx = ddx * rinv
-        eny = ddy * rinv
-        enz = ddz * rinv
-        vx = S[W_VX * B + m]
-        vy = S[W_VY * B + m]
-        vz = S[W_VZ * B + m]
-        vn = vx * enx + vy * eny + vz * enz
-        vt1 = vx - vn * enx
-        vt2 = vy - vn * eny
-        vt3 = vz - vn * enz
-        deltan = ri - r
-        cr = ri - 0.5 * deltan0
-        wr1 = cr * S[W_WX * B + m] * rinv
-        wr2 = cr * S[W_WY * B + m] * rinv
-        wr3 = cr * S[W_WZ * B + m] * rinv
-        vtr1 = vt1 - (ddz * wr2 - ddy * wr3)
-        vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
-        vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
+        enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3 = wall_kinematics(
+            S[W_D * B + m], S[W_DX * B + m], S[W_DY * B + m], S[W_DZ * B + m], ri,
+            S[W_VX * B + m], S[W_VY * B + m], S[W_VZ * B + m],
+            S[W_WX * B + m], S[W_WY * B + m], S[W_WZ * B + m])
         sqrtval = math.sqrt(ri * deltan)
         fx, fy, fz, tor1, tor2, tor3, kn, s0, s1, s2 = hertz_core_select(
             S[W_MI * B + m], deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
