@@ -100,7 +100,8 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
     and masses likewise, or, when ``mono`` is not None (all particles of one
     size and mass), the scalars ``mr, mm`` with the effective radius and mass
     ``mreff, mmeff`` computed once (the same operations, so the same bits).
-    Returns ``(kn, deltan, enx, eny, enz)`` for the rolling-friction term.
+    Returns ``(kn, deltan, enx, eny, enz, ri, rj, reff)`` for the overlap check
+    and the rolling-friction term.
     """
     B = _B
     ddx = S[R_DX * B + m]

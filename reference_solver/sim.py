@@ -633,7 +633,8 @@ class Simulation:
             self._dtirot, self._x_build, self._exit, self._nb_owner, self._nb_start,
             self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
             self._mono, self.gravity, self._bounds, self._bounds_pair, self._bounds_wall,
-            self._pair_scratch, prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt, True, self.skin,
+            self._pair_scratch, prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt,
+            True, self.skin,
             self.overlap_fraction, self._err, self._err_next, self._nexit, self._maxdisp, cyc)
         wall = _time.perf_counter() - t0
         self.step_count += done
