@@ -72,6 +72,8 @@ from .neighbor import touching
 
 #: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, 20 kB: stays in L1)
 BATCH = 64
+#: list entries per block of the scan: one bit each in a 64-bit mask
+SCAN_BLOCK = 64
 
 # rows of the per-chunk scratch (each row BATCH doubles): inputs ...
 R_DX, R_DY, R_DZ, R_RSQ = 0, 1, 2, 3
@@ -200,7 +202,7 @@ def mono_values(radius, mass):
 
 @njit_always_inline
 def _touch_mask(x, radius, owner, nb_idx, k0, k1):
-    """Bit ``k - k0`` set for each entry k in ``[k0, k1)`` (at most 64) whose pair touches.
+    """Bit ``k - k0`` set for each entry k in ``[k0, k1)`` (at most SCAN_BLOCK) whose pair touches.
 
     A loop of loads, the test (:func:`neighbor.touching`) and an OR: no
     stores, so LLVM turns it into SIMD code with gathers (the scan that
@@ -215,7 +217,7 @@ def _touch_mask(x, radius, owner, nb_idx, k0, k1):
 
 @njit_always_inline
 def _append_touching(x, radius, owner, nb_idx, touch, k0, k1, kk, fresh, nb):
-    """Append the touching entries of ``[k0, k1)`` (at most 64) to ``kk`` from slot
+    """Append the touching entries of ``[k0, k1)`` (at most SCAN_BLOCK) to ``kk`` from slot
     ``nb``, in entry order, with ``fresh`` = "no history yet", and set their sticky
     touch flag: a pair that touched keeps its history (and the flag) while it stays
     in the list, separated or not, as the real engine does.  Returns the new count."""
@@ -515,8 +517,8 @@ def per_chunk_zeros(nchunk, tail, dtype=np.float64, page=4096):
 def make_scratch(nchunk):
     """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)`` (see :func:`per_chunk_zeros`)."""
     return (per_chunk_zeros(nchunk, (NROW * BATCH,)),
-            per_chunk_zeros(nchunk, (BATCH + 64,), np.int64),
-            per_chunk_zeros(nchunk, (BATCH + 64,), np.uint8))
+            per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.int64),
+            per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.uint8))
 
 
 @njit_parallel
@@ -593,11 +595,11 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                     npend += 1
         if npend < hi - lo:
             pend[lo + npend] = -1
-        # the chunk's entries in blocks of 64, one flat pass over all of them (a loop
+        # the chunk's entries in blocks, one flat pass over all of them (a loop
         # per particle, 2-10 entries long, cost a mispredicted exit branch per particle)
-        for k0 in range(klo, khi, 64):
-            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + 64, khi), kk,
-                                  fresh, nb)
+        for k0 in range(klo, khi, SCAN_BLOCK):
+            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
+                                  kk, fresh, nb)
             if nb >= BATCH:
                 row = _flush_slots(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
                                    owner, nb_idx, hist, table, roll, pc, mono, dt, update, f,
@@ -673,9 +675,9 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
         fresh = fr_all[c]
         nb = 0
         khi = nb_start[bounds[c + 1]]
-        for k0 in range(nb_start[bounds[c]], khi, 64):
-            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + 64, khi), kk,
-                                  fresh, nb)
+        for k0 in range(nb_start[bounds[c]], khi, SCAN_BLOCK):
+            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
+                                  kk, fresh, nb)
             if nb >= BATCH:
                 _flush_half(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                             nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,

@@ -627,6 +627,7 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
         si = scr_i[c]
         WS = wscr[0][c]
         WI = wscr[1][c]
+        B = WBATCH
         nb = 0
         for i in range(bounds[c], bounds[c + 1]):
             k0 = start[i]
@@ -778,7 +779,6 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                 t = code[k]
                 tw = tri_type[t]
                 vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
-                B = WBATCH
                 WS[W_D * B + nb] = sf[a, 0]
                 WS[W_DX * B + nb] = sf[a, 1]
                 WS[W_DY * B + nb] = sf[a, 2]
