@@ -521,6 +521,38 @@ def make_scratch(nchunk):
             per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.uint8))
 
 
+@njit
+def boundary_particles(nb_start, rev_start, rev_idx, bounds, pend):
+    """Each chunk's *boundary* particles, for :func:`pair_forces_owner`: those named by
+    entries of later chunks' lists (with one chunk: none).
+
+    They depend only on the list and the chunks, so they are found once per list
+    build.  ``pend`` (n, 2): chunk c's boundary particles in ``pend[lo:hi]``
+    (``lo, hi = bounds[c], bounds[c + 1]``), in increasing order, ended by a
+    row (-1, -1) unless they fill the range; column 0 the particle, column 1
+    the position in ``rev_idx`` of its first entry from a later chunk."""
+    nchunk = bounds.size - 1
+    kend = nb_start[bounds[nchunk]]
+    for c in range(nchunk):
+        lo = bounds[c]
+        hi = bounds[c + 1]
+        khi = nb_start[hi]
+        npend = 0
+        if khi < kend:
+            for i in range(lo, hi):
+                r1 = rev_start[i + 1]
+                if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
+                    r0 = rev_start[i]
+                    while rev_idx[r0] < khi:
+                        r0 += 1
+                    pend[lo + npend, 0] = i
+                    pend[lo + npend, 1] = r0
+                    npend += 1
+        if npend < hi - lo:
+            pend[lo + npend, 0] = -1
+            pend[lo + npend, 1] = -1
+
+
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc, mono,
@@ -538,11 +570,12 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     particle from other lists come after its own (``rev_start/rev_idx``, in
     entry order), so the only additions missing at the end of a chunk are those
     of entries of *later* chunks, to the chunk's *boundary* particles (listed
-    in ``pend`` (n,), each chunk in its own range in increasing order, ended
-    by -1 unless full).  Those shares are stored in rows of ``res`` (E+1, 6) (force,
-    torque), ``row_of[k]``, and added after every chunk is done, in entry
-    order; an entry counts there if it touches by the scan's own test (same
-    operations, same bits), else it reads row 0 (zeros).  So the
+    in ``pend`` (n, 2), see :func:`boundary_particles`).  Those shares are
+    stored in rows of ``res`` (E+1, 6) (force, torque), the row number in
+    ``row_of[k]``, and added after every chunk is done, in entry order; the
+    second loop clears every ``row_of[k]`` it reads, so an entry that does not
+    touch now reads row 0 (zeros) and ``row_of`` is all zero between calls
+    (it must be zero when the list is made).  So the
     additions and their order are the same for any chunking: the forces are
     bit-identical for any thread count (with one thread there are no rows,
     and the additions are those of the pair strategy), and no particle is
@@ -563,7 +596,6 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     """
     S_all, kk_all, fr_all = scratch
     nchunk = bounds.size - 1
-    kend = nb_start[bounds[nchunk]]
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
@@ -576,7 +608,6 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
         klo = nb_start[lo]
         khi = nb_start[hi]
         nb = 0
-        npend = 0
         # rows of this chunk: one per list entry of the chunk at most, after row 0
         row = klo + 1
         for i in range(lo, hi):
@@ -586,15 +617,6 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             torque[i, 0] = 0.0
             torque[i, 1] = 0.0
             torque[i, 2] = 0.0
-        if khi < kend:
-            # only a chunk with later entries has boundary particles (one thread: none)
-            for i in range(lo, hi):
-                r1 = rev_start[i + 1]
-                if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
-                    pend[lo + npend] = i
-                    npend += 1
-        if npend < hi - lo:
-            pend[lo + npend] = -1
         # the chunk's entries in blocks, one flat pass over all of them (a loop
         # per particle, 2-10 entries long, cost a mispredicted exit branch per particle)
         for k0 in range(klo, khi, SCAN_BLOCK):
@@ -613,17 +635,23 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
         # order: after the loop below)
         pp = lo
         for i in range(lo, hi):
-            if pp < lo + npend and pend[pp] == i:
+            if pp < hi and pend[pp, 0] == i:
                 pp += 1
                 continue
             m = mass[i]
             f[i, 0] = f[i, 0] + m * gx
             f[i, 1] = f[i, 1] + m * gy
             f[i, 2] = f[i, 2] + m * gz
-    for c in prange(nchunk):
-        khi = nb_start[bounds[c + 1]]
+    # chunk c's boundary particles are summed by the thread of chunk c + 1 (numba
+    # hands out prange iterations in order, one block per thread): that thread wrote
+    # most of their rows, which are still in its cache.  Summed by their own chunk's
+    # thread, the hopper_small bed's 377 (of 3000) took 11 us more per step on 2 threads.
+    for cn in prange(nchunk):
+        if cn == 0:
+            continue
+        c = cn - 1
         for t in range(bounds[c], bounds[c + 1]):
-            i = pend[t]
+            i = pend[t, 0]
             if i < 0:
                 break
             fx = f[i, 0]
@@ -632,14 +660,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             tx = torque[i, 0]
             ty = torque[i, 1]
             tz = torque[i, 2]
-            r0 = rev_start[i]
-            while rev_idx[r0] < khi:
-                r0 += 1
             # the entries of later chunks naming i, in entry order; one that is not
-            # touching now (the scan's test: row_of is not cleared) reads row 0 (zeros)
-            for r in range(r0, rev_start[i + 1]):
+            # touching now reads row 0 (zeros).  Clearing the row number once read
+            # keeps row_of all zero between calls, so no distance test is needed here
+            for r in range(pend[t, 1], rev_start[i + 1]):
                 k = rev_idx[r]
-                rw = row_of[k] if touching(x, radius, owner[k], nb_idx[k]) else 0
+                rw = row_of[k]
+                row_of[k] = 0
                 fx += res[rw, 0]
                 fy += res[rw, 1]
                 fz += res[rw, 2]

@@ -44,8 +44,8 @@ from .integrate import (final_integrate, final_then_initial, initial_integrate,
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        sort_by_cell, transfer_pair_history, transfer_wall_history)
-from .pair import (make_scratch, mono_values, pair_forces_half, pair_forces_owner, per_chunk_zeros,
-                   reduce_buffers, reverse_list)
+from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
+                   pair_forces_owner, per_chunk_zeros, reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, count_triangle_candidates,
                     fill_primitive_candidates, fill_triangle_candidates, make_wall_scratch,
@@ -796,7 +796,7 @@ class Simulation:
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
         self._row_of = np.zeros(0, np.int64)
-        self._pend = np.zeros(0, np.int64)
+        self._pend = np.zeros((0, 2), np.int64)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
         self._wp_start = np.zeros(1, np.int64)
@@ -867,7 +867,7 @@ class Simulation:
             self._res = np.empty((idx.size + 1, 6))
             self._res[0] = 0.0
             self._row_of = np.zeros(idx.size, np.int64)
-            self._pend = np.empty(n, np.int64)
+            self._pend = np.empty((n, 2), np.int64)
 
         # primitive wall candidates
         if self._pkind.size and n:
@@ -938,6 +938,9 @@ class Simulation:
                            bounds0, touching)
         self._bounds = bounds0
         self._bounds_pair = balanced_bounds(1.0 + np.diff(self._nb_start) + 6.0 * touching, nchunk)
+        if self.strategy == "owner" and n:
+            boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
+                               self._pend)
         self._bounds_wall = balanced_bounds(0.1 + np.diff(self._wp_start)
                                             + 3.0 * np.diff(self._wt_start), nchunk)
         self._x_build = self._x.copy()
