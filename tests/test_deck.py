@@ -9,7 +9,7 @@ import pytest
 
 from helpers import CASES, ROOT, TEST_CASES, case_dict
 from wrapper import geometry
-from wrapper.deck import _environment, is_prime, prime_seed, render_deck
+from wrapper.deck import _environment, is_prime, prime_seed, processor_grid, render_deck
 from wrapper.scene import load_scene, scene_from_dict
 
 GOLDEN = ROOT / "tests" / "golden"
@@ -63,7 +63,8 @@ def test_rolling_friction_only_when_set():
 
 def test_every_line_is_a_known_command():
     """No line of a rendered deck starts with anything but a command we generate."""
-    allowed = {"atom_style", "atom_modify", "boundary", "newton", "communicate", "units", "region",
+    allowed = {"atom_style", "atom_modify", "boundary", "newton", "communicate", "units",
+               "processors", "region",
                "create_box", "neighbor", "neigh_modify", "fix", "pair_style", "pair_coeff",
                "timestep", "variable", "compute", "thermo_style", "thermo", "thermo_modify",
                "compute_modify", "dump", "print", "run", "label", "if", "next", "jump", "unfix"}
@@ -71,6 +72,18 @@ def test_every_line_is_a_known_command():
         for line in render_deck(load_scene(case)).text.splitlines():
             if line and not line.startswith("#"):
                 assert line.split()[0] in allowed, line
+
+
+def test_processor_grid_never_cuts_along_gravity():
+    # one rank along an axis-aligned gravity, whichever axis and sign; LIGGGHTS chooses otherwise
+    assert processor_grid((0.0, 0.0, -9.81)) == "* * 1"
+    assert processor_grid((9.81, 0.0, 0.0)) == "1 * *"
+    assert processor_grid((0.0, -1.0, 0.0)) == "* 1 *"
+    assert processor_grid((0.0, 3.0, -9.81)) == "* * *"
+    assert processor_grid((0.0, 0.0, 0.0)) == "* * *"
+    data = case_dict("hopper_small")
+    data["domain"]["gravity"] = [-9.81, 0.0, 0.0]
+    assert "\nprocessors      1 * *\n" in render_deck(scene_from_dict(data)).text
 
 
 def test_hopper_mesh_geometry():

@@ -101,6 +101,14 @@ def test_mpirun_np2(tiny, tmp_path):
     assert "mpirun -np 2" in res.meta["command"]
     log = parse_log_file(Path(res.meta["run_dir"]) / "log.liggghts")
     assert (log.runs["procs"] == 2).all()
+    # The deck's grid (processors * * 1) cuts the symmetric hopper through its axis, so
+    # the settled bed is shared (measured: 105 / 95 beads); LIGGGHTS' own choice cut this
+    # tall box across z, and one rank held all 200 (the other 0).  0.7 / 0.3: half the
+    # beads, with room for the bed's asymmetry (5 %) several times over.
+    settled = log.runs.iloc[dict(log.stages)["open"] - 1]  # the last settle run
+    assert settled.atoms == 200
+    assert settled.atoms_per_rank_max <= 0.7 * settled.atoms
+    assert settled.atoms_per_rank_min >= 0.3 * settled.atoms
 
 
 def test_engine_error_recorded(tmp_path):

@@ -75,6 +75,9 @@ def test_mpi_log_thermo_and_runs():
     assert (last.run_index, last.steps, last.atoms) == (1, 99999, 837)
     assert (last.total_neighbors, last.neighbor_list_builds, last.dangerous_builds) == (447, 2122, 0)
     assert last.ave_neighs_per_atom == 0.53405
+    # the ranks' atom counts (log lines 87 and 415): 13 and 0 atoms, then 477 and 360
+    assert list(log.runs.atoms_per_rank_max) == [13.0, 477.0]
+    assert list(log.runs.atoms_per_rank_min) == [0.0, 360.0]
 
 
 def test_columns_change_between_blocks_stages_and_variables():

@@ -111,6 +111,24 @@ def _pair_matrix(scene: Scene, order: list[str], attr: str, placeholder: float) 
     return fmt_vec(vals)
 
 
+def processor_grid(gravity) -> str:
+    """The deck's MPI grid (LIGGGHTS' ``processors`` command): one rank along gravity.
+
+    LIGGGHTS' own choice (``* * *``) splits the box to minimise each rank's
+    surface, so in a tall box it cuts across gravity, and particles that have
+    settled at the bottom all land on one rank: on cases/hopper_small.toml, 2
+    ranks held 3000 and 0 particles and ran no faster than 1.  LIGGGHTS-PUBLIC
+    does not rebalance during a run, so the deck asks for no cut along gravity
+    when gravity is along one axis (``* * 1`` for z), and leaves the choice to
+    LIGGGHTS otherwise (tilted or no gravity)."""
+    g = [float(c) for c in gravity]
+    along = [k for k in range(3) if g[k] != 0.0]
+    grid = ["*", "*", "*"]
+    if len(along) == 1:
+        grid[along[0]] = "1"
+    return " ".join(grid)
+
+
 def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarray]]:
     """Template context (all strings pre-formatted) and mesh files for ``scene``."""
     order = scene.material_order()
@@ -227,6 +245,7 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "rolling_friction": _pair_matrix(scene, order, "rolling_friction", 0.0),
         "rolling_model": " rolling_friction cdt" if scene.rolling_friction else "",
         "skin": fmt(scene.skin),
+        "processors": processor_grid(g),
         "dt": fmt(scene.timestep),
         "g_mag": fmt(g_mag),
         "g_dir": fmt_vec(g_dir),

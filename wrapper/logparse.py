@@ -89,7 +89,8 @@ RUN_COLUMNS = (
     ["run_index", "loop_s", "procs", "steps", "atoms"]
     + [f"{p}_{u}" for p in SCHEMA_PHASES for u in ("s", "pct")]
     + ["total_neighbors", "ave_neighs_per_atom", "neighbor_list_builds",
-       "dangerous_builds", "started", "finish_time", "memory_mb"]
+       "dangerous_builds", "started", "finish_time", "memory_mb",
+       "atoms_per_rank_max", "atoms_per_rank_min"]
 )
 
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|[-+]?(?:nan|inf)", re.I)
@@ -101,6 +102,7 @@ _LOOP = re.compile(
     r" for (?P<steps>\d{1,18}) steps with (?P<atoms>\d{1,18}) atoms"
     r"(?:, finish time (?P<finish>.*\S))?\s*$"
 )
+_NLOCAL = re.compile(r"^Nlocal:\s+(?P<ave>\S+) ave (?P<max>\S+) max (?P<min>\S+) min\s*$")
 _TIMING = re.compile(r"^(?P<name>\w+)\s+time \(%\) = (?P<sec>\S+) \((?P<pct>\S+)\)\s*$")
 _NEIGHBOR_LINES = {
     "Total # of neighbors": ("total_neighbors", int),
@@ -190,7 +192,9 @@ class LogData:
              printed: LIGGGHTS 3.8 prints no modify line), total_neighbors,
              ave_neighs_per_atom, neighbor_list_builds, dangerous_builds,
              started / finish_time (the engine's date strings), memory_mb
-             (memory per processor, Mbytes).
+             (memory per processor, Mbytes), atoms_per_rank_max / _min (the
+             ``Nlocal`` line: the most and fewest atoms a rank held at the end,
+             the MPI load balance).
     stages   (name, run_index) per ``LGH_STAGE`` line: the run open at the
              marker, or the index the next run gets when none is open.
     variables  ``LGH_VAR name value`` lines, values in print order.
@@ -358,6 +362,13 @@ def parse_log(text: str) -> LogData:
                     last_run[f"{phase}_s"] = float(m["sec"])
                     last_run[f"{phase}_pct"] = float(m["pct"])
                 continue
+            m = _NLOCAL.match(s)
+            if m:
+                if "atoms_per_rank_max" not in last_run and all(
+                        _is_number(m[k]) for k in ("max", "min")):
+                    last_run["atoms_per_rank_max"] = float(m["max"])
+                    last_run["atoms_per_rank_min"] = float(m["min"])
+                continue
             key, sep, value = s.partition(" = ")
             if sep and key in _NEIGHBOR_LINES:
                 name, kind = _NEIGHBOR_LINES[key]
@@ -420,7 +431,9 @@ def _runs_frame(runs: list[dict]) -> pd.DataFrame:
     for c in ("total_neighbors", "neighbor_list_builds", "dangerous_builds"):
         frame[c] = frame[c].astype("Int64")
     for c in columns:
-        if c.endswith("_s") or c.endswith("_pct") or c in ("ave_neighs_per_atom", "memory_mb"):
+        if c.endswith("_s") or c.endswith("_pct") or c in ("ave_neighs_per_atom", "memory_mb",
+                                                            "atoms_per_rank_max",
+                                                            "atoms_per_rank_min"):
             frame[c] = frame[c].astype("float64")
     return frame
 
