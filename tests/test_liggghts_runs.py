@@ -109,6 +109,9 @@ def test_mpirun_np2(tiny, tmp_path):
     assert settled.atoms == 200
     assert settled.atoms_per_rank_max <= 0.7 * settled.atoms
     assert settled.atoms_per_rank_min >= 0.3 * settled.atoms
+    # the run record keeps the balance of the longest run (the discharge)
+    apr = res.meta["atoms_per_rank"]
+    assert apr["procs"] == 2 and apr["min"] <= apr["max"] and apr["min"] + apr["max"] == apr["atoms"]
 
 
 def test_engine_error_recorded(tmp_path):

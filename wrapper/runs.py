@@ -215,6 +215,12 @@ def log_to_result(log: LogData | None, ex: Execution, meta: dict, dt: float | No
             if col in runs and len(runs):
                 meta[key] = int(pd.to_numeric(runs[col], errors="coerce").fillna(0).sum())
         meta["variables"] = {k: v for k, v in log.variables.items()}
+        if len(runs) and runs["procs"].max() > 1 and runs["atoms_per_rank_max"].notna().any():
+            # the MPI load balance of the longest run (LIGGGHTS' Nlocal line at its end)
+            r = runs.loc[runs["loop_s"].idxmax()]
+            meta["atoms_per_rank"] = {"procs": int(r.procs), "atoms": int(r.atoms),
+                                      "max": float(r.atoms_per_rank_max),
+                                      "min": float(r.atoms_per_rank_min)}
         thermo = _tidy_thermo(log.thermo, dt)
         timings = log.timings()
         if "mass_out" in thermo:

@@ -1,3 +1,4 @@
+import warnings
 from pathlib import Path
 
 from ..errors import ProfileError, RunFailed
@@ -50,4 +51,12 @@ def report(res) -> None:
               f"by t = {d['time'].iloc[-1]:.4g} s")
     print(f"{m.get('engine')} {m.get('engine_version', '')}: wall {m.get('wall_s', 0):.1f} s, "
           f"loop {m.get('loop_s', 0):.1f} s")
+    apr = m.get("atoms_per_rank")
+    if apr:
+        print(f"MPI ranks (longest run): {apr['procs']} ranks held {apr['min']:.0f} to "
+              f"{apr['max']:.0f} of {apr['atoms']} atoms")
+        if apr["atoms"] and apr["max"] > 1.5 * apr["atoms"] / apr["procs"]:
+            warnings.warn(f"the MPI ranks were unbalanced: one held {apr['max']:.0f} of "
+                          f"{apr['atoms']} atoms ({apr['atoms'] / apr['procs']:.0f} each if even); "
+                          "the extra ranks gained little")
     print(m["run_dir"])
