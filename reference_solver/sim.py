@@ -619,7 +619,7 @@ class Simulation:
         cyc = np.zeros(stepper.NCYC, np.int64)
         prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
                 self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
-                self._pwtype)
+                self._pwtype, self._wall_scratch)
         mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
                 self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
                 self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
@@ -711,7 +711,7 @@ class Simulation:
                                   self._wp_hist, self._wp_touch, self._pkind, self._paxis,
                                   self._pparam, self._pwtype, self.table, self._roll, self.dt,
                                   update, self._f, self._torque, self._bounds_wall,
-                                  self.overlap_fraction, self._err)
+                                  self.overlap_fraction, self._err, self._wall_scratch)
         if self._tri.shape[0] and self._wt_code.size:
             mesh_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius, self._mass,
                              self._ptype, self._wt_start, self._wt_code, self._wt_hist,

@@ -74,7 +74,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     Python path (a literal ``True`` is another type: every kernel compiled twice).
     The rest as in :class:`reference_solver.sim.Simulation`.
     """
-    (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype) = prim
+    (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, pscr) = prim
     (do_mesh, wt_start, wt_code, wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1,
      scr_f, scr_i, tvel, tedge, tlen, wscr) = mesh
     halfsq = 0.25 * skin * skin
@@ -106,7 +106,8 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         if do_prim:
             primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, wp_start, wp_code,
                                   wp_hist, wp_touch, pkind, paxis, pparam, pwtype, table, roll,
-                                  dt, update, f, torque, bounds_wall, overlap_fraction, err)
+                                  dt, update, f, torque, bounds_wall, overlap_fraction, err,
+                                  pscr)
         if do_mesh:
             mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code, wt_hist,
                              wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table, roll, dt,

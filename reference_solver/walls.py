@@ -43,10 +43,10 @@ velocity itself, which for a translating mesh equals LIGGGHTS' mix to rounding.
 Leak detection: a particle centre whose step segment crosses a wall (plane,
 cylinder surface or triangle) raises ``CROSSED_WALL``.
 
-Mesh contact forces are evaluated in batches of WBATCH accepted contacts per
-chunk, in one SIMD loop (:func:`wall_batch`: the wall law in branch-free form,
-the same bits as :func:`contact.hertz_history_wall`); the forces are added in
-the order the contacts were accepted.  An overlap beyond the limit is therefore
+Wall contact forces (primitives and meshes) are evaluated in batches of WBATCH
+touching contacts per chunk, in one SIMD loop (:func:`wall_batch`: the wall law
+in branch-free form, the same bits as :func:`contact.hertz_history_wall`); the
+forces are added in the order the contacts were accepted.  An overlap beyond the limit is therefore
 checked when its batch is evaluated: if the same step also has a wall crossing
 later in the chunk, the crossing is the error reported.
 
@@ -59,7 +59,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_always_inline, njit_parallel, prange
-from .contact import hertz_core_select, hertz_history_wall, wall_kinematics
+from .contact import hertz_core_select, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 from .pair import per_chunk_zeros
@@ -183,57 +183,69 @@ def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, 
 @njit_parallel
 def primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
                           kind, axis, param, wtype, table, roll, dt, update, f, torque,
-                          bounds, overlap_fraction, err):
+                          bounds, overlap_fraction, err, wscr):
     """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``.
 
     ``start``/``code`` CSR: candidate primitive walls per particle (built at
     the neighbour rebuild), ``hist`` (E,3) shear history (m), ``touch`` (E,).
+    The touching contacts of a chunk are evaluated in SIMD batches
+    (:func:`wall_batch`, ``wscr`` from :func:`make_wall_scratch`, shared with
+    the mesh kernel, which runs after this one), their forces added in the
+    order of the candidates, as the scalar law did: the same bits.  On the
+    10k lattice bed (2516 wall candidates, nearly all touching; 1 thread) the
+    kernel took 97-100 -> 78-79 us (minima; the crossing guard below: 2 us of it).
     """
     nchunk = bounds.size - 1
     for c in prange(nchunk):
+        WS = wscr[0][c]
+        WI = wscr[1][c]
+        nb = 0
         for i in range(bounds[c], bounds[c + 1]):
+            k0 = start[i]
+            k1 = start[i + 1]
+            if k0 == k1:
+                continue
             ri = radius[i]
             ti = ptype[i]
-            for k in range(start[i], start[i + 1]):
+            # A crossing needs |s_new| <= |s_new - s_old| <= step length (a plane's or a
+            # cylinder's side is 1-Lipschitz in the position), so the old side is only
+            # computed where the step can reach the surface; margin as for the meshes
+            mvx = x[i, 0] - x_old[i, 0]
+            mvy = x[i, 1] - x_old[i, 1]
+            mvz = x[i, 2] - x_old[i, 2]
+            reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
+            for k in range(k0, k1):
                 w = code[k]
                 dist, wdx, wdy, wdz = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
                                                          param[w, 2], x[i, 0], x[i, 1], x[i, 2])
                 s_new = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
                                        x[i, 0], x[i, 1], x[i, 2])
-                s_old = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
-                                       x_old[i, 0], x_old[i, 1], x_old[i, 2])
-                if s_new * s_old < 0.0 and err[c, 0] == 0.0:
-                    err[c, 0] = CROSSED_WALL
-                    err[c, 1] = i
-                    err[c, 2] = w
+                if s_new * s_new <= reach:
+                    s_old = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1],
+                                           param[w, 2], x_old[i, 0], x_old[i, 1], x_old[i, 2])
+                    if s_new * s_old < 0.0 and err[c, 0] == 0.0:
+                        err[c, 0] = CROSSED_WALL
+                        err[c, 1] = i
+                        err[c, 2] = w
                 if dist - ri <= 0.0:
                     if touch[k] == 0:
                         hist[k, 0] = 0.0
                         hist[k, 1] = 0.0
                         hist[k, 2] = 0.0
                         touch[k] = 1
-                    tw = wtype[w]
-                    rmu = 0.0
-                    if roll is not None:
-                        rmu = roll[ti, tw]
-                    res = hertz_history_wall(
-                        dist, wdx, wdy, wdz, ri, mass[i], v[i, 0], v[i, 1], v[i, 2],
-                        omega[i, 0], omega[i, 1], omega[i, 2],
-                        table[ti, tw, C_KN], table[ti, tw, C_SN], table[ti, tw, C_ST],
-                        table[ti, tw, C_GAMMA], table[ti, tw, C_MU], rmu, roll is not None,
-                        hist, k, update, dt)
-                    f[i, 0] += res[0]
-                    f[i, 1] += res[1]
-                    f[i, 2] += res[2]
-                    torque[i, 0] += res[3]
-                    torque[i, 1] += res[4]
-                    torque[i, 2] += res[5]
-                    if res[6] > overlap_fraction * ri and err[c, 0] == 0.0:
-                        err[c, 0] = OVERLAP_WALL
-                        err[c, 1] = i
-                        err[c, 2] = res[6] / ri
+                    # primitive walls do not move: the particle's own velocity
+                    nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
+                                              v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
+                                              wtype[w], roll, hist)
+                    if nb == WBATCH:
+                        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                                          overlap_fraction, err)
+                        nb = 0
                 else:
                     touch[k] = 0
+        if nb:
+            _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                              overlap_fraction, err)
 
 
 # --------------------------------------------------------------------------- triangles
@@ -579,6 +591,41 @@ def wall_batch(S, dt, update, roll):
         S[W_S2 * B + m] = s2
 
 
+@njit_always_inline
+def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, omega, table, ti,
+                         tw, roll, hist):
+    """Put the contact of particle ``i`` (candidate entry ``k``) with a wall of type
+    ``tw`` into column ``nb`` of a chunk's wall scratch; returns ``nb + 1``.
+    ``d, dx, dy, dz``: distance (m) and vector to the closest wall point; ``v*``
+    the particle's velocity relative to the wall (m/s)."""
+    B = WBATCH
+    WS[W_D * B + nb] = d
+    WS[W_DX * B + nb] = dx
+    WS[W_DY * B + nb] = dy
+    WS[W_DZ * B + nb] = dz
+    WS[W_RI * B + nb] = ri
+    WS[W_MI * B + nb] = mi
+    WS[W_VX * B + nb] = vx
+    WS[W_VY * B + nb] = vy
+    WS[W_VZ * B + nb] = vz
+    WS[W_WX * B + nb] = omega[i, 0]
+    WS[W_WY * B + nb] = omega[i, 1]
+    WS[W_WZ * B + nb] = omega[i, 2]
+    WS[W_KN * B + nb] = table[ti, tw, C_KN]
+    WS[W_SN * B + nb] = table[ti, tw, C_SN]
+    WS[W_ST * B + nb] = table[ti, tw, C_ST]
+    WS[W_G * B + nb] = table[ti, tw, C_GAMMA]
+    WS[W_MU * B + nb] = table[ti, tw, C_MU]
+    if roll is not None:
+        WS[W_RMU * B + nb] = roll[ti, tw]
+    WS[W_S0 * B + nb] = hist[k, 0]
+    WS[W_S1 * B + nb] = hist[k, 1]
+    WS[W_S2 * B + nb] = hist[k, 2]
+    WI[nb, 0] = i
+    WI[nb, 1] = k
+    return nb + 1
+
+
 @njit
 def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fraction, err):
     """Evaluate a chunk's batch of ``nb`` mesh contacts; add forces and torques to the
@@ -627,7 +674,6 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
         si = scr_i[c]
         WS = wscr[0][c]
         WI = wscr[1][c]
-        B = WBATCH
         nb = 0
         for i in range(bounds[c], bounds[c + 1]):
             k0 = start[i]
@@ -777,33 +823,11 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                     hist[k, 2] = 0.0
                     touch[k] = 1
                 t = code[k]
-                tw = tri_type[t]
                 vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
-                WS[W_D * B + nb] = sf[a, 0]
-                WS[W_DX * B + nb] = sf[a, 1]
-                WS[W_DY * B + nb] = sf[a, 2]
-                WS[W_DZ * B + nb] = sf[a, 3]
-                WS[W_RI * B + nb] = ri
-                WS[W_MI * B + nb] = mass[i]
-                WS[W_VX * B + nb] = v[i, 0] - vwx
-                WS[W_VY * B + nb] = v[i, 1] - vwy
-                WS[W_VZ * B + nb] = v[i, 2] - vwz
-                WS[W_WX * B + nb] = omega[i, 0]
-                WS[W_WY * B + nb] = omega[i, 1]
-                WS[W_WZ * B + nb] = omega[i, 2]
-                WS[W_KN * B + nb] = table[ti, tw, C_KN]
-                WS[W_SN * B + nb] = table[ti, tw, C_SN]
-                WS[W_ST * B + nb] = table[ti, tw, C_ST]
-                WS[W_G * B + nb] = table[ti, tw, C_GAMMA]
-                WS[W_MU * B + nb] = table[ti, tw, C_MU]
-                if roll is not None:
-                    WS[W_RMU * B + nb] = roll[ti, tw]
-                WS[W_S0 * B + nb] = hist[k, 0]
-                WS[W_S1 * B + nb] = hist[k, 1]
-                WS[W_S2 * B + nb] = hist[k, 2]
-                WI[nb, 0] = i
-                WI[nb, 1] = k
-                nb += 1
+                nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
+                                          sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
+                                          v[i, 2] - vwz, omega, table, ti, tri_type[t], roll,
+                                          hist)
                 if nb == WBATCH:
                     _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
                                       overlap_fraction, err)

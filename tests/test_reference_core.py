@@ -493,6 +493,23 @@ def test_crossing_a_mesh_raises():
     assert info.value.code == E.CROSSED_WALL and info.value.particle_id == 1
 
 
+@pytest.mark.parametrize("wall", ["plane", "cylinder"])
+def test_crossing_a_primitive_wall_raises(wall):
+    # the crossing test only runs where the step can reach the surface (walls.py); a step
+    # of 30 mm through a plane or a cylinder's surface must still be caught
+    sim = Simulation(1e-4, [0, 0, 0], [-0.5] * 3, [0.5] * 3, 0.5, [5e7, 1e9], [0.3, 0.3],
+                     [[0.6, 0.6], [0.6, 0.6]], [[0.5, 0.5], [0.5, 0.5]], overlap_fraction=10.0)
+    if wall == "plane":
+        sim.add_particles([[0, 0, 0.02]], [[0, 0, -300.0]], zeros(1), [0.005], [2500], [0])
+        sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+    else:
+        sim.add_particles([[0.04, 0, 0]], [[300.0, 0, 0]], zeros(1), [0.005], [2500], [0])
+        sim.add_cylinder("z", [0.0, 0.0], 0.05, 1)
+    with pytest.raises(SimulationError) as info:
+        sim.run(5)
+    assert info.value.code == E.CROSSED_WALL and info.value.particle_id == 1
+
+
 def test_moving_too_far_in_one_step_raises():
     sim = Simulation(1e-4, [0, 0, 0], [-0.5] * 3, [0.5] * 3, 0.001, [5e7], [0.3], [[0.6]], [[0.5]])
     sim.add_particles([[0, 0, 0]], [[30.0, 0, 0]], zeros(1), [0.005], [2500], [0])
