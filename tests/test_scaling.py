@@ -58,6 +58,16 @@ def test_speedup_efficiency_and_karp_flatt_follow_the_loop_times(study):
         assert 1.0 <= two.amdahl_speedup <= 2.0
 
 
+def test_machine_check_before_and_after_the_runs(study):
+    out, table = study
+    check = pd.read_csv(out / "machine_check.csv")
+    assert list(check.label) == ["before", "before", "after", "after"]
+    assert list(check.workers) == [1, 2, 1, 2]
+    assert (check[check.workers == 1].efficiency == 1.0).all()
+    assert (check.efficiency > 0).all() and (check.loop_s > 0).all()
+    assert "Machine check" in (out / "report.md").read_text()
+
+
 def test_report_embeds_the_plot_and_names_the_machine(study):
     out, table = study
     html = (out / "report.html").read_text()

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
+from .machine_check import machine_check
 from .result import write_csv_atomic
 
 RADIUS = 0.0015  # m
@@ -123,6 +124,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
               pstep_budget: float = 2e7, models=("sliding",)) -> pd.DataFrame:
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
+    checks = [machine_check(workers, "before")]
     rows = []
     for n in sizes:
         steps = max(20, int(pstep_budget / n))
@@ -147,9 +149,13 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                     print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
                           f"{rows[-1]['particle_steps_per_s'] / 1e6:6.2f} M p-steps/s", file=sys.stderr)
                     write_csv_atomic(pd.DataFrame(rows), out / "bench.csv")
+    checks.append(machine_check(workers, "after"))
+    check = pd.concat(checks, ignore_index=True)
+    write_csv_atomic(check, out / "machine_check.csv")
     table = pd.DataFrame(rows)
     table["machine"] = machine_line()
     write_csv_atomic(table, out / "bench.csv")
+    table.attrs["machine_check"] = check
     return table
 
 

@@ -15,8 +15,9 @@ COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
           ("reference", "pair"): "tab:green"}
 
 
-def speedup_plot(table, prof, path: Path, title: str) -> Path:
-    """Speedup (with ideal, Amdahl and the report's curve), efficiency, and the phase profile."""
+def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
+    """Speedup (with ideal, Amdahl and the report's curve), efficiency (with the machine
+    check's ceiling when given), and the phase profile."""
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.6), dpi=110)
     ok = table[table.status == "ok"]
     nmax = max(8, int(ok.workers.max()) if len(ok) else 1)
@@ -50,6 +51,10 @@ def speedup_plot(table, prof, path: Path, title: str) -> Path:
         ax.plot(med.index, med.values * 100, "o-", color=COLORS.get((engine, strat)), label=f"{engine} {strat}")
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.plot([8], [2.92 / 8 * 100], "s", color="grey", label="report (36.5 % at 8)")
+    if check is not None and len(check):
+        for (label, g), marker in zip(check.groupby("label", sort=False), ("v", "^", "x")):
+            ax.plot(g["workers"], g["efficiency"] * 100, marker, color="black", ms=6, ls="none",
+                    label=f"machine check {label} the runs (ceiling)")
     ax.set_xlabel("workers")
     ax.set_ylabel("parallel efficiency (%)")
     ax.set_ylim(0, 115)

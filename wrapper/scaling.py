@@ -10,7 +10,9 @@ Method (the report's, made repeatable):
 3. loop time excludes start-up and, for the reference solver, numba compile
    time (reported apart); speedup, efficiency and the Karp-Flatt serial
    fraction come from the medians; the Amdahl prediction uses the measured
-   single-worker profile (which phases run in parallel, which do not).
+   single-worker profile (which phases run in parallel, which do not);
+4. before and after the runs, :mod:`wrapper.machine_check` measures how many
+   cores the machine delivers at each worker count (the curve's ceiling).
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .machine_check import machine_check, summary
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -89,6 +92,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             for w in workers:
                 points.append(Point(engine, strat, w))
     rows, profiles = [], []
+    counts = sorted({p.workers for p in points})
+    checks = [machine_check(counts, "before")]
     # repeats outermost (round robin over the points): a slow spell of a shared machine
     # then slows every point of one round instead of all repeats of one point
     for r in range(repeats):
@@ -108,16 +113,20 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
                 for _, t in res.timings.iterrows():
                     profiles.append(dict(engine=p.engine, strategy=p.strategy, workers=p.workers,
                                          repeat=r, phase=t["phase"], seconds=t["seconds"]))
+    checks.append(machine_check(counts, "after"))
+    check = pd.concat(checks, ignore_index=True)
     table = pd.DataFrame(rows)
     prof = pd.DataFrame(profiles)
     table = add_scaling_metrics(table, prof)
     table["machine"] = f"{platform.node()} {platform.machine()} {os.cpu_count()} cores"
     write_csv_atomic(table, out / "scaling.csv")
     write_csv_atomic(prof, out / "profile.csv")
+    write_csv_atomic(check, out / "machine_check.csv")
     from .plots_scaling import speedup_plot
 
-    speedup_plot(table, prof, out / "speedup.png", title=f"{scene.name}: speedup")
-    write_scaling_report(scene, table, out)
+    speedup_plot(table, prof, out / "speedup.png", title=f"{scene.name}: speedup", check=check)
+    write_scaling_report(scene, table, out, check)
+    table.attrs["machine_check"] = check
     return table
 
 
@@ -132,7 +141,8 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     return med.reset_index()
 
 
-def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path) -> Path:
+def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
+                         check: pd.DataFrame | None = None) -> Path:
     """report.md and a self-contained report.html (speedup.png embedded) of a scaling study."""
     from .htmlpage import markdown_table, markdown_to_html, page
 
@@ -143,6 +153,10 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path) -> Path:
             "loop time excludes start-up and numba compile time (compile_s, apart). "
             f"Serial phases assumed by the Amdahl prediction: "
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
+    if check is not None and len(check):
+        note += ("\n\nMachine check (machine_check.csv: n copies of a fixed loop at once, each "
+                 "timed against one copy alone; no engine can scale better than this): "
+                 + summary(check) + ".")
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
                     for r in failed.itertuples())
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)

@@ -3,6 +3,7 @@ from pathlib import Path
 
 from ..bench import MODELS, machine_line, markdown_table, run_bench
 from ..errors import LghError
+from ..machine_check import summary
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
@@ -29,7 +30,12 @@ def main(args) -> int:
     table = run_bench(Path(args.out), sizes=sizes, workers=workers, repeats=args.repeats,
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
                       strategies=tuple(s.strip() for s in args.strategies.split(",")))
-    md = f"Machine: {machine_line()}\n\n" + markdown_table(table) + "\n"
+    md = f"Machine: {machine_line()}\n\n"
+    check = table.attrs.get("machine_check")
+    if check is not None:
+        md += ("Machine check (machine_check.csv: n copies of a fixed loop at once, each timed "
+               f"against one copy alone; no engine can scale better than this): {summary(check)}.\n\n")
+    md += markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
     from ..plots_scaling import bench_plot
 

@@ -1,6 +1,7 @@
 import os
 from pathlib import Path
 
+from ..machine_check import summary
 from ..scaling import run_scaling
 from ..scene import load_scene
 
@@ -51,6 +52,9 @@ def main(args) -> int:
     for (e, s, w), r in med.iterrows():
         print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
               f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}")
+    check = table.attrs.get("machine_check")
+    if check is not None:
+        print(f"machine check (n copies of a fixed loop at once against one alone): {summary(check)}")
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")

@@ -1,0 +1,86 @@
+"""How many cores the machine delivers right now: the ceiling of a speedup curve.
+
+A speedup curve measured on a shared machine mixes two things: how well the
+engine parallelises, and how much of the other cores it actually got.  This
+check measures the second alone.  It starts ``n`` independent processes at
+once, each running the same fixed loop in C (SHA-256 over a buffer in cache:
+no memory traffic, no communication, nothing to parallelise badly), and times
+the loop inside each process (start-up excluded).  On ``n`` free cores every
+copy takes as long as one copy alone: efficiency 100 %.  When other jobs hold
+cores, or the machine's cores are hyperthreads of fewer physical cores, the
+copies slow down, and no engine can beat that figure.
+
+On this project's 2-vCPU VM on a calm evening (2026-12-16): 98-104 % for 2
+copies in three checks of four, 77 % in the fourth; 4 copies on its 2 cores
+43-54 %.  (In session 6 a Python busy loop on the same VM took 90-175 ms from
+one second to the next, and 2-worker runs of both engines were unusable.)
+"""
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+
+import pandas as pd
+
+# A fixed amount of work in C (SHA-256 of a 256 kB buffer, which stays in the core's
+# cache, 600 times: ~0.1 s on the VM), started by every copy at the same wall-clock
+# instant (argv[1]), after its start-up.  A pure-Python loop varied 10-30 % from one
+# process to the next on an idle machine; this varies ~2 %.
+_LOOP = """
+import hashlib, sys, time
+buf = bytes(262144)
+start = float(sys.argv[1])
+while time.time() < start:
+    time.sleep(0.001)
+t0 = time.perf_counter()
+for _ in range(600):
+    hashlib.sha256(buf).digest()
+print(time.perf_counter() - t0)
+"""
+
+#: rounds per worker count (the medians are reported)
+ROUNDS = 5
+
+
+def _run_copies(n: int) -> list[float]:
+    """Run ``n`` copies of the loop at once; each one's own loop time (s)."""
+    import time
+
+    start = time.time() + 0.3 + 0.02 * n  # after every copy's interpreter start-up
+    procs = [subprocess.Popen([sys.executable, "-c", _LOOP, repr(start)], stdout=subprocess.PIPE,
+                              text=True) for _ in range(n)]
+    times = []
+    for p in procs:
+        out, _ = p.communicate()
+        if p.returncode != 0:
+            raise RuntimeError(f"machine check: a copy of the loop exited with {p.returncode}")
+        times.append(float(out.strip()))
+    return times
+
+
+def machine_check(workers, label: str = "") -> pd.DataFrame:
+    """One row per worker count: ``label, workers, loop_s`` (the copies' median loop
+    time), ``slowest_s`` (the slowest copy) and ``efficiency`` = one copy alone /
+    the slowest of ``workers`` copies at once (1 for one worker by definition);
+    medians of :data:`ROUNDS` rounds.  About 2.5 s per worker count."""
+    alone = statistics.median(t for _ in range(ROUNDS) for t in _run_copies(1))
+    rows = [dict(label=label, workers=1, loop_s=alone, slowest_s=alone, efficiency=1.0)]
+    for n in sorted({int(w) for w in workers if int(w) > 1}):
+        rounds = [_run_copies(n) for _ in range(ROUNDS)]
+        slowest = statistics.median(max(t) for t in rounds)
+        rows.append(dict(label=label, workers=n,
+                         loop_s=statistics.median(x for t in rounds for x in t),
+                         slowest_s=slowest, efficiency=alone / slowest))
+    return pd.DataFrame(rows)
+
+
+def summary(check: pd.DataFrame) -> str:
+    """One line per label: ``before: 2 workers 99 %, 4 workers 61 %``."""
+    parts = []
+    for label, g in check.groupby("label", sort=False):
+        many = g[g.workers > 1]
+        if len(many):
+            parts.append(f"{label}: " + ", ".join(f"{int(r.workers)} workers {100 * r.efficiency:.0f} %"
+                                                   for r in many.itertuples()))
+    return "; ".join(parts)
