@@ -642,10 +642,11 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             f[i, 0] = f[i, 0] + m * gx
             f[i, 1] = f[i, 1] + m * gy
             f[i, 2] = f[i, 2] + m * gz
-    # chunk c's boundary particles are summed by the thread of chunk c + 1 (numba
-    # hands out prange iterations in order, one block per thread): that thread wrote
-    # most of their rows, which are still in its cache.  Summed by their own chunk's
-    # thread, the hopper_small bed's 377 (of 3000) took 11 us more per step on 2 threads.
+    # chunk c's boundary particles are summed in iteration c + 1: with numba's static
+    # split (one block of iterations per thread, in order; not with chunks_per_thread's
+    # dynamic hand-out) that is the thread that ran chunk c + 1 above and wrote most of
+    # their rows, still in its cache.  Summed in iteration c, the hopper_small bed's 377
+    # (of 3000) took 11 us more per step on 2 threads.  Any order gives the same bits.
     for cn in prange(nchunk):
         if cn == 0:
             continue

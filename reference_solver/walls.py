@@ -46,9 +46,10 @@ cylinder surface or triangle) raises ``CROSSED_WALL``.
 Wall contact forces (primitives and meshes) are evaluated in batches of WBATCH
 touching contacts per chunk, in one SIMD loop (:func:`wall_batch`: the wall law
 in branch-free form, the same bits as :func:`contact.hertz_history_wall`); the
-forces are added in the order the contacts were accepted.  An overlap beyond the limit is therefore
-checked when its batch is evaluated: if the same step also has a wall crossing
-later in the chunk, the crossing is the error reported.
+forces are added in the order the contacts were accepted.  An overlap beyond
+the limit is therefore checked when its batch is evaluated: if the same step
+also has a wall crossing later in the chunk, the crossing is the error
+reported.
 
 Units: m, m/s, rad/s, kg, N, N m.
 """
