@@ -153,7 +153,7 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
             "loop time excludes start-up and numba compile time (compile_s, apart). "
             f"Serial phases assumed by the Amdahl prediction: "
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
-    if check is not None and len(check):
+    if check is not None and summary(check):
         note += ("\n\nMachine check (machine_check.csv: n copies of a fixed loop at once, each "
                  "timed against one copy alone; no engine can scale better than this): "
                  + summary(check) + ".")

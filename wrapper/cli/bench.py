@@ -32,7 +32,7 @@ def main(args) -> int:
                       strategies=tuple(s.strip() for s in args.strategies.split(",")))
     md = f"Machine: {machine_line()}\n\n"
     check = table.attrs.get("machine_check")
-    if check is not None:
+    if check is not None and summary(check):
         md += ("Machine check (machine_check.csv: n copies of a fixed loop at once, each timed "
                f"against one copy alone; no engine can scale better than this): {summary(check)}.\n\n")
     md += markdown_table(table) + "\n"

@@ -53,7 +53,7 @@ def main(args) -> int:
         print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
               f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}")
     check = table.attrs.get("machine_check")
-    if check is not None:
+    if check is not None and summary(check):
         print(f"machine check (n copies of a fixed loop at once against one alone): {summary(check)}")
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
