@@ -8,7 +8,9 @@ the report), not the speed of a 100-bead scene, which means nothing.
 from __future__ import annotations
 
 import base64
+import json
 import math
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -56,6 +58,17 @@ def test_speedup_efficiency_and_karp_flatt_follow_the_loop_times(study):
         assert two.karp_flatt == pytest.approx(karp_flatt(s2, 2), rel=1e-12)
         # the Amdahl prediction from a measured profile lies between 1x and ideal
         assert 1.0 <= two.amdahl_speedup <= 2.0
+
+
+def test_mpi_imbalance_is_the_fullest_rank_over_the_mean(study):
+    # bookkeeping from the run record (the log's Nlocal line); that the deck's grid shares a
+    # settled bed is tested on a settled hopper in test_liggghts_runs.py::test_mpirun_np2
+    # (this study's 100 beads have not settled yet, so any grid shares them)
+    _, table = study
+    two = table[(table.engine == "liggghts") & (table.workers == 2)].iloc[0]
+    apr = json.loads((Path(two.run_dir) / "run.json").read_text())["atoms_per_rank"]
+    assert two.mpi_imbalance == apr["max"] * 2 / apr["atoms"] and two.mpi_imbalance >= 1.0
+    assert table[(table.engine == "reference") | (table.workers == 1)].mpi_imbalance.isna().all()
 
 
 def test_machine_check_before_and_after_the_runs(study):

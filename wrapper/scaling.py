@@ -106,6 +106,10 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
                        status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
                        loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
                        steps=m.get("steps"), run_dir=m.get("run_dir"))
+            apr = m.get("atoms_per_rank")
+            # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
+            row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
+                                    if apr and apr["atoms"] else np.nan)
             n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
             row["particle_steps_per_s"] = (row["steps"] or 0) * n / row["loop_s"] if row["loop_s"] else np.nan
             rows.append(row)
@@ -134,7 +138,7 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     """One row per (engine, strategy, workers): medians of the ok repeats, and how many."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
-            "amdahl_speedup"]
+            "amdahl_speedup", "mpi_imbalance"]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())

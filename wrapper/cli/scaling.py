@@ -50,8 +50,11 @@ def main(args) -> int:
                         repeats=args.repeats, steps=args.steps)
     med = table[table.status == "ok"].groupby(["engine", "strategy", "workers"]).median(numeric_only=True)
     for (e, s, w), r in med.iterrows():
+        load = (f"  fullest rank {r.mpi_imbalance:.2f}x the mean"
+                if "mpi_imbalance" in r and r.mpi_imbalance == r.mpi_imbalance else "")
         print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
-              f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}")
+              f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}"
+              + load)
     check = table.attrs.get("machine_check")
     if check is not None and summary(check):
         print(f"machine check (n copies of a fixed loop at once against one alone): {summary(check)}")
