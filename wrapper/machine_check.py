@@ -20,6 +20,7 @@ from __future__ import annotations
 import statistics
 import subprocess
 import sys
+import time
 
 import pandas as pd
 
@@ -45,8 +46,6 @@ ROUNDS = 5
 
 def _run_copies(n: int) -> list[float]:
     """Run ``n`` copies of the loop at once; each one's own loop time (s)."""
-    import time
-
     start = time.time() + 0.3 + 0.02 * n  # after every copy's interpreter start-up
     procs = [subprocess.Popen([sys.executable, "-c", _LOOP, repr(start)], stdout=subprocess.PIPE,
                               text=True) for _ in range(n)]
@@ -84,3 +83,12 @@ def summary(check: pd.DataFrame) -> str:
             parts.append(f"{label}: " + ", ".join(f"{int(r.workers)} workers {100 * r.efficiency:.0f} %"
                                                    for r in many.itertuples()))
     return "; ".join(parts)
+
+
+def report_line(check: pd.DataFrame | None) -> str:
+    """The sentence reports print (empty when no check or only one worker count)."""
+    if check is None or not summary(check):
+        return ""
+    return ("Machine check (machine_check.csv: n copies of a fixed loop at once, each timed "
+            "against one copy alone; no engine can scale better than this): "
+            + summary(check) + ".")

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .machine_check import machine_check, summary
+from .machine_check import machine_check, report_line
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -157,10 +157,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
             "loop time excludes start-up and numba compile time (compile_s, apart). "
             f"Serial phases assumed by the Amdahl prediction: "
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
-    if check is not None and summary(check):
-        note += ("\n\nMachine check (machine_check.csv: n copies of a fixed loop at once, each "
-                 "timed against one copy alone; no engine can scale better than this): "
-                 + summary(check) + ".")
+    if report_line(check):
+        note += "\n\n" + report_line(check)
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
                     for r in failed.itertuples())
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)

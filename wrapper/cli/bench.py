@@ -3,7 +3,7 @@ from pathlib import Path
 
 from ..bench import MODELS, machine_line, markdown_table, run_bench
 from ..errors import LghError
-from ..machine_check import summary
+from ..machine_check import report_line
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
@@ -31,10 +31,8 @@ def main(args) -> int:
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
                       strategies=tuple(s.strip() for s in args.strategies.split(",")))
     md = f"Machine: {machine_line()}\n\n"
-    check = table.attrs.get("machine_check")
-    if check is not None and summary(check):
-        md += ("Machine check (machine_check.csv: n copies of a fixed loop at once, each timed "
-               f"against one copy alone; no engine can scale better than this): {summary(check)}.\n\n")
+    if report_line(table.attrs.get("machine_check")):
+        md += report_line(table.attrs.get("machine_check")) + "\n\n"
     md += markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
     from ..plots_scaling import bench_plot

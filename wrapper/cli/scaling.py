@@ -1,7 +1,7 @@
 import os
 from pathlib import Path
 
-from ..machine_check import summary
+from ..machine_check import report_line
 from ..scaling import run_scaling
 from ..scene import load_scene
 
@@ -55,9 +55,8 @@ def main(args) -> int:
         print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
               f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}"
               + load)
-    check = table.attrs.get("machine_check")
-    if check is not None and summary(check):
-        print(f"machine check (n copies of a fixed loop at once against one alone): {summary(check)}")
+    if report_line(table.attrs.get("machine_check")):
+        print(report_line(table.attrs.get("machine_check")))
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
