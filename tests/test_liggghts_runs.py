@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -198,3 +199,5 @@ def test_doctor():
     assert proc.returncode == 0, proc.stdout
     assert "LIGGGHTS-PUBLIC 3.8.0" in proc.stdout
     assert "no OpenMP granular styles" in proc.stdout
+    if (os.cpu_count() or 1) > 1:
+        assert re.search(r"cores free now +\d+ workers \d+ %", proc.stdout), proc.stdout

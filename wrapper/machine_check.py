@@ -75,12 +75,13 @@ def machine_check(workers, label: str = "") -> pd.DataFrame:
 
 
 def summary(check: pd.DataFrame) -> str:
-    """One line per label: ``before: 2 workers 99 %, 4 workers 61 %``."""
+    """One line per label: ``before: 2 workers 99 %, 4 workers 61 %`` (no prefix for an
+    empty label)."""
     parts = []
     for label, g in check.groupby("label", sort=False):
         many = g[g.workers > 1]
         if len(many):
-            parts.append(f"{label}: " + ", ".join(f"{int(r.workers)} workers {100 * r.efficiency:.0f} %"
+            parts.append((f"{label}: " if label else "") + ", ".join(f"{int(r.workers)} workers {100 * r.efficiency:.0f} %"
                                                    for r in many.itertuples()))
     return "; ".join(parts)
 

@@ -5,6 +5,7 @@ import subprocess
 
 from ..errors import EngineNotFound
 from ..launch import find_liggghts, liggghts_version
+from ..machine_check import machine_check, summary
 
 HELP = "report what this machine can run: LIGGGHTS, MPI, OpenMP styles, numba threading"
 
@@ -61,6 +62,11 @@ def main(args) -> int:
     except Exception as err:
         print(f"pictures         unavailable ({err}); `lgh render RUN_DIR` needs Mesa EGL "
               "(libegl1 libegl-mesa0) or OSMesa (libosmesa6)")
+    # informational: how many cores the machine gives right now (wrapper.machine_check)
+    cores = os.cpu_count() or 1
+    if cores > 1:
+        print(f"cores free now   {summary(machine_check([cores]))} (n copies of a fixed "
+              "loop at once against one alone: the ceiling of any speedup measured now)")
     chrome = shutil.which("chromium") or shutil.which("chromium-browser")
     print(f"chromium         {chrome or 'missing (only the report screenshot test needs it: make engine)'}")
     print("status           " + ("ok" if ok else "incomplete"))
