@@ -295,6 +295,12 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
             f"OpenMP workers sleep at every barrier ({_jit.OMP_WAIT_POLICY_CHOICE}): right for "
             "shared cores, but on free cores it made 2 threads 2.3x slower here; set "
             "OMP_WAIT_POLICY=ACTIVE to time the solver's own scaling")
+    cores = os.cpu_count() or 1
+    if threads > cores:
+        meta["warnings"].append(
+            f"{threads} threads on {cores} cores: the threads share cores (oversubscribed), "
+            f"so no speedup beyond {cores}x is possible, and each parallel region waits for a thread "
+            "that is not running (small scenes run many times slower)")
     t_wall = time.perf_counter()
     planned = scene.planned_steps()
     bar = Progress(f"reference x{threads}", planned, scene.timestep, enabled=progress)

@@ -11,6 +11,7 @@ import sys
 import warnings
 
 from ..errors import Interrupted, LghError
+from ..workers import allow_threads
 from . import (accuracy, bench, beverloo, check, collect, compare, demo, diefill, doctor, profiles, render,
                run, run_deck, status, scaling, stress, submit, sweep, verify)
 
@@ -55,6 +56,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.showwarning = _warning_line
     try:
+        # reference threads asked for (bench: --workers are ranks and threads), before numba starts
+        for option in ("threads", "workers"):
+            asked = getattr(args, option, None)
+            if asked:
+                allow_threads(max(asked) if isinstance(asked, list) else asked, f"--{option}")
         return int(args.func(args) or 0)
     except LghError as err:
         print(f"lgh: error: {err}", file=sys.stderr)

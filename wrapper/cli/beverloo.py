@@ -2,6 +2,7 @@ from pathlib import Path
 
 from ..beverloo import run_beverloo
 from ..scene import load_scene
+from ..workers import count
 
 HELP = "Beverloo sweep: discharge rate against orifice size (flat-bottomed silo)"
 
@@ -12,8 +13,8 @@ def add_arguments(p):
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"])
     p.add_argument("--c", type=float, default=0.58, help="Beverloo C (default 0.58)")
     p.add_argument("--k", type=float, default=1.4, help="Beverloo k (default 1.4)")
-    p.add_argument("--np", type=int, default=1)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--np", type=count, default=1)
+    p.add_argument("--threads", type=count, default=1)
     p.add_argument("--out", default=None)
 
 

@@ -5,14 +5,15 @@ import pandas as pd
 
 from ..compare import compare_scene
 from ..scene import load_scene
+from ..workers import count
 
 HELP = "run a scene on both engines and write comparison.csv and a report"
 
 
 def add_arguments(p):
     p.add_argument("case", help="scene file (TOML)")
-    p.add_argument("--np", type=int, default=1, help="MPI ranks for LIGGGHTS (default 1)")
-    p.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--np", type=count, default=1, help="MPI ranks for LIGGGHTS (default 1)")
+    p.add_argument("--threads", type=count, default=os.cpu_count() or 1,
                    help="reference solver threads (default: all cores)")
     p.add_argument("--strategy", choices=["owner", "pair"], default="owner")
     p.add_argument("--out", default=None, help="output directory (default runs/compare-<scene>)")

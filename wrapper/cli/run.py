@@ -5,6 +5,7 @@ from ..errors import ProfileError, RunFailed
 from ..profiles import LocalProfile, get_profile
 from ..runs import run_scene
 from ..scene import load_scene
+from ..workers import count
 from .profiles import add_profiles_argument
 
 HELP = "run a case file on an engine and write its run directory"
@@ -13,12 +14,12 @@ HELP = "run a case file on an engine and write its run directory"
 def add_arguments(p):
     p.add_argument("case", help="scene file (TOML)")
     p.add_argument("--engine", choices=["liggghts", "reference"], default="liggghts")
-    p.add_argument("--np", type=int, default=None,
+    p.add_argument("--np", type=count, default=None,
                    help="MPI ranks for LIGGGHTS (default: the profile's np, 1 for the built-in 'local')")
     p.add_argument("--profile", default="local",
                    help="a local run profile: ranks, hostfile, binding (see lgh profiles)")
     add_profiles_argument(p)
-    p.add_argument("--threads", type=int, default=1, help="threads for the reference solver")
+    p.add_argument("--threads", type=count, default=1, help="threads for the reference solver")
     p.add_argument("--strategy", choices=["owner", "pair"], default="owner",
                    help="reference solver force strategy")
     p.add_argument("--out", default="runs", help="parent directory of run directories (default runs/)")
@@ -51,6 +52,8 @@ def report(res) -> None:
               f"by t = {d['time'].iloc[-1]:.4g} s")
     print(f"{m.get('engine')} {m.get('engine_version', '')}: wall {m.get('wall_s', 0):.1f} s, "
           f"loop {m.get('loop_s', 0):.1f} s")
+    for w in m.get("warnings") or ():
+        warnings.warn(f"{m.get('engine')}: {w}")
     apr = m.get("atoms_per_rank")
     if apr:
         print(f"MPI ranks (longest run): {apr['procs']} ranks held {apr['min']:.0f} to "

@@ -4,15 +4,9 @@ from pathlib import Path
 from ..machine_check import report_line
 from ..scaling import run_scaling
 from ..scene import load_scene
+from ..workers import counts
 
 HELP = "speedup curves for a scene: LIGGGHTS MPI ranks and reference solver threads"
-
-
-def _ints(text: str | None) -> list[int]:
-    """``"1,2,4"`` -> [1, 2, 4]; None -> 1, 2, 4, ... up to this machine's core count (included)."""
-    if text is None:
-        return default_workers(os.cpu_count() or 1)
-    return [int(x) for x in text.split(",") if x]
 
 
 def default_workers(cores: int) -> list[int]:
@@ -29,9 +23,9 @@ def add_arguments(p):
     p.add_argument("case", help="scene file (TOML) with fill and settle stages")
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"],
                    help="engine(s) (default both)")
-    p.add_argument("--np", default=None,
+    p.add_argument("--np", type=counts, default=None,
                    help="LIGGGHTS MPI ranks, e.g. 1,2,4 (default 1, 2, 4, ... up to the core count)")
-    p.add_argument("--threads", default=None,
+    p.add_argument("--threads", type=counts, default=None,
                    help="reference solver threads (default 1, 2, 4, ... up to the core count)")
     p.add_argument("--strategy", action="append", choices=["owner", "pair"],
                    help="reference force strategies (default both)")
@@ -44,7 +38,7 @@ def main(args) -> int:
     scene = load_scene(args.case)
     engines = {}
     for e in args.engine or ("liggghts", "reference"):
-        engines[e] = _ints(args.np if e == "liggghts" else args.threads)
+        engines[e] = (args.np if e == "liggghts" else args.threads) or default_workers(os.cpu_count() or 1)
     out = Path(args.out or f"runs/scaling-{scene.name}")
     table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
                         repeats=args.repeats, steps=args.steps)
