@@ -57,12 +57,45 @@ def cell_grid(x, rcut, n_max_cells):
     return lo.astype(np.float64), inv.astype(np.float64), ncell.astype(np.int64)
 
 
+#: largest number of cells in one layer of the sweep (see :func:`cell_rank`); smaller
+#: scenes (the hopper, the 10k bed) keep the plain order
+LAYER_CELLS = 512
+
+
+def slab_rows(ncell):
+    """Rows of y per slab of the cell order (:func:`cell_rank`): all of them (the plain
+    z, y, x order) when an xy plane has at most :data:`LAYER_CELLS` cells."""
+    nx, ny = int(ncell[0]), int(ncell[1])
+    if nx * ny <= LAYER_CELLS:
+        return ny
+    return max(2, LAYER_CELLS // nx)
+
+
+@njit_always_inline
+def cell_rank(cx, cy, cz, nx, ny, nz, slab):
+    """Position of cell (cx, cy, cz) in the sorted order: y cut into slabs of ``slab``
+    rows, each slab in z, y, x order (x fastest, so that the cells of a row stay
+    consecutive).  With ``slab >= ny`` it is the plain ``(cz * ny + cy) * nx + cx``.
+
+    In the plain order a particle's neighbours one z layer down were visited a whole
+    xy plane earlier: on the 900k lattice bed (63 x 63 cells a plane) 6200 particles
+    and ~3 MB of their data and lists, more than this machine's 2 MB L2, so they came
+    from L3.  In a slab the layer is ``slab * nx`` cells (:data:`LAYER_CELLS` at most;
+    8 rows there).  Measured in-process on that bed: 2 threads, step 58.1 -> 56.5 ms
+    (minima of 8; medians 66.5 -> 58.6, and 63.6 -> 59.2 in another sitting); 1 thread
+    unchanged (104 ms), as was the 100k bed (2 slabs) on 1 and 2 threads.  1024-cell
+    layers gained less, 256 (4 rows: more neighbours in the previous slab) nothing."""
+    y0 = (cy // slab) * slab
+    h = min(slab, ny - y0)
+    return (y0 * nz + cz * h + (cy - y0)) * nx + cx
+
+
 @njit
-def sort_by_cell(x, keep, lo, inv, ncell):
-    """Stable counting sort of the kept particles by cell index.
+def sort_by_cell(x, keep, lo, inv, ncell, slab):
+    """Stable counting sort of the kept particles by cell (in :func:`cell_rank` order).
 
     Returns ``(perm, cell_start)``: ``perm[new] = old`` index (kept ones only),
-    and ``cell_start`` (ncells+1,) offsets of each cell in the new order.
+    and ``cell_start`` (ncells+1,) offsets of each cell (by rank) in the new order.
     """
     n = x.shape[0]
     nx = ncell[0]
@@ -79,7 +112,7 @@ def sort_by_cell(x, keep, lo, inv, ncell):
             cx = min(max(cx, 0), nx - 1)
             cy = min(max(cy, 0), ny - 1)
             cz = min(max(cz, 0), nz - 1)
-            cc = (cz * ny + cy) * nx + cx
+            cc = cell_rank(cx, cy, cz, nx, ny, nz, slab)
             cell[i] = cc
             counts[cc + 1] += 1
         else:
@@ -99,7 +132,7 @@ def sort_by_cell(x, keep, lo, inv, ncell):
 
 
 @njit_parallel
-def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, fill, counts,
+def _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, fill, counts,
                     start, idx):
     """One walk over the 27 cells around each particle, done twice by the caller:
     ``fill=False`` writes each particle's number of list partners into ``counts``;
@@ -126,7 +159,7 @@ def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, fill, c
                     # the (up to) three cells of a row are consecutive in the sorted order:
                     # one loop over their particles visits the same j in the same order as
                     # three loops, without two loop set-ups per row
-                    row = (zz * ny + yy) * nx
+                    row = cell_rank(0, yy, zz, nx, ny, nz, slab)
                     for j in range(max(cell_start[row + x0], i + 1), cell_start[row + x1]):
                         dx = xi - x[j, 0]
                         dy = yi - x[j, 1]
@@ -140,19 +173,19 @@ def _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, fill, c
                 counts[i] = pos
 
 
-def build_neighbor_list(x, radius, pid, lo, inv, ncell, cell_start, skin, bounds):
+def build_neighbor_list(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds):
     """Half Verlet list (by id, see the module doc) of sorted particles:
     ``(start (n+1,) int64, idx (E,) int32, owner (E,) int32)``."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     start = np.zeros(n + 1, np.int64)
     if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, False, counts,
+        _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, False, counts,
                         start, np.empty(0, np.int32))
     np.cumsum(counts, out=start[1:])
     idx = np.empty(int(start[-1]), np.int32)
     if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, cell_start, skin, bounds, True, counts,
+        _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, True, counts,
                         start, idx)
     return _orient_by_id(start, idx, pid)
 

@@ -43,7 +43,7 @@ from .integrate import (final_integrate, final_then_initial, initial_integrate,
                         integration_factors, kinetic_energy)
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
-                       sort_by_cell, transfer_pair_history, transfer_wall_history)
+                       slab_rows, sort_by_cell, transfer_pair_history, transfer_wall_history)
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
                    pair_forces_owner, per_chunk_zeros, reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
@@ -826,10 +826,12 @@ class Simulation:
             inv = np.ones(3)
             ncell = np.ones(3, np.int64)
             cell_start = np.zeros(2, np.int64)
+            slab = 1
         else:
             rmax = float(self._radius[keep].max())
             lo, inv, ncell = cell_grid(self._x[keep], 2.0 * rmax + self.skin, max(8 * nkeep, 4096))
-            perm, cell_start = sort_by_cell(self._x, keep.astype(np.uint8), lo, inv, ncell)
+            slab = slab_rows(ncell)
+            perm, cell_start = sort_by_cell(self._x, keep.astype(np.uint8), lo, inv, ncell, slab)
         if old[0].size != n_old + 1:
             # particles were added since the last build: old lists cover a prefix only
             pad = np.full(n_old + 1 - old[0].size, old[0][-1], np.int64)
@@ -850,7 +852,7 @@ class Simulation:
         # naming each particle from other lists) so that every particle can sum its own
         # contacts
         start, idx, owner = build_neighbor_list(self._x, self._radius, self._pid, lo, inv, ncell,
-                                                cell_start, self.skin, bounds0)
+                                                slab, cell_start, self.skin, bounds0)
         hist = np.empty((idx.size, 3))
         touch = np.zeros(idx.size, np.uint8)
         if n:
