@@ -143,7 +143,9 @@ class Simulation:
         self.strategy = strategy
         threads = int(threads)
         if threads < 1 or threads > numba.config.NUMBA_NUM_THREADS:
-            raise ValueError(f"threads: must be in 1..{numba.config.NUMBA_NUM_THREADS}, got {threads}")
+            raise ValueError(f"threads: must be in 1..{numba.config.NUMBA_NUM_THREADS} (numba's "
+                             f"NUMBA_NUM_THREADS, fixed when numba started: set it before the "
+                             f"import to run more), got {threads}")
         self.threads = threads
         if lost not in ("error", "ignore"):
             raise ValueError(f"lost: must be 'error' or 'ignore', got {lost!r}")
