@@ -100,3 +100,13 @@ def test_default_worker_counts_follow_the_machine():
     assert default_workers(2) == [1, 2]
     assert default_workers(12) == [1, 2, 4, 8, 12]
     assert default_workers(16) == [1, 2, 4, 8, 16]
+
+
+def test_every_phase_has_its_own_colour_in_every_profile():
+    """Colours came from the default cycle in column order: a study without LIGGGHTS drew the
+    pair phase purple, one with it brown."""
+    from reference_solver.sim import TIMER_PHASES
+    from wrapper.logparse import SCHEMA_PHASES
+    from wrapper.plots_scaling import PHASE_COLORS
+    assert set(SCHEMA_PHASES) | set(TIMER_PHASES) <= set(PHASE_COLORS)
+    assert len(set(PHASE_COLORS.values())) == len(PHASE_COLORS)

@@ -13,6 +13,11 @@ from .scaling import REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E
 
 COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
           ("reference", "pair"): "tab:green"}
+#: one colour per phase in every profile, whichever phases a table has (with the default
+#: colour cycle, a study without LIGGGHTS drew the pair phase purple instead of brown)
+PHASE_COLORS = {"comm": "tab:blue", "integrate": "tab:orange", "neigh": "tab:green",
+                "other": "tab:red", "output": "tab:purple", "pair": "tab:brown",
+                "walls": "tab:pink", "modify": "tab:olive"}
 
 
 def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
@@ -68,7 +73,8 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
         labels = [f"{e}\n{s}, {w} worker" for e, s, w in frac.index]
         bottom = np.zeros(len(frac))
         for phase in frac.columns:
-            ax.bar(labels, frac[phase].values, bottom=bottom, label=phase)
+            ax.bar(labels, frac[phase].values, bottom=bottom, label=phase,
+                   color=PHASE_COLORS.get(phase, "tab:gray"))
             bottom += frac[phase].values
         ax.set_ylabel("share of the loop time (%)")
         ax.set_title("per-phase profile (single worker)")
