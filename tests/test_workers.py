@@ -23,6 +23,8 @@ TINY = str(TEST_CASES / "tiny_hopper.toml")
     (["scaling", TINY, "--np", "1,0"], "--np"),
     (["bench", "--workers", "0,1"], "--workers"),
     (["compare", TINY, "--threads", "1.5"], "--threads"),
+    (["sweep", TINY, "--np", "0"], "--np"),
+    (["submit", TINY, "--np", "2,-1"], "--np"),
 ])
 def test_bad_worker_counts_are_refused_before_anything_runs(tmp_path, args, option):
     out = tmp_path / "out"

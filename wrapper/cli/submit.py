@@ -5,6 +5,7 @@ from ..errors import ProfileError
 from ..jobs import submit
 from ..profiles import SlurmProfile, get_profile
 from ..scene import load_scene
+from ..workers import counts
 from ..sweep import grid_points, parse_int_list
 from .profiles import add_profiles_argument
 
@@ -15,7 +16,7 @@ def add_arguments(p):
     p.add_argument("case", help="scene file (TOML)")
     p.add_argument("--profile", required=True, help="name of a slurm profile (see lgh profiles)")
     add_profiles_argument(p)
-    p.add_argument("--np", default=None,
+    p.add_argument("--np", type=counts, default=None,
                    help="MPI ranks, or a comma list (1,2,4) for a sweep (default: the profile's)")
     p.add_argument("--seeds", default=None, help="comma list of numerics.seed values: one point each")
     p.add_argument("--out", default="runs", help="parent directory of run directories (default runs/)")
@@ -30,7 +31,7 @@ def main(args) -> int:
         raise ProfileError(f"profile '{args.profile}' is a {profile.kind} profile: run it with "
                            f"'lgh run --profile {args.profile}' or 'lgh sweep --profile {args.profile}'")
     scene = load_scene(args.case)
-    nps = parse_int_list(args.np, "--np") if args.np else [profile.default_np()]
+    nps = args.np or [profile.default_np()]
     seeds = parse_int_list(args.seeds, "--seeds") if args.seeds else None
     points = grid_points(scene, np=nps, seeds=seeds)
     sub = submit(points, profile, args.profile, out=Path(args.out), dry_run=args.dry_run, force=args.force)

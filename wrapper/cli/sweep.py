@@ -5,6 +5,7 @@ from ..errors import ProfileError, RunFailed
 from ..profiles import LocalProfile, get_profile
 from ..runs import finished_ok
 from ..scene import load_scene
+from ..workers import counts
 from ..sweep import Sweep, grid_points, parse_int_list, run_local
 from .profiles import add_profiles_argument
 
@@ -13,7 +14,7 @@ HELP = "run a sweep over --np and/or --seeds here, point after point; a rerun sk
 
 def add_arguments(p):
     p.add_argument("case", help="scene file (TOML)")
-    p.add_argument("--np", default=None, help="comma list of MPI ranks (default: the profile's np)")
+    p.add_argument("--np", type=counts, default=None, help="comma list of MPI ranks (default: the profile's np)")
     p.add_argument("--seeds", default=None, help="comma list of numerics.seed values")
     p.add_argument("--profile", default="local", help="a local profile (default: the built-in 'local')")
     add_profiles_argument(p)
@@ -35,7 +36,7 @@ def main(args) -> int:
         raise ProfileError(f"profile '{args.profile}' is a {profile.kind} profile: "
                            f"use 'lgh submit CASE --profile {args.profile}' (a job array) instead")
     scene = load_scene(args.case)
-    nps = parse_int_list(args.np, "--np") if args.np else [profile.np]
+    nps = args.np or [profile.np]
     seeds = parse_int_list(args.seeds, "--seeds") if args.seeds else None
     sweep = Sweep(grid_points(scene, np=nps, seeds=seeds), Path(args.out))
     n = len(sweep.points)
