@@ -95,7 +95,8 @@ def grid_points(scene: Scene, *, np: Iterable[int] = (1,), seeds: Iterable[int] 
 
 
 def parse_int_list(text: str, what: str) -> list[int]:
-    """``"1,2,4"`` -> [1, 2, 4] (for --np and --seeds); raises LghError naming ``what``."""
+    """``"1,2,4"`` -> [1, 2, 4] (for --seeds; worker counts go through workers.counts); raises
+    LghError naming ``what``."""
     try:
         values = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
