@@ -104,9 +104,11 @@ def test_default_worker_counts_follow_the_machine():
 
 def test_every_phase_has_its_own_colour_in_every_profile():
     """Colours came from the default cycle in column order: a study without LIGGGHTS drew the
-    pair phase purple, one with it brown."""
+    pair phase purple, one with it brown.  One table (plots.py) serves every phase plot."""
     from reference_solver.sim import TIMER_PHASES
     from wrapper.logparse import SCHEMA_PHASES
-    from wrapper.plots_scaling import PHASE_COLORS
+    from wrapper import plots, plots_scaling
+    from wrapper.plots import PHASE_COLORS
     assert set(SCHEMA_PHASES) | set(TIMER_PHASES) <= set(PHASE_COLORS)
     assert len(set(PHASE_COLORS.values())) == len(PHASE_COLORS)
+    assert plots_scaling.PHASE_COLORS is plots.PHASE_COLORS

@@ -178,8 +178,9 @@ def thermo_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
+#: one colour per phase in every plot of phases (timings here, the profile of speedup.png)
 PHASE_COLORS = {"pair": "tab:red", "walls": "tab:purple", "neigh": "tab:green", "integrate": "tab:cyan",
-                "comm": "tab:olive", "output": "tab:brown", "other": "tab:gray"}
+                "comm": "tab:olive", "output": "tab:brown", "modify": "tab:pink", "other": "tab:gray"}
 
 
 def timings_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:

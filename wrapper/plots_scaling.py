@@ -9,15 +9,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .plots import PHASE_COLORS  # noqa: E402
 from .scaling import REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
 
 COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
           ("reference", "pair"): "tab:green"}
-#: one colour per phase in every profile, whichever phases a table has (with the default
-#: colour cycle, a study without LIGGGHTS drew the pair phase purple instead of brown)
-PHASE_COLORS = {"comm": "tab:blue", "integrate": "tab:orange", "neigh": "tab:green",
-                "other": "tab:red", "output": "tab:purple", "pair": "tab:brown",
-                "walls": "tab:pink", "modify": "tab:olive"}
 
 
 def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
@@ -72,9 +68,13 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
         frac = med.div(med.sum(axis=1), axis=0) * 100
         labels = [f"{e}\n{s}, {w} worker" for e, s, w in frac.index]
         bottom = np.zeros(len(frac))
-        for phase in frac.columns:
+        # the phases in the order and colours of the run reports' timings plot (the
+        # default colour cycle drew the pair phase purple in a study without LIGGGHTS)
+        order = [p for p in PHASE_COLORS if p in frac.columns] + \
+                [p for p in frac.columns if p not in PHASE_COLORS]
+        for phase in order:
             ax.bar(labels, frac[phase].values, bottom=bottom, label=phase,
-                   color=PHASE_COLORS.get(phase, "tab:gray"))
+                   color=PHASE_COLORS.get(phase))
             bottom += frac[phase].values
         ax.set_ylabel("share of the loop time (%)")
         ax.set_title("per-phase profile (single worker)")
