@@ -733,3 +733,39 @@ def test_per_chunk_scratch_blocks_share_no_cache_line():
     assert per_chunk_zeros(2, (7, 4)).shape[1] >= 7
     with pytest.raises(ValueError):
         per_chunk_zeros(2, (7, 3))  # 24-byte entries cannot tile a page
+
+
+def _slab_rows_used(sim):
+    """(rows per slab, rows) of the cell grid the simulation builds (as in Simulation._rebuild)."""
+    from reference_solver import neighbor
+    n = len(sim.ids)
+    lo, inv, ncell = neighbor.cell_grid(sim.positions, 2.0 * sim._radius.max() + sim.skin,
+                                        max(8 * n, 4096))
+    return neighbor.slab_rows(ncell), int(ncell[1])
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_slab_cell_order_keeps_the_owner_bits_and_the_motion(monkeypatch):
+    """The slab order (wide beds, neighbor.cell_rank) forced on the small test bed (layers of
+    one cell: slabs of 2 rows): 1 and 2 threads still give the same bits, and the motion is the plain order's
+    to rounding (the same contacts, summed in another particle order)."""
+    plain = load_bed(strategy="owner", threads=1)
+    plain.run(150)
+    from reference_solver import neighbor
+    monkeypatch.setattr(neighbor, "LAYER_CELLS", 1)
+    one = load_bed(strategy="owner", threads=1)
+    two = load_bed(strategy="owner", threads=2)
+    slab, ny = _slab_rows_used(one)
+    assert slab < ny  # the slab order is really used
+    one.run(150)
+    two.run(150)
+    assert one.neigh_builds > 1
+    np.testing.assert_array_equal(one.positions, two.positions)
+    np.testing.assert_array_equal(one.velocities, two.velocities)
+    np.testing.assert_array_equal(one.forces, two.forces)
+    order_p, order_s = np.argsort(plain.ids), np.argsort(one.ids)
+    diff = np.abs(plain.positions[order_p] - one.positions[order_s]).max()
+    print("slab vs plain: largest position difference", diff)
+    # rounding differences (1e-19 m on mm positions) grown over 150 steps of a stirred bed;
+    # a missed or doubled contact would move a bead by ~1e-7 m (its overlap) or more
+    assert 0.0 <= diff < 1e-10
