@@ -12,6 +12,7 @@ from make_golden import batch_golden_inputs
 from wrapper.batch import BatchPoint, launch_command, render_batch_script
 from wrapper.cli import main
 from wrapper.deck import _environment
+from wrapper.cli.args import parse_int_list
 from wrapper.errors import LghError, SchedulerError
 from wrapper.jobs import submit
 from wrapper.profiles import SlurmProfile
@@ -19,7 +20,7 @@ from wrapper.runs import run_dir_for
 from wrapper.scene import load_scene, scene_from_dict
 from wrapper.slurm import (expand_task_ids, parse_duration, parse_sbatch_parsable, states_from_sacct,
                            states_from_scontrol)
-from wrapper.sweep import (SUMMARY_COLUMNS, Outcome, Sweep, grid_points, parse_int_list, summary_frame,
+from wrapper.sweep import (SUMMARY_COLUMNS, Outcome, Sweep, grid_points, summary_frame,
                            with_seed, write_summary)
 
 GOLDEN = ROOT / "tests" / "golden" / "batch"

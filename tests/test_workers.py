@@ -1,5 +1,6 @@
-"""Worker counts on the command line: refused before anything runs when they are not
-counts, and honoured (oversubscribed, with a warning) above the core count."""
+"""Counts and lists on the command line: refused before anything runs when they are not
+what the option takes, and worker counts above the core count honoured (oversubscribed, with
+a warning)."""
 from __future__ import annotations
 
 import json
@@ -25,8 +26,15 @@ TINY = str(TEST_CASES / "tiny_hopper.toml")
     (["compare", TINY, "--threads", "1.5"], "--threads"),
     (["sweep", TINY, "--np", "0"], "--np"),
     (["submit", TINY, "--np", "2,-1"], "--np"),
+    (["run-deck", "in.x", "--np", "0"], "--np"),
+    (["bench", "--sizes", "10k"], "--sizes"),
+    (["bench", "--repeats", "0"], "--repeats"),
+    (["scaling", TINY, "--repeats", "0"], "--repeats"),
+    (["scaling", TINY, "--steps", "0"], "--steps"),
 ])
-def test_bad_worker_counts_are_refused_before_anything_runs(tmp_path, args, option):
+def test_bad_counts_are_refused_before_anything_runs(tmp_path, args, option):
+    """Before, --sizes 10k and --repeats 0 ended in tracebacks (--repeats 0 after the settled
+    bed was made), --steps 0 in a scene error that named no option."""
     out = tmp_path / "out"
     p = subprocess.run(lgh_command() + args + ["--out", str(out)], capture_output=True, text=True,
                        cwd=tmp_path)
@@ -34,6 +42,20 @@ def test_bad_worker_counts_are_refused_before_anything_runs(tmp_path, args, opti
     assert f"argument {option}" in p.stderr and "whole number >= 1" in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
     assert not out.exists() and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["compare", TINY, "--seeds", "1,a"], "--seeds: expected comma-separated integers"),
+    (["beverloo", TINY, "--orifices", "0.01,big"], "--orifices: expected comma-separated numbers"),
+    (["diefill", TINY, "--speeds", "-0.1"], "--speeds: values must be positive numbers"),
+    (["verify", "--tests", "one"], "--tests: expected comma-separated integers"),
+])
+def test_bad_lists_are_one_clear_line(tmp_path, args, message):
+    p = subprocess.run(lgh_command() + args + ["--out", str(tmp_path / "out")], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert f"lgh: error: {message}" in p.stderr, p.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_more_threads_than_cores_run_oversubscribed_with_a_warning(tmp_path):

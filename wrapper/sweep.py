@@ -94,18 +94,6 @@ def grid_points(scene: Scene, *, np: Iterable[int] = (1,), seeds: Iterable[int] 
             for s, n in itertools.product(seed_list, nps)]
 
 
-def parse_int_list(text: str, what: str) -> list[int]:
-    """``"1,2,4"`` -> [1, 2, 4] (for --seeds; worker counts go through workers.counts); raises
-    LghError naming ``what``."""
-    try:
-        values = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise LghError(f"{what}: expected comma-separated integers, got {text!r}") from None
-    if not values:
-        raise LghError(f"{what}: no values in {text!r}")
-    return values
-
-
 @dataclass
 class Outcome:
     """What became of one point (one row of sweep.csv)."""

@@ -1,4 +1,4 @@
-"""Worker counts from the command line: whole numbers >= 1, and numba allowed that many threads.
+"""Reference-solver threads asked for on the command line: numba allowed that many.
 
 numba starts at most ``NUMBA_NUM_THREADS`` worker threads (default: the core
 count) and reads that limit once, when it is first imported.  A command that
@@ -12,30 +12,10 @@ deep inside the solver.
 """
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
 from .errors import LghError
-
-
-def count(text: str) -> int:
-    """argparse type of one worker count (``--np``, ``--threads``): a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
-
-
-def counts(text: str) -> list[int]:
-    """argparse type of a comma list of worker counts, e.g. ``1,2,4``."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    if not parts:
-        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers >= 1, got {text!r}")
-    return [count(p) for p in parts]
 
 
 def allow_threads(n: int, option: str = "--threads") -> None:

@@ -2,6 +2,7 @@ from pathlib import Path
 
 from ..accuracy import DEFAULT_KNOBS, ENGINES, run_accuracy
 from ..errors import LghError
+from .args import parse_int_list, positive_floats
 
 HELP = ("speed against error: sweep time step, skin, Young's modulus and force strategy on both "
         "engines; accuracy.csv, pareto.png, report.html and a recommended setting")
@@ -26,30 +27,20 @@ def add_arguments(p):
     p.add_argument("--out", default=None, help="output directory (default runs/accuracy-<case>)")
 
 
-def _floats(text, what):
-    try:
-        vals = [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise LghError(f"{what}: expected comma-separated numbers, got {text!r}") from None
-    if not vals or any(v <= 0 for v in vals):
-        raise LghError(f"{what}: values must be positive numbers, got {text!r}")
-    return tuple(vals)
-
-
 def main(args) -> int:
     knobs = {}
     if args.dt:
-        knobs["dt_fraction"] = _floats(args.dt, "--dt")
+        knobs["dt_fraction"] = positive_floats(args.dt, "--dt")
     if args.skin:
-        knobs["skin"] = _floats(args.skin, "--skin")
+        knobs["skin"] = positive_floats(args.skin, "--skin")
     if args.youngs:
-        knobs["youngs_scale"] = _floats(args.youngs, "--youngs")
+        knobs["youngs_scale"] = positive_floats(args.youngs, "--youngs")
     if args.strategy:
         knobs["strategy"] = tuple(s.strip() for s in args.strategy.split(","))
         bad = [s for s in knobs["strategy"] if s not in ("owner", "pair")]
         if bad:
             raise LghError(f"--strategy: unknown strategy {bad[0]!r}: use owner and/or pair")
-    seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip()) if args.seeds else ()
+    seeds = tuple(parse_int_list(args.seeds, "--seeds")) if args.seeds else ()
     name = args.case.replace(":", "-") if args.case.startswith("impact:") else Path(args.case).stem
     out = Path(args.out or f"runs/accuracy-{name}")
     res = run_accuracy(args.case, out, knobs=knobs, engines=tuple(args.engine or ENGINES), seeds=seeds,

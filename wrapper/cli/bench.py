@@ -4,16 +4,17 @@ from pathlib import Path
 from ..bench import MODELS, machine_line, markdown_table, run_bench
 from ..errors import LghError
 from ..machine_check import report_line
-from ..workers import counts
+from .args import count, counts
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
 
 def add_arguments(p):
-    p.add_argument("--sizes", default="10000,100000,900000", help="bed sizes (default 10000,100000,900000)")
+    p.add_argument("--sizes", type=counts, default=[10000, 100000, 900000],
+                   help="bed sizes (default 10000,100000,900000)")
     p.add_argument("--workers", type=counts, default=None,
                    help=f"worker counts, LIGGGHTS ranks and solver threads (default 1,{os.cpu_count()})")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=count, default=3)
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"])
     p.add_argument("--models", default="sliding",
                    help=f"contact models of the same bed, comma list of {', '.join(MODELS)} (default sliding); "
@@ -23,12 +24,11 @@ def add_arguments(p):
 
 
 def main(args) -> int:
-    sizes = [int(x) for x in args.sizes.split(",")]
     models = tuple(m.strip() for m in args.models.split(",") if m.strip())
     bad = [m for m in models if m not in MODELS]
     if bad:
         raise LghError(f"--models: unknown model {bad[0]!r}: use {', '.join(MODELS)}")
-    table = run_bench(Path(args.out), sizes=sizes, workers=args.workers, repeats=args.repeats,
+    table = run_bench(Path(args.out), sizes=args.sizes, workers=args.workers, repeats=args.repeats,
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
                       strategies=tuple(s.strip() for s in args.strategies.split(",")))
     md = f"Machine: {machine_line()}\n\n"

@@ -2,7 +2,7 @@ from pathlib import Path
 
 from ..beverloo import run_beverloo
 from ..scene import load_scene
-from ..workers import count
+from .args import count, positive_floats
 
 HELP = "Beverloo sweep: discharge rate against orifice size (flat-bottomed silo)"
 
@@ -21,7 +21,7 @@ def add_arguments(p):
 def main(args) -> int:
     scene = load_scene(args.case)
     out = Path(args.out or f"runs/beverloo-{scene.name}")
-    table = run_beverloo(scene, [float(x) for x in args.orifices.split(",")], out,
+    table = run_beverloo(scene, list(positive_floats(args.orifices, "--orifices")), out,
                          engines=tuple(args.engine or ("liggghts",)), c=args.c, k=args.k,
                          np_=args.np, threads=args.threads)
     for _, r in table.iterrows():

@@ -5,7 +5,7 @@ import pandas as pd
 
 from ..compare import compare_scene
 from ..scene import load_scene
-from ..workers import count
+from .args import count, parse_int_list
 
 HELP = "run a scene on both engines and write comparison.csv and a report"
 
@@ -29,7 +29,7 @@ def main(args) -> int:
     out = Path(args.out or f"runs/compare-{scene.name}")
     report = compare_scene(scene, out, np=args.np, threads=args.threads, strategy=args.strategy,
                            force=args.force, timeout=args.timeout,
-                           seeds=[int(x) for x in args.seeds.split(",")] if args.seeds else None)
+                           seeds=parse_int_list(args.seeds, "--seeds") if args.seeds else None)
     table = pd.read_csv(out / "comparison.csv")
     for _, r in table.iterrows():
         verdict = "" if pd.isna(r.passed) else ("  ok" if r.passed else "  DIFFERS")

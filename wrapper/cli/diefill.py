@@ -1,8 +1,8 @@
 from pathlib import Path
 
 from ..diefill import DEFAULT_THRESHOLD, run_diefill
-from ..errors import LghError
 from ..scene import load_scene
+from .args import positive_floats
 
 HELP = "die filling: shoe-speed sweep on both engines, fill ratio, density map, critical speed"
 
@@ -31,10 +31,7 @@ def main(args) -> int:
         from ..sweep import with_seed
 
         scene = with_seed(scene, args.seed)
-    try:
-        speeds = [float(x) for x in args.speeds.split(",") if x.strip()]
-    except ValueError:
-        raise LghError(f"--speeds: expected comma-separated numbers (m/s), got {args.speeds!r}") from None
+    speeds = list(positive_floats(args.speeds, "--speeds"))
     out = Path(args.out or f"runs/diefill-{scene.name}" + (f"-seed{args.seed}" if args.seed else ""))
     report = run_diefill(scene, speeds, out, engines=tuple(args.engine or ("liggghts", "reference")),
                          threshold=args.threshold, timeout=args.timeout, force=args.force)

@@ -5,7 +5,7 @@ from ..errors import ProfileError, RunFailed
 from ..profiles import LocalProfile, get_profile
 from ..runs import run_scene
 from ..scene import load_scene
-from ..workers import count
+from .args import count
 from .profiles import add_profiles_argument
 
 HELP = "run a case file on an engine and write its run directory"

@@ -4,7 +4,7 @@ from pathlib import Path
 from ..machine_check import report_line
 from ..scaling import run_scaling
 from ..scene import load_scene
-from ..workers import counts
+from .args import count, counts
 
 HELP = "speedup curves for a scene: LIGGGHTS MPI ranks and reference solver threads"
 
@@ -29,8 +29,8 @@ def add_arguments(p):
                    help="reference solver threads (default 1, 2, 4, ... up to the core count)")
     p.add_argument("--strategy", action="append", choices=["owner", "pair"],
                    help="reference force strategies (default both)")
-    p.add_argument("--repeats", type=int, default=3, help="runs per point (default 3)")
-    p.add_argument("--steps", type=int, default=2000, help="timed steps per run (default 2000)")
+    p.add_argument("--repeats", type=count, default=3, help="runs per point (default 3)")
+    p.add_argument("--steps", type=count, default=2000, help="timed steps per run (default 2000)")
     p.add_argument("--out", default=None, help="output directory (default runs/scaling-<scene>)")
 
 

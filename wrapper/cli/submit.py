@@ -5,8 +5,8 @@ from ..errors import ProfileError
 from ..jobs import submit
 from ..profiles import SlurmProfile, get_profile
 from ..scene import load_scene
-from ..workers import counts
-from ..sweep import grid_points, parse_int_list
+from ..sweep import grid_points
+from .args import counts, parse_int_list
 from .profiles import add_profiles_argument
 
 HELP = "submit a case (or a sweep over --np / --seeds, as a job array) to Slurm"

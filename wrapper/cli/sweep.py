@@ -5,8 +5,8 @@ from ..errors import ProfileError, RunFailed
 from ..profiles import LocalProfile, get_profile
 from ..runs import finished_ok
 from ..scene import load_scene
-from ..workers import counts
-from ..sweep import Sweep, grid_points, parse_int_list, run_local
+from ..sweep import Sweep, grid_points, run_local
+from .args import counts, parse_int_list
 from .profiles import add_profiles_argument
 
 HELP = "run a sweep over --np and/or --seeds here, point after point; a rerun skips finished points"

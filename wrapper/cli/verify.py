@@ -3,6 +3,7 @@ from pathlib import Path
 import pandas as pd
 
 from ..verify import run_verify
+from .args import parse_int_list
 
 HELP = "particle-impact benchmarks (Chung & Ooi 2011 tests 1-4) on both engines against theory"
 
@@ -16,7 +17,7 @@ def add_arguments(p):
 
 def main(args) -> int:
     engines = tuple(args.engine or ("liggghts", "reference"))
-    tests = tuple(int(t) for t in args.tests.split(","))
+    tests = tuple(parse_int_list(args.tests, "--tests"))
     table = run_verify(Path(args.out), engines=engines, tests=tests)
     checked = table[table["passed"].notna()]
     failed = checked[checked["passed"] == False]  # noqa: E712
