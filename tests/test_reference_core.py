@@ -20,6 +20,15 @@ BED = Path(__file__).parent / "data" / "reference" / "bed.npz"
 TWO_THREADS = numba.config.NUMBA_NUM_THREADS >= 2
 
 
+STATE = ("positions", "velocities", "omegas", "forces", "torques")
+
+
+def assert_same_bits(a, b, fields=STATE):
+    """``a`` and ``b`` (simulations) hold the same state to the bit."""
+    for name in fields:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
 def zeros(n):
     return np.zeros((n, 3))
 
@@ -192,11 +201,7 @@ def test_owner_strategy_bit_identical_for_1_and_2_threads():
     two.run(150)
     assert one.neigh_builds > 1  # lists were rebuilt and particles re-sorted on the way
     np.testing.assert_array_equal(one.ids, two.ids)
-    np.testing.assert_array_equal(one.positions, two.positions)
-    np.testing.assert_array_equal(one.velocities, two.velocities)
-    np.testing.assert_array_equal(one.omegas, two.omegas)
-    np.testing.assert_array_equal(one.forces, two.forces)
-    np.testing.assert_array_equal(one.torques, two.torques)
+    assert_same_bits(one, two)
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
@@ -208,10 +213,7 @@ def test_owner_strategy_bit_identical_with_dynamic_chunks():
     static.run(150)
     dynamic.run(150)
     assert dynamic._nchunk == 16 and dynamic.neigh_builds > 1
-    np.testing.assert_array_equal(static.positions, dynamic.positions)
-    np.testing.assert_array_equal(static.velocities, dynamic.velocities)
-    np.testing.assert_array_equal(static.omegas, dynamic.omegas)
-    np.testing.assert_array_equal(static.forces, dynamic.forces)
+    assert_same_bits(static, dynamic, STATE[:4])
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
@@ -246,11 +248,7 @@ def test_owner_strategy_equals_pair_strategy_on_one_thread():
     owner.run(150)
     pair1.run(150)
     assert owner.neigh_builds > 1
-    np.testing.assert_array_equal(owner.positions, pair1.positions)
-    np.testing.assert_array_equal(owner.velocities, pair1.velocities)
-    np.testing.assert_array_equal(owner.omegas, pair1.omegas)
-    np.testing.assert_array_equal(owner.forces, pair1.forces)
-    np.testing.assert_array_equal(owner.torques, pair1.torques)
+    assert_same_bits(owner, pair1)
 
 
 def test_one_run_equals_single_steps():
@@ -263,10 +261,7 @@ def test_one_run_equals_single_steps():
         b.run(0)
         for _ in range(60):
             b.run(1, setup=False)
-        np.testing.assert_array_equal(a.positions, b.positions)
-        np.testing.assert_array_equal(a.velocities, b.velocities)
-        np.testing.assert_array_equal(a.omegas, b.omegas)
-        np.testing.assert_array_equal(a.forces, b.forces)
+        assert_same_bits(a, b, STATE[:4])
 
 
 def test_history_survives_rebuilds_and_resorting():
@@ -288,9 +283,7 @@ def test_history_survives_rebuilds_and_resorting():
     small, large = run(2e-4), run(0.5)
     assert small.neigh_builds > 50 and large.neigh_builds == 1
     assert np.all(small.forces[:, 0] != 0.0)  # contacts carry tangential forces
-    np.testing.assert_array_equal(small.positions, large.positions)
-    np.testing.assert_array_equal(small.omegas, large.omegas)
-    np.testing.assert_array_equal(small.forces, large.forces)
+    assert_same_bits(small, large, ("positions", "omegas", "forces"))
 
 
 # ----------------------------------------------------------------------------- walls
@@ -746,9 +739,9 @@ def _slab_rows_used(sim):
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_slab_cell_order_keeps_the_owner_bits_and_the_motion(monkeypatch):
-    """The slab order (wide beds, neighbor.cell_rank) forced on the small test bed (layers of
-    one cell: slabs of 2 rows): 1 and 2 threads still give the same bits, and the motion is the plain order's
-    to rounding (the same contacts, summed in another particle order)."""
+    """The slab order (wide beds, neighbor.cell_rank) forced on the small test bed (layers
+    of one cell: slabs of 2 rows): 1 and 2 threads still give the same bits, and the motion
+    is the plain order's to rounding (the same contacts, summed in another particle order)."""
     plain = load_bed(strategy="owner", threads=1)
     plain.run(150)
     from reference_solver import neighbor
@@ -760,9 +753,8 @@ def test_slab_cell_order_keeps_the_owner_bits_and_the_motion(monkeypatch):
     one.run(150)
     two.run(150)
     assert one.neigh_builds > 1
-    np.testing.assert_array_equal(one.positions, two.positions)
-    np.testing.assert_array_equal(one.velocities, two.velocities)
-    np.testing.assert_array_equal(one.forces, two.forces)
+    np.testing.assert_array_equal(one.ids, two.ids)
+    assert_same_bits(one, two)
     order_p, order_s = np.argsort(plain.ids), np.argsort(one.ids)
     diff = np.abs(plain.positions[order_p] - one.positions[order_s]).max()
     print("slab vs plain: largest position difference", diff)
