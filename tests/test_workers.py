@@ -49,6 +49,7 @@ def test_bad_counts_are_refused_before_anything_runs(tmp_path, args, option):
     (["beverloo", TINY, "--orifices", "0.01,big"], "--orifices: expected comma-separated numbers"),
     (["diefill", TINY, "--speeds", "-0.1"], "--speeds: values must be positive numbers"),
     (["verify", "--tests", "one"], "--tests: expected comma-separated integers"),
+    (["bench", "--strategies", "owner,fast"], "--strategies: unknown strategy 'fast'"),
 ])
 def test_bad_lists_are_one_clear_line(tmp_path, args, message):
     p = subprocess.run(lgh_command() + args + ["--out", str(tmp_path / "out")], capture_output=True,

@@ -1,8 +1,7 @@
 from pathlib import Path
 
 from ..accuracy import DEFAULT_KNOBS, ENGINES, run_accuracy
-from ..errors import LghError
-from .args import parse_int_list, positive_floats
+from .args import parse_int_list, positive_floats, strategies
 
 HELP = ("speed against error: sweep time step, skin, Young's modulus and force strategy on both "
         "engines; accuracy.csv, pareto.png, report.html and a recommended setting")
@@ -36,10 +35,7 @@ def main(args) -> int:
     if args.youngs:
         knobs["youngs_scale"] = positive_floats(args.youngs, "--youngs")
     if args.strategy:
-        knobs["strategy"] = tuple(s.strip() for s in args.strategy.split(","))
-        bad = [s for s in knobs["strategy"] if s not in ("owner", "pair")]
-        if bad:
-            raise LghError(f"--strategy: unknown strategy {bad[0]!r}: use owner and/or pair")
+        knobs["strategy"] = strategies(args.strategy, "--strategy")
     seeds = tuple(parse_int_list(args.seeds, "--seeds")) if args.seeds else ()
     name = args.case.replace(":", "-") if args.case.startswith("impact:") else Path(args.case).stem
     out = Path(args.out or f"runs/accuracy-{name}")

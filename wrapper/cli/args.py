@@ -51,3 +51,13 @@ def parse_int_list(text: str, what: str) -> list[int]:
     if not values:
         raise LghError(f"{what}: no values in {text!r}")
     return values
+
+
+def strategies(text: str, what: str) -> tuple[str, ...]:
+    """``"owner,pair"`` -> ("owner", "pair"): reference force strategies; raises LghError
+    naming ``what`` for an empty list or an unknown name."""
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in names if s not in ("owner", "pair")]
+    if bad or not names:
+        raise LghError(f"{what}: unknown strategy {(bad or [text])[0]!r}: use owner and/or pair")
+    return names

@@ -4,7 +4,7 @@ from pathlib import Path
 from ..bench import MODELS, machine_line, markdown_table, run_bench
 from ..errors import LghError
 from ..machine_check import report_line
-from .args import count, counts
+from .args import count, counts, strategies
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
@@ -30,7 +30,7 @@ def main(args) -> int:
         raise LghError(f"--models: unknown model {bad[0]!r}: use {', '.join(MODELS)}")
     table = run_bench(Path(args.out), sizes=args.sizes, workers=args.workers, repeats=args.repeats,
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
-                      strategies=tuple(s.strip() for s in args.strategies.split(",")))
+                      strategies=strategies(args.strategies, "--strategies"))
     md = f"Machine: {machine_line()}\n\n"
     if report_line(table.attrs.get("machine_check")):
         md += report_line(table.attrs.get("machine_check")) + "\n\n"
