@@ -34,15 +34,34 @@ import numpy as np
 from ._jit import njit, njit_always_inline, njit_parallel, prange
 
 
-def cell_grid(x, rcut, n_max_cells):
-    """Cell grid covering the points ``x`` (n,3) with cells at least ``rcut`` (m) wide.
+@njit
+def _extent(x, keep):
+    """``(lo (3,), hi (3,))`` of the rows of ``x`` with ``keep[i] != 0`` (all rows when
+    ``keep`` is None): one pass, where numpy's ``x.min(axis=0)`` on an (n, 3) array
+    walks it three values at a time (113 us each for the hopper's 3000 rows, 2 us here)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(x.shape[0]):
+        if keep is not None and keep[i] == 0:
+            continue
+        for d in range(3):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            if v > hi[d]:
+                hi[d] = v
+    return lo, hi
+
+
+def cell_grid(x, rcut, n_max_cells, keep=None):
+    """Cell grid covering the points ``x`` (n,3) (those with ``keep[i] != 0`` when a
+    ``keep`` (n,) uint8 mask is given) with cells at least ``rcut`` (m) wide.
 
     Returns ``(lo (3,), inv_size (3,), ncell (3,) int64)``.  The cell size is
     enlarged when the box would need more than ``n_max_cells`` cells (sparse
     scenes), which only makes the candidate search a little wider.
     """
-    lo = x.min(axis=0)
-    hi = x.max(axis=0)
+    lo, hi = _extent(x, keep)
     ext = np.maximum(hi - lo, 0.0)
     size = float(rcut)
     for _ in range(64):
@@ -305,20 +324,32 @@ def transfer_wall_history(start, code, hist, touch, perm, old_start, old_code,
                         break
 
 
+@njit
 def balanced_bounds(work, nchunk):
     """Split ``range(len(work))`` into ``nchunk`` contiguous chunks of about equal ``work``.
 
     This is the static equivalent of the report's ``schedule(dynamic)``: coarse
     particles have more contacts, so chunks are cut by cumulative work, not by
-    particle count.  Returns (nchunk+1,) int64 bounds.
+    particle count.  Chunk c ends at the first particle whose cumulative work
+    reaches ``total * c / nchunk`` (numpy's cumsum and searchsorted, compiled: the
+    numpy calls took 30-100 us a split, three splits a list build).  Returns
+    (nchunk+1,) int64 bounds.
     """
-    n = len(work)
+    n = work.size
     bounds = np.zeros(nchunk + 1, np.int64)
-    bounds[-1] = n
+    bounds[nchunk] = n
     if n == 0 or nchunk == 1:
         return bounds
-    cum = np.cumsum(work, dtype=np.float64)
-    total = cum[-1]
-    targets = total * np.arange(1, nchunk) / nchunk
-    bounds[1:-1] = np.searchsorted(cum, targets)
-    return np.maximum.accumulate(bounds)
+    cum = np.empty(n)
+    acc = 0.0
+    for i in range(n):
+        acc += work[i]
+        cum[i] = acc
+    total = cum[n - 1]
+    i = 0
+    for c in range(1, nchunk):
+        target = total * c / nchunk
+        while i < n and cum[i] < target:
+            i += 1
+        bounds[c] = i
+    return bounds

@@ -831,9 +831,10 @@ class Simulation:
             slab = 1
         else:
             rmax = float(self._radius[keep].max())
-            lo, inv, ncell = cell_grid(self._x[keep], 2.0 * rmax + self.skin, max(8 * nkeep, 4096))
+            keep8 = keep.view(np.uint8)
+            lo, inv, ncell = cell_grid(self._x, 2.0 * rmax + self.skin, max(8 * nkeep, 4096), keep8)
             slab = slab_rows(ncell)
-            perm, cell_start = sort_by_cell(self._x, keep.astype(np.uint8), lo, inv, ncell, slab)
+            perm, cell_start = sort_by_cell(self._x, keep8, lo, inv, ncell, slab)
         if old[0].size != n_old + 1:
             # particles were added since the last build: old lists cover a prefix only
             pad = np.full(n_old + 1 - old[0].size, old[0][-1], np.int64)
@@ -844,7 +845,9 @@ class Simulation:
                   old[9:]
         for name in ("_x", "_v", "_omega", "_f", "_torque", "_x_old", "_radius", "_mass",
                      "_dtfm", "_dtirot", "_ptype", "_pid", "_dead", "_exit"):
-            setattr(self, name, np.ascontiguousarray(getattr(self, name)[perm]))
+            # np.take: a fresh C-contiguous copy; indexing an (n, 3) array with ``[perm]``
+            # took 48 us against 12 (hopper_small, 3000 particles)
+            setattr(self, name, np.take(getattr(self, name), perm, axis=0))
         self._n_dead = 0
         n = nkeep
         bounds0 = balanced_bounds(np.ones(n), nchunk)

@@ -49,3 +49,27 @@ def test_list_holds_exactly_the_pairs_within_the_cutoff(slab):
     want = {(min(int(pid[p]), int(pid[q])), max(int(pid[p]), int(pid[q]))) for p, q in zip(a, b)}
     assert got == want
     assert len(want) > 2 * n  # a dense enough cloud to mean something
+
+
+@pytest.mark.parametrize("nchunk", [1, 2, 3, 7])
+def test_balanced_bounds_cut_where_numpy_cuts(nchunk):
+    """The compiled split is numpy's cumsum + searchsorted (the pair strategy's sums, and so
+    its bits, follow the split): the same bounds for random and for flat work."""
+    rng = np.random.default_rng(nchunk)
+    for work in (rng.uniform(0.0, 10.0, 1000), 1.0 + rng.integers(0, 12, 997) * 6.0,
+                 np.ones(5), np.zeros(4), np.ones(0)):
+        want = np.zeros(nchunk + 1, np.int64)
+        want[-1] = work.size
+        if work.size and nchunk > 1:
+            cum = np.cumsum(work)
+            want[1:-1] = np.searchsorted(cum, cum[-1] * np.arange(1, nchunk) / nchunk)
+            want = np.maximum.accumulate(want)
+        assert np.array_equal(balanced_bounds(work, nchunk), want)
+
+
+def test_cell_grid_covers_only_the_kept_points():
+    x = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [-5.0, 9.0, 0.5]])
+    lo, _, _ = cell_grid(x, 0.5, 1000)
+    assert np.array_equal(lo, [-5.0, 0.0, 0.0])
+    lo, inv, ncell = cell_grid(x, 0.5, 1000, np.array([1, 1, 0], np.uint8))
+    assert np.array_equal(lo, [0.0, 0.0, 0.0]) and np.array_equal(ncell, [2, 4, 6])
