@@ -150,92 +150,149 @@ def sort_by_cell(x, keep, lo, inv, ncell, slab):
     return perm, start
 
 
+@njit_always_inline
+def _scan_rows(x, radius, pid, cell_start, nx, ny, nz, slab, skin, h, cx, cy, cz, y0, y1,
+               bidx, bown, pos, end):
+    """The partners ``l < h`` of particle ``h`` in the rows ``y0 <= yy < y1`` of the 3 x 3
+    row stencil around its cell, z layer by z layer: appended from ``pos`` (while below
+    ``end``) as the entry ``(owner, idx)`` oriented by id.  Returns the new ``pos``."""
+    xh = x[h, 0]
+    yh = x[h, 1]
+    zh = x[h, 2]
+    rh = radius[h]
+    x0 = max(cx - 1, 0)
+    x1 = min(cx + 2, nx)
+    for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
+        for yy in range(y0, y1):
+            # the (up to) three cells of a row are consecutive in the sorted order
+            row = cell_rank(0, yy, zz, nx, ny, nz, slab)
+            for j in range(cell_start[row + x0], min(cell_start[row + x1], h)):
+                # the lower index's values first, as the test always was made
+                dx = x[j, 0] - xh
+                dy = x[j, 1] - yh
+                dz = x[j, 2] - zh
+                cut = (radius[j] + skin) + rh
+                if dx * dx + dy * dy + dz * dz < cut * cut:
+                    if pos < end:
+                        sw = pid[h] < pid[j]
+                        bown[pos] = h if sw else j
+                        bidx[pos] = j if sw else h
+                    pos += 1
+    return pos
+
+
 @njit_parallel
-def _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, fill, counts,
-                    start, idx):
-    """One walk over the 27 cells around each particle, done twice by the caller:
-    ``fill=False`` writes each particle's number of list partners into ``counts``;
-    ``fill=True`` writes the partners into ``idx`` from ``start[i]`` on, in the same order.
-    Each pair is found once, by its lower index (half stencil)."""
+def _scan_lower(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds, cap, counts,
+                bidx, bown, used):
+    """One walk over the cells around each particle ``h`` for its partners of *lower*
+    index, so that each pair lands in the list of its higher index at once, the
+    partners in increasing index order.  Chunk c writes its entries from ``cap[c]``
+    on, up to ``cap[c + 1]``; ``counts[h]`` and ``used[c]`` (the chunk's entries) are
+    complete even when the space ran out (then the caller makes more and repeats)."""
     nchunk = bounds.size - 1
     nx = ncell[0]
     ny = ncell[1]
     nz = ncell[2]
     for c in prange(nchunk):
-        for i in range(bounds[c], bounds[c + 1]):
-            xi = x[i, 0]
-            yi = x[i, 1]
-            zi = x[i, 2]
-            ri = radius[i] + skin
-            cx = min(max(int((xi - lo[0]) * inv[0]), 0), nx - 1)
-            cy = min(max(int((yi - lo[1]) * inv[1]), 0), ny - 1)
-            cz = min(max(int((zi - lo[2]) * inv[2]), 0), nz - 1)
-            pos = start[i] if fill else 0
-            x0 = max(cx - 1, 0)
-            x1 = min(cx + 2, nx)
-            for zz in range(max(cz - 1, 0), min(cz + 2, nz)):
-                for yy in range(max(cy - 1, 0), min(cy + 2, ny)):
-                    # the (up to) three cells of a row are consecutive in the sorted order:
-                    # one loop over their particles visits the same j in the same order as
-                    # three loops, without two loop set-ups per row
-                    row = cell_rank(0, yy, zz, nx, ny, nz, slab)
-                    for j in range(max(cell_start[row + x0], i + 1), cell_start[row + x1]):
-                        dx = xi - x[j, 0]
-                        dy = yi - x[j, 1]
-                        dz = zi - x[j, 2]
-                        cut = ri + radius[j]
-                        if dx * dx + dy * dy + dz * dz < cut * cut:
-                            if fill:
-                                idx[pos] = j
-                            pos += 1
-            if not fill:
-                counts[i] = pos
+        pos = cap[c]
+        end = cap[c + 1]
+        for h in range(bounds[c], bounds[c + 1]):
+            cx = min(max(int((x[h, 0] - lo[0]) * inv[0]), 0), nx - 1)
+            cy = min(max(int((x[h, 1] - lo[1]) * inv[1]), 0), ny - 1)
+            cz = min(max(int((x[h, 2] - lo[2]) * inv[2]), 0), nz - 1)
+            ylo = max(cy - 1, 0)
+            yhi = min(cy + 2, ny)
+            # rows in increasing rank, so partners in increasing index: a row of the
+            # slab below comes before all rows of this one, a row of the slab above
+            # after them (with the plain order, slab >= ny, all rows are in one slab)
+            s0 = (cy // slab) * slab
+            s1 = s0 + slab
+            p0 = pos
+            pos = _scan_rows(x, radius, pid, cell_start, nx, ny, nz, slab, skin, h, cx, cy, cz,
+                             ylo, min(yhi, s0), bidx, bown, pos, end)
+            pos = _scan_rows(x, radius, pid, cell_start, nx, ny, nz, slab, skin, h, cx, cy, cz,
+                             max(ylo, s0), min(yhi, s1), bidx, bown, pos, end)
+            pos = _scan_rows(x, radius, pid, cell_start, nx, ny, nz, slab, skin, h, cx, cy, cz,
+                             max(ylo, s1), yhi, bidx, bown, pos, end)
+            counts[h] = pos - p0
+        used[c] = pos - cap[c]
 
 
-def build_neighbor_list(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds):
+@njit_parallel
+def compact_chunks(buf, cap, start, bounds, out):
+    """Copy chunk c's entries (``buf`` from ``cap[c]`` on) to their place ``out[start[bounds[c]]:]``
+    of a CSR list: the second half of a one-walk list build (:func:`chunk_space`)."""
+    nchunk = bounds.size - 1
+    for c in prange(nchunk):
+        src = cap[c]
+        k0 = start[bounds[c]]
+        for k in range(k0, start[bounds[c + 1]]):
+            out[k] = buf[src + k - k0]
+
+
+def chunk_space(bounds, guess=None, used=None):
+    """Offsets ``cap`` (nchunk+1,) of each chunk's part of a one-walk build's buffer.
+
+    A list is built in one walk over the particles: chunk c writes its entries into
+    ``buf[cap[c]:cap[c + 1]]`` and counts them all, also beyond its part, and the parts
+    are then copied into place (:func:`compact_chunks`).  A part holds 25 % (and 64)
+    more than the chunk's particles are expected to have: ``guess`` (n,) entries per
+    particle (the last list's counts, in the new particle order), or 8 each when None.
+    After a walk whose chunk counts ``used`` did not fit, each part gets at least its
+    count, and the caller walks again.  (A counting walk and a filling walk, as before,
+    made every test twice.)  The parts follow the work, not the particle counts: on
+    the hopper the bottom chunk holds nearly all the triangle candidates."""
+    nchunk = bounds.size - 1
+    if guess is None:
+        want = 8 * np.diff(bounds)
+    else:
+        want = np.array([int(guess[bounds[c]:bounds[c + 1]].sum()) for c in range(nchunk)],
+                        np.int64)
+    want = want + want // 4 + 64
+    if used is not None:
+        want = np.maximum(want, used)
+    cap = np.zeros(nchunk + 1, np.int64)
+    np.cumsum(want, out=cap[1:])
+    return cap
+
+
+def fits(cap, used):
+    """Whether every chunk's entries fitted into its part of the buffer."""
+    return bool(np.all(used <= np.diff(cap)))
+
+
+def build_neighbor_list(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds,
+                        guess=None):
     """Half Verlet list (by id, see the module doc) of sorted particles:
-    ``(start (n+1,) int64, idx (E,) int32, owner (E,) int32)``."""
+    ``(start (n+1,) int64, idx (E,) int32, owner (E,) int32)``.
+
+    One walk over the cells (:func:`_scan_lower`) into a buffer (:func:`chunk_space`,
+    ``guess`` each particle's entries in the last list).  (Before: a counting walk, a filling
+    walk from the lower index of each pair, and a serial counting sort into the list
+    of the higher index: on the hopper_small bed 566 + 883 + 80 us, one thread;
+    now ~1000 us.)  The result does not depend on ``bounds``, ``guess`` or the
+    thread count."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     start = np.zeros(n + 1, np.int64)
-    if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, False, counts,
-                        start, np.empty(0, np.int32))
+    used = np.zeros(bounds.size - 1, np.int64)
+    cap = chunk_space(bounds, guess)
+    for _ in range(2):
+        bidx = np.empty(int(cap[-1]), np.int32)
+        bown = np.empty(int(cap[-1]), np.int32)
+        if n:
+            _scan_lower(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds, cap,
+                        counts, bidx, bown, used)
+        if fits(cap, used):
+            break
+        cap = chunk_space(bounds, guess, used)
     np.cumsum(counts, out=start[1:])
     idx = np.empty(int(start[-1]), np.int32)
+    owner = np.empty(int(start[-1]), np.int32)
     if n:
-        _scan_neighbors(x, radius, lo, inv, ncell, slab, cell_start, skin, bounds, True, counts,
-                        start, idx)
-    return _orient_by_id(start, idx, pid)
-
-
-@njit
-def _orient_by_id(start, idx, pid):
-    """Move every entry of a half list by index (found under the pair's lower index)
-    into the list of the pair's *higher* index (a stable counting sort; the order is
-    thread-count free), and orient it by id: ``owner[k]`` is the pair's smaller-id
-    particle, ``idx[k]`` the other one.  Finding the pairs by index keeps the half
-    stencil: testing ids during the cell walk would visit twice the candidates.
-    Returns ``(start, idx, owner)``."""
-    n = start.size - 1
-    nent = idx.size
-    counts = np.zeros(n + 1, np.int64)
-    for k in range(nent):
-        counts[idx[k] + 1] += 1
-    for i in range(n):
-        counts[i + 1] += counts[i]
-    fill = counts[:n].copy()
-    new_idx = np.empty(nent, np.int32)
-    owner = np.empty(nent, np.int32)
-    for i in range(n):
-        for k in range(start[i], start[i + 1]):
-            j = idx[k]
-            sw = pid[j] < pid[i]
-            p = fill[j]
-            owner[p] = j if sw else i
-            new_idx[p] = i if sw else j
-            fill[j] = p + 1
-    return counts, new_idx, owner
+        compact_chunks(bidx, cap, start, bounds, idx)
+        compact_chunks(bown, cap, start, bounds, owner)
+    return start, idx, owner
 
 
 @njit_always_inline

@@ -47,8 +47,8 @@ from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_to
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
                    pair_forces_owner, per_chunk_zeros, reduce_buffers, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
-                    count_primitive_candidates, count_triangle_candidates,
-                    fill_primitive_candidates, fill_triangle_candidates, make_wall_scratch,
+                    count_primitive_candidates, triangle_candidates,
+                    fill_primitive_candidates, make_wall_scratch,
                     mesh_wall_forces,
                     primitive_wall_forces, triangle_edges, triangle_normals)
 
@@ -857,7 +857,8 @@ class Simulation:
         # naming each particle from other lists) so that every particle can sum its own
         # contacts
         start, idx, owner = build_neighbor_list(self._x, self._radius, self._pid, lo, inv, ncell,
-                                                slab, cell_start, self.skin, bounds0)
+                                                slab, cell_start, self.skin, bounds0,
+                                                guess=np.diff(old[0])[perm])
         hist = np.empty((idx.size, 3))
         touch = np.zeros(idx.size, np.uint8)
         if n:
@@ -911,18 +912,17 @@ class Simulation:
             if self._bins_dirty or self._bins is None or rmax > self._bins[-1]:
                 self._build_bins(rmax)
             blo, binv, nbin, bstart, btri, _ = self._bins
-            counts = np.zeros(n, np.int64)
-            count_triangle_candidates(self._x, self._radius, self._dead, self._tri, self._tnorm,
-                                      blo, binv, nbin, bstart, btri, self.skin, bounds0, counts)
-            tstart = np.zeros(n + 1, np.int64)
-            np.cumsum(counts, out=tstart[1:])
-            code = np.empty(int(tstart[-1]), np.int64)
-            fill_triangle_candidates(self._x, self._radius, self._dead, self._tri, self._tnorm,
-                                     blo, binv, nbin, bstart, btri, self.skin, bounds0, tstart, code)
+            # split by the candidates of the last build: on the hopper nearly all are in
+            # the bottom half of the particles (the cone)
+            tguess = np.diff(old[8])[perm]
+            tbounds = balanced_bounds(1.0 + 4.0 * tguess, nchunk)
+            tstart, code, counts = triangle_candidates(
+                self._x, self._radius, self._dead, self._tri, self._tnorm, blo, binv, nbin, bstart,
+                btri, self.skin, tbounds, guess=tguess)
             thist = np.empty((code.size, 3))
             ttouch = np.zeros(code.size, np.uint8)
             transfer_wall_history(tstart, code, thist, ttouch, perm, old[8], old[9], old[10],
-                                  old[11], bounds0)
+                                  old[11], tbounds)
             self._wt_start, self._wt_code, self._wt_hist, self._wt_touch = tstart, code, thist, ttouch
             maxc = max(1, int(counts.max()))
             if self._scr_f.shape[1] < maxc:

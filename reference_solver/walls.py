@@ -63,6 +63,7 @@ from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .contact import hertz_core_select, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
+from .neighbor import chunk_space, compact_chunks, fits
 from .pair import per_chunk_zeros
 
 PLANE = 0
@@ -406,12 +407,17 @@ def bin_triangles(tri, normals, active, lo, bsize, nbin, cutoff):
 
 
 @njit_parallel
-def count_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start,
-                              bin_tri, skin, bounds, counts):
+def _scan_triangles(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start, bin_tri,
+                    skin, bounds, cap, counts, buf, used):
+    """Each live particle's candidate triangles (those of its bin closer than its radius
+    plus the skin), in bin order, written by chunk c from ``cap[c]`` while there is
+    room; ``counts`` and ``used`` are complete (see neighbor.chunk_space)."""
     nchunk = bounds.size - 1
     for c in prange(nchunk):
+        pos = cap[c]
+        end = cap[c + 1]
         for i in range(bounds[c], bounds[c + 1]):
-            cnt = 0
+            p0 = pos
             if dead[i] == 0:
                 b = _bin_of(x[i, 0], x[i, 1], x[i, 2], lo, inv_bsize, nbin)
                 if b >= 0:
@@ -419,26 +425,35 @@ def count_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin
                     for m in range(bin_start[b], bin_start[b + 1]):
                         t = bin_tri[m]
                         if _tri_dist_sq(x[i, 0], x[i, 1], x[i, 2], tri, normals, t) < cut * cut:
-                            cnt += 1
-            counts[i] = cnt
-
-
-@njit_parallel
-def fill_triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start,
-                             bin_tri, skin, bounds, start, code):
-    nchunk = bounds.size - 1
-    for c in prange(nchunk):
-        for i in range(bounds[c], bounds[c + 1]):
-            pos = start[i]
-            if dead[i] == 0:
-                b = _bin_of(x[i, 0], x[i, 1], x[i, 2], lo, inv_bsize, nbin)
-                if b >= 0:
-                    cut = radius[i] + skin
-                    for m in range(bin_start[b], bin_start[b + 1]):
-                        t = bin_tri[m]
-                        if _tri_dist_sq(x[i, 0], x[i, 1], x[i, 2], tri, normals, t) < cut * cut:
-                            code[pos] = t
+                            if pos < end:
+                                buf[pos] = t
                             pos += 1
+            counts[i] = pos - p0
+        used[c] = pos - cap[c]
+
+
+def triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start, bin_tri,
+                        skin, bounds, guess=None):
+    """CSR ``(start (n+1,), code (C,) int64, counts (n,))`` of every particle's candidate
+    triangles, in one walk (neighbor.chunk_space; ``guess`` each particle's candidates
+    at the last build).  Two walks, counting then filling, took 322 + 332 us on the
+    hopper_small bed, one thread."""
+    n = x.shape[0]
+    counts = np.zeros(n, np.int64)
+    used = np.zeros(bounds.size - 1, np.int64)
+    cap = chunk_space(bounds, guess)
+    for _ in range(2):
+        buf = np.empty(int(cap[-1]), np.int64)
+        _scan_triangles(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start, bin_tri,
+                        skin, bounds, cap, counts, buf, used)
+        if fits(cap, used):
+            break
+        cap = chunk_space(bounds, guess, used)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    code = np.empty(int(start[-1]), np.int64)
+    compact_chunks(buf, cap, start, bounds, code)
+    return start, code, counts
 
 
 @njit_always_inline

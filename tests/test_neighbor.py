@@ -73,3 +73,37 @@ def test_cell_grid_covers_only_the_kept_points():
     assert np.array_equal(lo, [-5.0, 0.0, 0.0])
     lo, inv, ncell = cell_grid(x, 0.5, 1000, np.array([1, 1, 0], np.uint8))
     assert np.array_equal(lo, [0.0, 0.0, 0.0]) and np.array_equal(ncell, [2, 4, 6])
+
+
+@pytest.mark.parametrize("slab", [None, 2, 3])
+@pytest.mark.parametrize("expect", [None, 0, 40])
+def test_each_list_holds_its_lower_partners_in_increasing_order(slab, expect):
+    """The list of particle h: its partners of lower index in increasing order, each entry
+    oriented by id; whatever the chunks, the size guess (too small: the walk is repeated)
+    and the cell order.  The force kernels sum contacts in this order, so it is part of
+    the bits."""
+    rng = np.random.default_rng(11)
+    n, skin = 900, 0.2
+    x = rng.uniform([0, 0, 0], [20.0, 16.0, 4.0], (n, 3))
+    radius = rng.uniform(0.4, 0.6, n)
+    lo, inv, ncell = cell_grid(x, 2 * radius.max() + skin, 8 * n)
+    slab = slab_rows(ncell) if slab is None else slab
+    perm, cell_start = sort_by_cell(x, np.ones(n, np.uint8), lo, inv, ncell, slab)
+    xs, rs = x[perm], radius[perm]
+    pid = rng.permutation(n) + 1  # ids in no relation to the order
+    d = np.linalg.norm(xs[:, None] - xs[None], axis=2)
+    results = []
+    for nchunk in (1, 3):
+        start, idx, owner = build_neighbor_list(xs, rs, pid, lo, inv, ncell, slab, cell_start,
+                                                skin, balanced_bounds(np.ones(n), nchunk),
+                                                guess=None if expect is None else np.full(n, expect))
+        for h in range(n):
+            ks = range(start[h], start[h + 1])
+            other = [int(owner[k]) + int(idx[k]) - h for k in ks]
+            want = [j for j in range(h) if d[j, h] < (rs[j] + skin) + rs[h]]
+            assert other == want
+            for k in ks:
+                assert pid[owner[k]] < pid[idx[k]] and h in (owner[k], idx[k])
+        results.append((start, idx, owner))
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)
