@@ -42,17 +42,21 @@ def test_bench_table_ratios_efficiency_and_unmeasured_cells():
 
     from wrapper.bench import markdown_table
     rows = []
-    for engine, strategy, workers, rates in (("liggghts", "mpi", 1, (4e6, 5e6, 6e6)),
-                                             ("reference", "owner", 1, (8e6, 9e6, 10e6)),
-                                             ("reference", "owner", 2, (15e6, 15e6, 1e6))):
-        for rep, rate in enumerate(rates):
+    for engine, strategy, workers, rates, loops in (
+            ("liggghts", "mpi", 1, (4e6, 5e6, 6e6), (2.0, 2.0, 2.0)),
+            ("reference", "owner", 1, (8e6, 9e6, 10e6), (1.0, 1.1, 1.2)),
+            ("reference", "owner", 2, (15e6, 15e6, 1e6), (0.5, 0.5, 0.6))):
+        for rep, (rate, loop) in enumerate(zip(rates, loops)):
             rows.append(dict(particles=1000, model="sliding", engine=engine, strategy=strategy,
                              workers=workers, repeat=rep, status="ok", particle_steps_per_s=rate,
-                             contact_steps_per_s=2 * rate, peak_rss_mb=100.0, compile_s=0.1))
-    rows.append(dict(rows[-1], repeat=3, status="failed", particle_steps_per_s=99e6))
+                             contact_steps_per_s=2 * rate, peak_rss_mb=100.0, compile_s=0.1,
+                             loop_s=loop))
+    rows.append(dict(rows[-1], repeat=3, status="failed", particle_steps_per_s=99e6, loop_s=9.0))
     lines = markdown_table(pd.DataFrame(rows)).splitlines()
     cells = [[c.strip() for c in line.split("|")[1:-1]] for line in lines[2:]]
     assert [c[7] for c in cells] == ["1.00", "1.80", "3.00"]  # medians 5, 9, 15 M over 5 M
     assert [c[8] for c in cells] == ["–", "–", "83 %"]  # 15 / 9 / 2 workers; the failed run is out
     assert {c[9] for c in cells} == {"–"}  # no 'full' model row to compare with
+    # the repeats' spread, (max - min) / median loop time, of the ok runs only
+    assert [c[11] for c in cells] == ["3 (0 %)", "3 (18 %)", "3 (20 %)"]
     assert "nan" not in "\n".join(lines)

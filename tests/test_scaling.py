@@ -112,3 +112,29 @@ def test_every_phase_has_its_own_colour_in_every_profile():
     assert set(SCHEMA_PHASES) | set(TIMER_PHASES) <= set(PHASE_COLORS)
     assert len(set(PHASE_COLORS.values())) == len(PHASE_COLORS)
     assert plots_scaling.PHASE_COLORS is plots.PHASE_COLORS
+
+
+def test_spread_of_the_repeats_is_printed_and_named_when_wide():
+    """A point whose repeats disagree by more than SPREAD_NOTE is named in the report: on a
+    shared machine a median alone hides that the machine changed under the study."""
+    from wrapper.scaling import SPREAD_NOTE, median_table, spread, spread_note
+
+    assert spread([1.0]) == 0.0 and math.isnan(spread([]))
+    assert spread([0.44, 0.55, 0.63]) == pytest.approx(0.19 / 0.55)
+    rows = [dict(engine="reference", strategy="owner", workers=w, repeat=r, status="ok",
+                 loop_s=t, compile_s=0.0, particle_steps_per_s=1.0, speedup=1.0, efficiency=1.0,
+                 karp_flatt=math.nan, amdahl_speedup=1.0, mpi_imbalance=math.nan)
+            for w, times in ((1, (0.85, 0.86, 0.87)), (2, (0.44, 0.55, 0.63)))
+            for r, t in enumerate(times)]
+    rows.append(dict(rows[-1], repeat=3, status="failed", loop_s=5.0))  # a failed run is out
+    med = median_table(pd.DataFrame(rows))
+    assert med.loop_spread.tolist() == pytest.approx([0.02 / 0.86, 0.19 / 0.55])
+    assert 0.02 / 0.86 < SPREAD_NOTE < 0.19 / 0.55
+    note = spread_note(med)
+    assert "reference owner x2 (35 %)" in note and "x1" not in note
+    assert spread_note(med[med.workers == 1]) == ""
+
+
+def test_report_and_command_line_show_the_spread(study):
+    out, _ = study
+    assert "loop_spread" in (out / "report.md").read_text()

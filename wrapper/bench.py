@@ -20,6 +20,7 @@ import pandas as pd
 from .bedgen import count_contacts, lattice_bed, write_bed
 from .machine_check import machine_check
 from .result import write_csv_atomic
+from .scaling import spread
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
@@ -176,6 +177,11 @@ def _num(value: float, fmt: str, unit: str = "") -> str:
     return "–" if not np.isfinite(value) else f"{value:{fmt}}{unit}"
 
 
+def _spread_cell(value: float) -> str:
+    """`` (12 %)``: the repeats' loop-time spread (scaling.spread), nothing where unknown."""
+    return f" ({100 * value:.0f} %)" if value == value else ""
+
+
 def markdown_table(table: pd.DataFrame) -> str:
     ok = table[table.status == "ok"].copy()
     if "model" not in ok:
@@ -184,10 +190,10 @@ def markdown_table(table: pd.DataFrame) -> str:
         particle_steps_per_s=("particle_steps_per_s", "median"),
         contact_steps_per_s=("contact_steps_per_s", "median"),
         peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
-        compile_s=("compile_s", "median")).reset_index()
+        loop_spread=("loop_s", spread), compile_s=("compile_s", "median")).reset_index()
     lines = ["| particles | model | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
              "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | gain over full model | "
-             "peak RSS (MB) | runs | compile (s) |",
+             "peak RSS (MB) | runs (spread) | compile (s) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     def rate_of(r, **fixed):
         """Median rate of the row that matches ``r`` except in ``fixed`` (NaN if none ran)."""
@@ -205,5 +211,5 @@ def markdown_table(table: pd.DataFrame) -> str:
         lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
                      f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | "
                      f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_num(gain, '.2f')} | "
-                     f"{r.peak_rss_mb:.0f} | {r.runs} | {r.compile_s:.1f} |")
+                     f"{r.peak_rss_mb:.0f} | {r.runs}{_spread_cell(r.loop_spread)} | {r.compile_s:.1f} |")
     return "\n".join(lines)

@@ -134,15 +134,43 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     return table
 
 
+#: repeats of one point that spread by more than this (max - min over the median) are named
+#: in the report: the machine's speed changed between the runs (seen on a shared 2-vCPU VM:
+#: 2-thread hopper runs of 0.44 and 0.55-0.63 s in one study, the 1-thread runs within 6 %)
+SPREAD_NOTE = 0.10
+
+
+def spread(values) -> float:
+    """``(max - min) / median`` of a point's repeats (0 for one repeat, NaN for none)."""
+    v = pd.Series(values, dtype=float).dropna()
+    if v.empty:
+        return float("nan")
+    return float((v.max() - v.min()) / v.median())
+
+
 def median_table(table: pd.DataFrame) -> pd.DataFrame:
-    """One row per (engine, strategy, workers): medians of the ok repeats, and how many."""
+    """One row per (engine, strategy, workers): medians of the ok repeats, how many, and
+    the spread of their loop times (:func:`spread`)."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
             "amdahl_speedup", "mpi_imbalance"]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
+    med.insert(2, "loop_spread", g["loop_s"].agg(spread))
     return med.reset_index()
+
+
+def spread_note(med: pd.DataFrame, limit: float = SPREAD_NOTE) -> str:
+    """A sentence naming the points whose repeats spread by more than ``limit``, or ''."""
+    wide = med[med.loop_spread > limit]
+    if wide.empty:
+        return ""
+    names = ", ".join(f"{r.engine} {r.strategy} x{r.workers} ({100 * r.loop_spread:.0f} %)"
+                      for r in wide.itertuples())
+    return (f"Repeats spread by more than {100 * limit:.0f} % (max - min over the median loop "
+            f"time): {names}. The runs' speed varied (a shared machine, or loops too short to time "
+            "well); the medians carry that, and scaling.csv holds every repeat.")
 
 
 def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
@@ -159,6 +187,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
     if report_line(check):
         note += "\n\n" + report_line(check)
+    if spread_note(med):
+        note += "\n\n" + spread_note(med)
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
                     for r in failed.itertuples())
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)

@@ -2,7 +2,7 @@ import os
 from pathlib import Path
 
 from ..machine_check import report_line
-from ..scaling import run_scaling
+from ..scaling import median_table, run_scaling, spread_note
 from ..scene import load_scene
 from .args import count, counts
 
@@ -42,15 +42,18 @@ def main(args) -> int:
     out = Path(args.out or f"runs/scaling-{scene.name}")
     table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
                         repeats=args.repeats, steps=args.steps)
-    med = table[table.status == "ok"].groupby(["engine", "strategy", "workers"]).median(numeric_only=True)
-    for (e, s, w), r in med.iterrows():
+    med = median_table(table)
+    for r in med.itertuples():
         load = (f"  fullest rank {r.mpi_imbalance:.2f}x the mean"
-                if "mpi_imbalance" in r and r.mpi_imbalance == r.mpi_imbalance else "")
-        print(f"{e:<9} {s:<5} x{w:<3} loop {r.loop_s:8.3f} s  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
+                if r.mpi_imbalance == r.mpi_imbalance else "")
+        print(f"{r.engine:<9} {r.strategy:<5} x{r.workers:<3} loop {r.loop_s:8.3f} s "
+              f"(spread {100 * r.loop_spread:3.0f} %)  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
               f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}"
               + load)
     if report_line(table.attrs.get("machine_check")):
         print(report_line(table.attrs.get("machine_check")))
+    if spread_note(med):
+        print(spread_note(med))
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
