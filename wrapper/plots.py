@@ -192,6 +192,8 @@ def timings_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path
         phases += [p for p in res.timings["phase"].astype(str) if p not in phases]
     order = [p for p in PHASE_COLORS if p in phases] + [p for p in phases if p not in PHASE_COLORS]
     labels = []
+    # the longest bar sets the axis: a segment's room for a label is its share of that
+    widest = max((float(res.timings["seconds"].sum()) for _, res in runs), default=0.0)
     for y, (label, res) in enumerate(runs):
         labels.append(label)
         t = res.timings.set_index(res.timings["phase"].astype(str))
@@ -203,7 +205,7 @@ def timings_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path
             ax.barh(y, sec, left=left, color=PHASE_COLORS.get(p, None), edgecolor="white",
                     label=p if y == 0 or p not in phases[: order.index(p)] else None)
             frac = float(t.loc[p, "fraction"])
-            if frac >= 0.06:  # narrower segments have no room for a label
+            if sec >= 0.045 * widest:  # narrower segments have no room for a label
                 ax.text(left + sec / 2, y, f"{100 * frac:.0f} %", ha="center", va="center", fontsize=7,
                         color="white")
             left += sec
