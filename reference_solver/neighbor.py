@@ -256,9 +256,31 @@ def chunk_space(bounds, guess=None, used=None):
     return cap
 
 
-def fits(cap, used):
-    """Whether every chunk's entries fitted into its part of the buffer."""
-    return bool(np.all(used <= np.diff(cap)))
+def walk_in_chunks(walk, n, bounds, guess, dtypes):
+    """Build a CSR list over ``n`` particles in one parallel walk (:func:`chunk_space`).
+
+    ``walk(cap, counts, used, *bufs)`` fills one buffer per dtype of ``dtypes``, chunk
+    c from ``cap[c]`` while there is room, and writes every particle's entry count into
+    ``counts`` and every chunk's into ``used``; it is called again, once, with parts of
+    the exact size when a part was too small.  Returns ``(start (n+1,), [one array per
+    dtype, in list order], counts)``."""
+    counts = np.zeros(n, np.int64)
+    used = np.zeros(bounds.size - 1, np.int64)
+    cap = chunk_space(bounds, guess)
+    for _ in range(2):
+        bufs = [np.empty(int(cap[-1]), dt) for dt in dtypes]
+        if n:
+            walk(cap, counts, used, *bufs)
+        if np.all(used <= np.diff(cap)):
+            break
+        cap = chunk_space(bounds, guess, used)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    outs = [np.empty(int(start[-1]), dt) for dt in dtypes]
+    if n:
+        for buf, out in zip(bufs, outs):
+            compact_chunks(buf, cap, start, bounds, out)
+    return start, outs, counts
 
 
 def build_neighbor_list(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds,
@@ -266,32 +288,18 @@ def build_neighbor_list(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, 
     """Half Verlet list (by id, see the module doc) of sorted particles:
     ``(start (n+1,) int64, idx (E,) int32, owner (E,) int32)``.
 
-    One walk over the cells (:func:`_scan_lower`) into a buffer (:func:`chunk_space`,
-    ``guess`` each particle's entries in the last list).  (Before: a counting walk, a filling
+    One walk over the cells (:func:`_scan_lower`, :func:`walk_in_chunks`; ``guess``
+    each particle's entries in the last list).  (Before: a counting walk, a filling
     walk from the lower index of each pair, and a serial counting sort into the list
     of the higher index: on the hopper_small bed 566 + 883 + 80 us, one thread;
     now ~1000 us.)  The result does not depend on ``bounds``, ``guess`` or the
     thread count."""
-    n = x.shape[0]
-    counts = np.zeros(n, np.int64)
-    start = np.zeros(n + 1, np.int64)
-    used = np.zeros(bounds.size - 1, np.int64)
-    cap = chunk_space(bounds, guess)
-    for _ in range(2):
-        bidx = np.empty(int(cap[-1]), np.int32)
-        bown = np.empty(int(cap[-1]), np.int32)
-        if n:
-            _scan_lower(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds, cap,
-                        counts, bidx, bown, used)
-        if fits(cap, used):
-            break
-        cap = chunk_space(bounds, guess, used)
-    np.cumsum(counts, out=start[1:])
-    idx = np.empty(int(start[-1]), np.int32)
-    owner = np.empty(int(start[-1]), np.int32)
-    if n:
-        compact_chunks(bidx, cap, start, bounds, idx)
-        compact_chunks(bown, cap, start, bounds, owner)
+    def walk(cap, counts, used, bidx, bown):
+        _scan_lower(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds, cap,
+                    counts, bidx, bown, used)
+
+    start, (idx, owner), _ = walk_in_chunks(walk, x.shape[0], bounds, guess,
+                                            (np.int32, np.int32))
     return start, idx, owner
 
 

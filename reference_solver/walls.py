@@ -63,7 +63,7 @@ from ._jit import njit, njit_always_inline, njit_parallel, prange
 from .contact import hertz_core_select, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
-from .neighbor import chunk_space, compact_chunks, fits
+from .neighbor import walk_in_chunks
 from .pair import per_chunk_zeros
 
 PLANE = 0
@@ -435,24 +435,14 @@ def _scan_triangles(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_star
 def triangle_candidates(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start, bin_tri,
                         skin, bounds, guess=None):
     """CSR ``(start (n+1,), code (C,) int64, counts (n,))`` of every particle's candidate
-    triangles, in one walk (neighbor.chunk_space; ``guess`` each particle's candidates
+    triangles, in one walk (neighbor.walk_in_chunks; ``guess`` each particle's candidates
     at the last build).  Two walks, counting then filling, took 322 + 332 us on the
     hopper_small bed, one thread."""
-    n = x.shape[0]
-    counts = np.zeros(n, np.int64)
-    used = np.zeros(bounds.size - 1, np.int64)
-    cap = chunk_space(bounds, guess)
-    for _ in range(2):
-        buf = np.empty(int(cap[-1]), np.int64)
+    def walk(cap, counts, used, buf):
         _scan_triangles(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_start, bin_tri,
                         skin, bounds, cap, counts, buf, used)
-        if fits(cap, used):
-            break
-        cap = chunk_space(bounds, guess, used)
-    start = np.zeros(n + 1, np.int64)
-    np.cumsum(counts, out=start[1:])
-    code = np.empty(int(start[-1]), np.int64)
-    compact_chunks(buf, cap, start, bounds, code)
+
+    start, (code,), counts = walk_in_chunks(walk, x.shape[0], bounds, guess, (np.int64,))
     return start, code, counts
 
 
