@@ -221,7 +221,7 @@ def _scan_lower(x, radius, pid, lo, inv, ncell, slab, cell_start, skin, bounds, 
 @njit_parallel
 def compact_chunks(buf, cap, start, bounds, out):
     """Copy chunk c's entries (``buf`` from ``cap[c]`` on) to their place ``out[start[bounds[c]]:]``
-    of a CSR list: the second half of a one-walk list build (:func:`chunk_space`)."""
+    of a CSR list: the second half of a one-walk list build (:func:`walk_in_chunks`)."""
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         src = cap[c]

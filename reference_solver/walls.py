@@ -411,7 +411,7 @@ def _scan_triangles(x, radius, dead, tri, normals, lo, inv_bsize, nbin, bin_star
                     skin, bounds, cap, counts, buf, used):
     """Each live particle's candidate triangles (those of its bin closer than its radius
     plus the skin), in bin order, written by chunk c from ``cap[c]`` while there is
-    room; ``counts`` and ``used`` are complete (see neighbor.chunk_space)."""
+    room; ``counts`` and ``used`` are complete (see neighbor.walk_in_chunks)."""
     nchunk = bounds.size - 1
     for c in prange(nchunk):
         pos = cap[c]
