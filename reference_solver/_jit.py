@@ -22,6 +22,9 @@ from __future__ import annotations
 import os
 
 import numba
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 # Threading layer: numba prefers TBB when it is installed, but TBB's per-call
 # arena set-up made a 2-thread prange launch cost 0.4-0.8 ms here against a few
@@ -121,3 +124,14 @@ njit_always_inline = numba.njit(inline="always", **JIT)
 njit_parallel = numba.njit(parallel=True, **JIT)
 
 prange = numba.prange
+
+
+@intrinsic
+def cycles(typingctx):
+    """The CPU's cycle counter (``llvm.readcyclecounter``: the TSC on x86-64, a
+    constant rate), for the phase timers of compiled code (numba has no clock)."""
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+        return builder.call(fn, [])
+    return types.int64(), codegen

@@ -163,100 +163,102 @@ def kinetic_energy(v, mass, dead):
     return 0.5 * t
 
 
-@njit_parallel
-def final_then_initial(x, x_old, v, omega, f, torque, dtfm, dtirot, dead, lo, hi,
-                       outlet, exit_flag, bounds, nexit, err_final, dt, x_build, skin,
-                       maxdisp, err_initial):
-    """``final_integrate`` of step n fused with ``initial_integrate`` of step n+1.
+@njit
+def final_then_initial_range(c, i0, i1, x, x_old, v, omega, f, torque, dtfm, dtirot, dead, lo,
+                             hi, outlet, exit_flag, nexit, err_final, dt, x_build, skin, maxdisp,
+                             err_initial):
+    """``final_integrate`` of step n fused with ``initial_integrate`` of step n+1, for
+    particles ``i0 <= i < i1`` as chunk ``c``.
 
     Nothing happens between the two in a LIGGGHTS step sequence (no output,
     no force change), so doing both in one pass over the particles gives the
     same bits while reading and writing the state once instead of twice.
-    Checks of the final half are reported in ``err_final`` (step n), the
-    displacement guard in ``err_initial`` (step n+1).
+    Checks of the final half are reported in row c of ``err_final`` (step n),
+    the displacement guard in row c of ``err_initial`` (step n+1); the
+    chunk's outlet count goes to ``nexit[c]``, its largest squared
+    displacement since the build to ``maxdisp[c]``.  Each chunk runs it
+    after its wall forces, in ``finish.finish_forces``.
     """
-    nchunk = bounds.size - 1
     oax = int(outlet[0])
     opos = outlet[1]
     odir = outlet[2]
     skinsq = skin * skin
-    for c in prange(nchunk):
-        cnt = 0
-        mx = 0.0
-        for i in range(bounds[c], bounds[c + 1]):
-            a = dtfm[i]
-            b = dtirot[i]
-            f0 = f[i, 0]
-            f1 = f[i, 1]
-            f2 = f[i, 2]
-            t0 = torque[i, 0]
-            t1 = torque[i, 1]
-            t2 = torque[i, 2]
-            # final_integrate of step n
-            v0 = v[i, 0] + a * f0
-            v1 = v[i, 1] + a * f1
-            v2 = v[i, 2] + a * f2
-            w0 = omega[i, 0] + b * t0
-            w1 = omega[i, 1] + b * t1
-            w2 = omega[i, 2] + b * t2
-            p0 = x[i, 0]
-            p1 = x[i, 1]
-            p2 = x[i, 2]
-            if dead[i] == 0:
-                s = p0 + p1 + p2 + v0 + v1 + v2 + w0 + w1 + w2
-                if not math.isfinite(s):
-                    if err_final[c, 0] == 0.0:
-                        err_final[c, 0] = NONFINITE
-                        err_final[c, 1] = i
-                        err_final[c, 2] = math.nan
-                elif (p0 < lo[0] or p0 > hi[0] or p1 < lo[1] or p1 > hi[1]
-                        or p2 < lo[2] or p2 > hi[2]):
-                    if err_final[c, 0] == 0.0:
-                        err_final[c, 0] = LEFT_DOMAIN
-                        err_final[c, 1] = i
-                        err_final[c, 2] = math.nan
-                elif oax >= 0:
-                    before = x_old[i, oax]
-                    now = x[i, oax]
-                    if odir < 0.0:
-                        crossed = before >= opos and now < opos
-                    else:
-                        crossed = before <= opos and now > opos
-                    if crossed:
-                        exit_flag[i] = 1
-                        cnt += 1
-            # initial_integrate of step n+1 (forces unchanged in between)
-            x_old[i, 0] = p0
-            x_old[i, 1] = p1
-            x_old[i, 2] = p2
-            v0 = v0 + a * f0
-            v1 = v1 + a * f1
-            v2 = v2 + a * f2
-            v[i, 0] = v0
-            v[i, 1] = v1
-            v[i, 2] = v2
-            n0 = p0 + dt * v0
-            n1 = p1 + dt * v1
-            n2 = p2 + dt * v2
-            x[i, 0] = n0
-            x[i, 1] = n1
-            x[i, 2] = n2
-            omega[i, 0] = w0 + b * t0
-            omega[i, 1] = w1 + b * t1
-            omega[i, 2] = w2 + b * t2
-            d0 = n0 - x_build[i, 0]
-            d1 = n1 - x_build[i, 1]
-            d2 = n2 - x_build[i, 2]
-            dsq = d0 * d0 + d1 * d1 + d2 * d2
-            if dsq > mx:
-                mx = dsq
-            s0 = n0 - p0
-            s1 = n1 - p1
-            s2 = n2 - p2
-            ssq = s0 * s0 + s1 * s1 + s2 * s2
-            if ssq > skinsq and err_initial[c, 0] == 0.0:
-                err_initial[c, 0] = MOVED_TOO_FAR
-                err_initial[c, 1] = i
-                err_initial[c, 2] = math.sqrt(ssq) / skin
-        nexit[c] = cnt
-        maxdisp[c] = mx
+    cnt = 0
+    mx = 0.0
+    for i in range(i0, i1):
+        a = dtfm[i]
+        b = dtirot[i]
+        f0 = f[i, 0]
+        f1 = f[i, 1]
+        f2 = f[i, 2]
+        t0 = torque[i, 0]
+        t1 = torque[i, 1]
+        t2 = torque[i, 2]
+        # final_integrate of step n
+        v0 = v[i, 0] + a * f0
+        v1 = v[i, 1] + a * f1
+        v2 = v[i, 2] + a * f2
+        w0 = omega[i, 0] + b * t0
+        w1 = omega[i, 1] + b * t1
+        w2 = omega[i, 2] + b * t2
+        p0 = x[i, 0]
+        p1 = x[i, 1]
+        p2 = x[i, 2]
+        if dead[i] == 0:
+            s = p0 + p1 + p2 + v0 + v1 + v2 + w0 + w1 + w2
+            if not math.isfinite(s):
+                if err_final[c, 0] == 0.0:
+                    err_final[c, 0] = NONFINITE
+                    err_final[c, 1] = i
+                    err_final[c, 2] = math.nan
+            elif (p0 < lo[0] or p0 > hi[0] or p1 < lo[1] or p1 > hi[1]
+                    or p2 < lo[2] or p2 > hi[2]):
+                if err_final[c, 0] == 0.0:
+                    err_final[c, 0] = LEFT_DOMAIN
+                    err_final[c, 1] = i
+                    err_final[c, 2] = math.nan
+            elif oax >= 0:
+                before = x_old[i, oax]
+                now = x[i, oax]
+                if odir < 0.0:
+                    crossed = before >= opos and now < opos
+                else:
+                    crossed = before <= opos and now > opos
+                if crossed:
+                    exit_flag[i] = 1
+                    cnt += 1
+        # initial_integrate of step n+1 (forces unchanged in between)
+        x_old[i, 0] = p0
+        x_old[i, 1] = p1
+        x_old[i, 2] = p2
+        v0 = v0 + a * f0
+        v1 = v1 + a * f1
+        v2 = v2 + a * f2
+        v[i, 0] = v0
+        v[i, 1] = v1
+        v[i, 2] = v2
+        n0 = p0 + dt * v0
+        n1 = p1 + dt * v1
+        n2 = p2 + dt * v2
+        x[i, 0] = n0
+        x[i, 1] = n1
+        x[i, 2] = n2
+        omega[i, 0] = w0 + b * t0
+        omega[i, 1] = w1 + b * t1
+        omega[i, 2] = w2 + b * t2
+        d0 = n0 - x_build[i, 0]
+        d1 = n1 - x_build[i, 1]
+        d2 = n2 - x_build[i, 2]
+        dsq = d0 * d0 + d1 * d1 + d2 * d2
+        if dsq > mx:
+            mx = dsq
+        s0 = n0 - p0
+        s1 = n1 - p1
+        s2 = n2 - p2
+        ssq = s0 * s0 + s1 * s1 + s2 * s2
+        if ssq > skinsq and err_initial[c, 0] == 0.0:
+            err_initial[c, 0] = MOVED_TOO_FAR
+            err_initial[c, 1] = i
+            err_initial[c, 2] = math.sqrt(ssq) / skin
+    nexit[c] = cnt
+    maxdisp[c] = mx

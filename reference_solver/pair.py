@@ -23,9 +23,9 @@ Two parallel strategies, chosen by ``Simulation(strategy=...)``:
 
 ``pair`` (pair-once, the method of the OpenMP report)
     Half list (each pair once).  Each chunk of particles (one per thread)
-    accumulates into its own force/torque buffer; :func:`reduce_buffers`
+    accumulates into its own force/torque buffer; :func:`reduce_range`
     sums the buffers in parallel over particles and zeroes them for the next
-    step.  The result depends on the thread count only through the order of
+    step (in ``finish.finish_forces``, the region of the wall forces).  The result depends on the thread count only through the order of
     the floating-point sums (rounding level).
 
 How a chunk is processed (both strategies)
@@ -521,43 +521,33 @@ def make_scratch(nchunk):
             per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.uint8))
 
 
-@njit
-def boundary_particles(nb_start, rev_start, rev_idx, bounds, pend):
-    """Each chunk's *boundary* particles, for :func:`pair_forces_owner`: those named by
-    entries of later chunks' lists (with one chunk: none).
+@njit_parallel
+def boundary_particles(nb_start, rev_start, rev_idx, bounds, first):
+    """Each particle's first entry from a *later* chunk, for :func:`pair_forces_owner`:
+    ``first[i]`` the position in ``rev_idx`` of the first entry of a later
+    chunk's lists naming i, or -1 where none does (with one chunk: all -1).
 
-    They depend only on the list and the chunks, so they are found once per list
-    build.  ``pend`` (n, 2): chunk c's boundary particles in ``pend[lo:hi]``
-    (``lo, hi = bounds[c], bounds[c + 1]``), in increasing order, ended by a
-    row (-1, -1) unless they fill the range; column 0 the particle, column 1
-    the position in ``rev_idx`` of its first entry from a later chunk."""
+    Particles with such entries are the chunk's *boundary* particles; they
+    depend only on the list and the chunks, so they are found once per list
+    build."""
     nchunk = bounds.size - 1
-    kend = nb_start[bounds[nchunk]]
-    for c in range(nchunk):
-        lo = bounds[c]
-        hi = bounds[c + 1]
-        khi = nb_start[hi]
-        npend = 0
-        if khi < kend:
-            for i in range(lo, hi):
-                r1 = rev_start[i + 1]
-                if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
-                    r0 = rev_start[i]
-                    while rev_idx[r0] < khi:
-                        r0 += 1
-                    pend[lo + npend, 0] = i
-                    pend[lo + npend, 1] = r0
-                    npend += 1
-        if npend < hi - lo:
-            pend[lo + npend, 0] = -1
-            pend[lo + npend, 1] = -1
+    for c in prange(nchunk):
+        khi = nb_start[bounds[c + 1]]
+        for i in range(bounds[c], bounds[c + 1]):
+            first[i] = -1
+            r1 = rev_start[i + 1]
+            if r1 > rev_start[i] and rev_idx[r1 - 1] >= khi:
+                r0 = rev_start[i]
+                while rev_idx[r0] < khi:
+                    r0 += 1
+                first[i] = r0
 
 
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc, mono,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, row_of, rev_start, rev_idx, pend):
+                      overlap_fraction, err, scratch, res, row_of, first):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
     Every particle sums its contacts in the order of the list entries (entry
@@ -569,13 +559,15 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     both shares at once to the particles of the chunk.  The entries naming a
     particle from other lists come after its own (``rev_start/rev_idx``, in
     entry order), so the only additions missing at the end of a chunk are those
-    of entries of *later* chunks, to the chunk's *boundary* particles (listed
-    in ``pend`` (n, 2), see :func:`boundary_particles`).  Those shares are
+    of entries of *later* chunks, to the chunk's *boundary* particles (those
+    with ``first[i] >= 0``, see :func:`boundary_particles`).  Those shares are
     stored in rows of ``res`` (E+1, 6) (force, torque), the row number in
-    ``row_of[k]``, and added after every chunk is done, in entry order; the
-    second loop clears every ``row_of[k]`` it reads, so an entry that does not
-    touch now reads row 0 (zeros) and ``row_of`` is all zero between calls
-    (it must be zero when the list is made).  So the
+    ``row_of[k]``, and added after every chunk is done, in entry order, by
+    :func:`boundary_sum` (in ``finish.finish_forces``, the next parallel
+    region), which also adds their gravity; it clears every ``row_of[k]`` it
+    reads, so an entry that does not touch now reads row 0 (zeros) and
+    ``row_of`` is all zero between calls (it must be zero when the list is
+    made).  So the
     additions and their order are the same for any chunking: the forces are
     bit-identical for any thread count (with one thread there are no rows,
     and the additions are those of the pair strategy), and no particle is
@@ -631,56 +623,50 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                          nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, row_of,
                          row, lo, overlap_fraction, err)
-        # gravity after the pair forces (boundary particles, in ``pend`` in increasing
-        # order: after the loop below)
-        pp = lo
+        # gravity after the pair forces (boundary particles: in boundary_sum, after
+        # their shares from later chunks)
         for i in range(lo, hi):
-            if pp < hi and pend[pp, 0] == i:
-                pp += 1
+            if first[i] >= 0:
                 continue
             m = mass[i]
             f[i, 0] = f[i, 0] + m * gx
             f[i, 1] = f[i, 1] + m * gy
             f[i, 2] = f[i, 2] + m * gz
-    # chunk c's boundary particles are summed in iteration c + 1: with numba's static
-    # split (one block of iterations per thread, in order; not with chunks_per_thread's
-    # dynamic hand-out) that is the thread that ran chunk c + 1 above and wrote most of
-    # their rows, still in its cache.  Summed in iteration c, the hopper_small bed's 377
-    # (of 3000) took 11 us more per step on 2 threads.  Any order gives the same bits.
-    for cn in prange(nchunk):
-        if cn == 0:
-            continue
-        c = cn - 1
-        for t in range(bounds[c], bounds[c + 1]):
-            i = pend[t, 0]
-            if i < 0:
-                break
-            fx = f[i, 0]
-            fy = f[i, 1]
-            fz = f[i, 2]
-            tx = torque[i, 0]
-            ty = torque[i, 1]
-            tz = torque[i, 2]
-            # the entries of later chunks naming i, in entry order; one that is not
-            # touching now reads row 0 (zeros).  Clearing the row number once read
-            # keeps row_of all zero between calls, so no distance test is needed here
-            for r in range(pend[t, 1], rev_start[i + 1]):
-                k = rev_idx[r]
-                rw = row_of[k]
-                row_of[k] = 0
-                fx += res[rw, 0]
-                fy += res[rw, 1]
-                fz += res[rw, 2]
-                tx += res[rw, 3]
-                ty += res[rw, 4]
-                tz += res[rw, 5]
-            m = mass[i]
-            f[i, 0] = fx + m * gx
-            f[i, 1] = fy + m * gy
-            f[i, 2] = fz + m * gz
-            torque[i, 0] = tx
-            torque[i, 1] = ty
-            torque[i, 2] = tz
+
+
+@njit_always_inline
+def boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f, torque):
+    """Finish boundary particle i of :func:`pair_forces_owner` once every chunk is
+    done: add the shares of the later chunks' entries naming it (from
+    ``rev_idx[r0:]``, in entry order), then its gravity.
+
+    An entry that is not touching now reads row 0 (zeros).  Clearing the row
+    number once read keeps ``row_of`` all zero between calls, so no distance
+    test is needed here.  In which parallel chunk this runs does not change
+    the bits."""
+    fx = f[i, 0]
+    fy = f[i, 1]
+    fz = f[i, 2]
+    tx = torque[i, 0]
+    ty = torque[i, 1]
+    tz = torque[i, 2]
+    for r in range(r0, rev_start[i + 1]):
+        k = rev_idx[r]
+        rw = row_of[k]
+        row_of[k] = 0
+        fx += res[rw, 0]
+        fy += res[rw, 1]
+        fz += res[rw, 2]
+        tx += res[rw, 3]
+        ty += res[rw, 4]
+        tz += res[rw, 5]
+    m = mass[i]
+    f[i, 0] = fx + m * gx
+    f[i, 1] = fy + m * gy
+    f[i, 2] = fz + m * gz
+    torque[i, 0] = tx
+    torque[i, 1] = ty
+    torque[i, 2] = tz
 
 
 @njit_parallel
@@ -690,7 +676,7 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     """Pair-once forces from a half neighbour list into per-thread buffers.
 
     ``buf`` (nchunk, n, 6) holds force (N) and torque (N m) per chunk and
-    particle; it must be zero on entry (``reduce_buffers`` leaves it so).
+    particle; it must be zero on entry (:func:`reduce_range` leaves it so).
     Chunk c writes only ``buf[c]``.  Other arguments as in
     :func:`pair_forces_owner`.
     """
@@ -717,43 +703,38 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
                             err)
 
 
-@njit_parallel
-def reduce_buffers(buf, mass, gravity, f, torque, bounds):
-    """``f = sum_c buf[c, :, :3] + m g`` and ``torque = sum_c buf[c, :, 3:]``; zero ``buf``.
+@njit_always_inline
+def reduce_range(i0, i1, buf, mass, gx, gy, gz, f, torque):
+    """``f = sum_c buf[c, :, :3] + m g`` and ``torque = sum_c buf[c, :, 3:]`` for
+    particles ``i0 <= i < i1``, zeroing their rows of ``buf``.
 
-    Parallel over particles (chunked by ``bounds``), so the reduction and the
-    zeroing -- serial phases in the report's profile -- scale with threads.
-    """
-    nchunk = bounds.size - 1
+    Run per chunk inside ``finish.finish_forces``, so the reduction and the
+    zeroing -- serial phases in the report's profile -- scale with threads."""
     nbuf = buf.shape[0]
-    gx = gravity[0]
-    gy = gravity[1]
-    gz = gravity[2]
-    for c in prange(nchunk):
-        for i in range(bounds[c], bounds[c + 1]):
-            s0 = buf[0, i, 0]
-            s1 = buf[0, i, 1]
-            s2 = buf[0, i, 2]
-            s3 = buf[0, i, 3]
-            s4 = buf[0, i, 4]
-            s5 = buf[0, i, 5]
-            for t in range(1, nbuf):
-                s0 += buf[t, i, 0]
-                s1 += buf[t, i, 1]
-                s2 += buf[t, i, 2]
-                s3 += buf[t, i, 3]
-                s4 += buf[t, i, 4]
-                s5 += buf[t, i, 5]
-            for t in range(nbuf):
-                for d in range(6):
-                    buf[t, i, d] = 0.0
-            m = mass[i]
-            f[i, 0] = s0 + m * gx
-            f[i, 1] = s1 + m * gy
-            f[i, 2] = s2 + m * gz
-            torque[i, 0] = s3
-            torque[i, 1] = s4
-            torque[i, 2] = s5
+    for i in range(i0, i1):
+        s0 = buf[0, i, 0]
+        s1 = buf[0, i, 1]
+        s2 = buf[0, i, 2]
+        s3 = buf[0, i, 3]
+        s4 = buf[0, i, 4]
+        s5 = buf[0, i, 5]
+        for t in range(1, nbuf):
+            s0 += buf[t, i, 0]
+            s1 += buf[t, i, 1]
+            s2 += buf[t, i, 2]
+            s3 += buf[t, i, 3]
+            s4 += buf[t, i, 4]
+            s5 += buf[t, i, 5]
+        for t in range(nbuf):
+            for d in range(6):
+                buf[t, i, d] = 0.0
+        m = mass[i]
+        f[i, 0] = s0 + m * gx
+        f[i, 1] = s1 + m * gy
+        f[i, 2] = s2 + m * gz
+        torque[i, 0] = s3
+        torque[i, 1] = s4
+        torque[i, 2] = s5
 
 
 @njit

@@ -18,7 +18,11 @@ One time step, as LAMMPS' ``Verlet::run`` orders it:
 Inside a run, step n's ``final_integrate`` and step n+1's
 ``initial_integrate`` are done in one fused pass over the particles (nothing
 happens between them; same bits, half the memory traffic), except where the
-state after the step is observed (last step, callback).
+state after the step is observed (last step, callback).  After the pair
+kernel, the rest of a step (the owner strategy's boundary sums or the pair
+strategy's reduction, the walls, the fused integration) runs chunk by chunk
+in one parallel region (finish.py): every particle gets the same additions in
+the same order, with two fork-joins a step instead of four.
 
 Every :meth:`Simulation.run` starts with LIGGGHTS' *setup*: a neighbour
 build and a force evaluation in which the shear history is not advanced
@@ -39,20 +43,21 @@ import numpy as np
 from . import errors as _err
 from . import stepper
 from .errors import SimulationError
-from .integrate import (final_integrate, final_then_initial, initial_integrate,
-                        integration_factors, kinetic_energy)
+from .finish import NFCYC, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
+from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        slab_rows, sort_by_cell, transfer_pair_history, transfer_wall_history)
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
-                   pair_forces_owner, per_chunk_zeros, reduce_buffers, reverse_list)
+                   pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, triangle_candidates,
                     fill_primitive_candidates, make_wall_scratch,
-                    mesh_wall_forces,
-                    primitive_wall_forces, triangle_edges, triangle_normals)
+                    triangle_edges, triangle_normals)
 
 TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
+#: work weights of the finishing region's split (see Simulation._rebuild)
+FIN_INTEGRATE, FIN_SHARE, FIN_REDUCE = 2.0, 1.0, 1.0
 STRATEGIES = ("owner", "pair")
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -221,7 +226,8 @@ class Simulation:
         self._empty_lists()
         self._bounds = np.zeros(nchunk + 1, np.int64)  # by particles (integration)
         self._bounds_pair = self._bounds.copy()  # by pair work
-        self._bounds_wall = self._bounds.copy()  # by wall work
+        self._bounds_finish = self._bounds.copy()  # by wall and integration work (finish.py)
+        self._fcyc = np.zeros((nchunk, NFCYC), np.int64)
         self._buf = np.zeros((nchunk, 0, 6))
         self._pair_scratch = make_scratch(nchunk)
         self._scr_f = per_chunk_zeros(nchunk, (1, 4))
@@ -575,14 +581,23 @@ class Simulation:
                 rebuilt = True
             t1 = perf()
             timers["neigh"] += t1 - t0
-            self._forces(update=True, timers=timers)
+            last = s == nsteps  # (s was advanced at the top of this iteration)
+            due = callback is not None and every and (self.step_count % every == 0)
+            # final_integrate of this step and initial_integrate of the next in one pass,
+            # inside the walls' parallel region (finish.py), unless the state after this
+            # step is observed
+            fused = not (last or due)
+            self._forces(update=True, timers=timers, integrate=fused)
             if self._movers and not rebuilt:
                 # LIGGGHTS decides at this step and rebuilds at the next one
                 self._mesh_rebuild = self._mesh_moved_far()
-            last = s == nsteps  # (s was advanced at the top of this iteration)
-            due = callback is not None and every and self.step_count % every == 0
-            t2 = perf()
-            if last or due:
+            if fused:
+                if self._movers:
+                    t2 = perf()
+                    self._move_meshes()
+                    timers["integrate"] += perf() - t2
+                self._end_step(timers)
+            else:
                 self._final(timers)
                 if due:
                     t = perf()
@@ -590,18 +605,6 @@ class Simulation:
                     timers["output"] += perf() - t
                 if not last:
                     self._initial(timers)
-            else:
-                # final_integrate of this step and initial_integrate of the next in one pass
-                numba.set_num_threads(self.threads)
-                final_then_initial(self._x, self._x_old, self._v, self._omega, self._f,
-                                   self._torque, self._dtfm, self._dtirot, self._dead,
-                                   self.domain_lo, self.domain_hi, self._outlet, self._exit,
-                                   self._bounds, self._nexit, self._err, self.dt, self._x_build,
-                                   self.skin, self._maxdisp, self._err_next)
-                if self._movers:
-                    self._move_meshes()
-                timers["integrate"] += perf() - t2
-                self._end_step(timers)
 
     def _end_step(self, timers):
         """After a fused final + initial integration: its checks, the outlet, the step count."""
@@ -616,28 +619,16 @@ class Simulation:
     def _drive(self, nmax, timers):
         """Up to ``nmax`` plain steps in compiled code (:func:`stepper.drive`); the
         cycle counts of its phases become seconds of the timers."""
-        owner = self.strategy == "owner"
         numba.set_num_threads(self.threads)  # as before each parallel call (a callback may change it)
         cyc = np.zeros(stepper.NCYC, np.int64)
-        prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
-                self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
-                self._pwtype, self._wall_scratch)
-        mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
-                self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
-                self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
-                self._tlen, self._wall_scratch)
+        owner_fin, buf, prim, mesh, integ = self._finish_args(True)
         t0 = _time.perf_counter()
         done, why = stepper.drive(
-            nmax, (self._res, self._row_of, self._rev_start, self._rev_idx, self._pend)
-            if owner else None,
-            None if owner else self._buf, self._x, self._x_old, self._v, self._omega, self._f,
-            self._torque, self._radius, self._mass, self._ptype, self._dead, self._dtfm,
-            self._dtirot, self._x_build, self._exit, self._nb_owner, self._nb_start,
+            nmax, owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
+            self._torque, self._radius, self._mass, self._ptype, self._nb_owner, self._nb_start,
             self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
-            self._mono, self.gravity, self._bounds, self._bounds_pair, self._bounds_wall,
-            self._pair_scratch, prim, mesh, self.domain_lo, self.domain_hi, self._outlet, self.dt,
-            True, self.skin,
-            self.overlap_fraction, self._err, self._err_next, self._nexit, self._maxdisp, cyc)
+            self._mono, self.gravity, self._bounds_pair, self._bounds_finish, self._pair_scratch,
+            prim, mesh, integ, self.dt, True, self.overlap_fraction, self._err, self._fcyc, cyc)
         wall = _time.perf_counter() - t0
         self.step_count += done
         total = int(cyc[stepper.C_TOTAL])
@@ -650,6 +641,25 @@ class Simulation:
         else:
             timers["other"] += wall
         return done, why
+
+    def _finish_args(self, integrate):
+        """The strategy's, walls' and integration arguments of :func:`finish.finish_forces`
+        (and :func:`stepper.drive`); ``integrate``: fuse this step's final and the next
+        step's initial integration into it."""
+        owner_fin = ((self._res, self._row_of, self._rev_start, self._rev_idx, self._first)
+                     if self.strategy == "owner" else None)
+        buf = None if self.strategy == "owner" else self._buf
+        prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
+                self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
+                self._pwtype, self._wall_scratch)
+        mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
+                self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
+                self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
+                self._tlen, self._wall_scratch)
+        integ = (bool(integrate), self._dtfm, self._dtirot, self._dead, self.domain_lo,
+                 self.domain_hi, self._outlet, self._exit, self._nexit, self._x_build, self.skin,
+                 self._maxdisp, self._err_next)
+        return owner_fin, buf, prim, mesh, integ
 
     def _initial(self, timers):
         """Begin a step: ``initial_integrate`` (half kick + drift)."""
@@ -689,7 +699,9 @@ class Simulation:
         self._check_errors()
         self._dirty = False
 
-    def _forces(self, update, timers=None):
+    def _forces(self, update, timers=None, integrate=False):
+        """Pair forces, then (:func:`finish.finish_forces`) walls and, with ``integrate``,
+        this step's final and the next step's initial integration."""
         perf = _time.perf_counter
         t0 = perf()
         if self.strategy == "owner":
@@ -698,34 +710,28 @@ class Simulation:
                               self.table, self._roll, self._pconst, self._mono, self.dt, update,
                               self.gravity, self._f, self._torque, self._bounds_pair,
                               self.overlap_fraction, self._err, self._pair_scratch, self._res,
-                              self._row_of, self._rev_start, self._rev_idx, self._pend)
+                              self._row_of, self._first)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
                              self.table, self._roll, self._pconst, self._mono, self.dt, update,
                              self._buf, self._bounds_pair, self.overlap_fraction, self._err,
                              self._pair_scratch)
-            reduce_buffers(self._buf, self._mass, self.gravity, self._f, self._torque, self._bounds)
         t1 = perf()
-        if self._pkind.size and self._wp_code.size:
-            primitive_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius,
-                                  self._mass, self._ptype, self._wp_start, self._wp_code,
-                                  self._wp_hist, self._wp_touch, self._pkind, self._paxis,
-                                  self._pparam, self._pwtype, self.table, self._roll, self.dt,
-                                  update, self._f, self._torque, self._bounds_wall,
-                                  self.overlap_fraction, self._err, self._wall_scratch)
-        if self._tri.shape[0] and self._wt_code.size:
-            mesh_wall_forces(self._x, self._x_old, self._v, self._omega, self._radius, self._mass,
-                             self._ptype, self._wt_start, self._wt_code, self._wt_hist,
-                             self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
-                             self._copl[0], self._copl[1], self.table, self._roll, self.dt,
-                             update, self._f, self._torque, self._bounds_wall, self._scr_f,
-                             self._scr_i, self.overlap_fraction, self._err,
-                             self._tvel, self._tedge, self._tlen, self._wall_scratch)
+        owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
+        finish_forces(owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
+                      self._torque, self._radius, self._mass, self._ptype, self.table, self._roll,
+                      self.gravity, self.dt, update, self.overlap_fraction, self._err, prim, mesh,
+                      integ, self._bounds_finish, self._fcyc)
         if timers is not None:
             t2 = perf()
             timers["pair"] += t1 - t0
-            timers["walls"] += t2 - t1
+            # the finishing region's time in the shares of its chunks' parts
+            parts = self._fcyc.sum(axis=0).astype(float)
+            share = parts / parts.sum() if parts.sum() > 0 else np.array([0.0, 1.0, 0.0])
+            timers["pair"] += (t2 - t1) * share[F_PAIR]
+            timers["walls"] += (t2 - t1) * share[F_WALLS]
+            timers["integrate"] += (t2 - t1) * share[F_INTEGRATE]
 
     def _check_errors(self, err=None):
         if err is None:
@@ -798,7 +804,7 @@ class Simulation:
         self._rev_idx = np.zeros(0, np.int64)
         self._res = np.zeros((1, 6))
         self._row_of = np.zeros(0, np.int64)
-        self._pend = np.zeros((0, 2), np.int64)
+        self._first = np.zeros(0, np.int64)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
         self._wp_start = np.zeros(1, np.int64)
@@ -875,7 +881,7 @@ class Simulation:
             self._res = np.empty((idx.size + 1, 6))
             self._res[0] = 0.0
             self._row_of = np.zeros(idx.size, np.int64)
-            self._pend = np.empty((n, 2), np.int64)
+            self._first = np.empty(n, np.int64)
 
         # primitive wall candidates
         if self._pkind.size and n:
@@ -935,21 +941,30 @@ class Simulation:
             self._wt_touch = np.zeros(0, np.uint8)
 
         # chunks balanced by work (the static equivalent of schedule(dynamic)), each
-        # phase by its own: the phases are separate parallel regions, and one split
-        # for their sum left the pair phase 1.09x and the walls the other way
-        # imbalanced on the hopper (bottom particles: fewer pairs, more walls).
-        # Weights: a touching pair costs ~6 list entries, a triangle ~3 planes.
+        # parallel region by its own: one split for the pair and wall work together left
+        # the pair phase 1.09x and the walls the other way imbalanced on the hopper
+        # (bottom particles: fewer pairs, more walls).  Pair weights: a touching pair
+        # costs ~6 list entries; wall weights: a triangle candidate ~3 primitive ones.
         touching = np.zeros(n, np.int64)
         if n:
             count_touching(self._x, self._radius, self._nb_start, self._nb_idx, self._nb_owner,
                            bounds0, touching)
         self._bounds = bounds0
         self._bounds_pair = balanced_bounds(1.0 + np.diff(self._nb_start) + 6.0 * touching, nchunk)
+        # the finishing region (finish.py), in the units of the wall weights above (a
+        # triangle candidate 3, a primitive 1); measured on the hopper (cycles per
+        # chunk, finish.py's fcyc): a triangle candidate 56-58 cycles, a particle's
+        # integration 37, a share a boundary particle collects from a later chunk
+        # 15-22, the pair strategy's reduction 17 a particle
+        work = FIN_INTEGRATE + np.diff(self._wp_start) + 3.0 * np.diff(self._wt_start)
         if self.strategy == "owner" and n:
             boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
-                               self._pend)
-        self._bounds_wall = balanced_bounds(0.1 + np.diff(self._wp_start)
-                                            + 3.0 * np.diff(self._wt_start), nchunk)
+                               self._first)
+            later = self._rev_start[1:] - self._first
+            work += FIN_SHARE * np.where(self._first >= 0, later, 0)
+        elif self.strategy == "pair":
+            work += FIN_REDUCE
+        self._bounds_finish = balanced_bounds(work, nchunk)
         self._x_build = self._x.copy()
         if self.strategy == "pair" and self._buf.shape[1] != n:
             self._buf = np.zeros((nchunk, n, 6))

@@ -14,18 +14,17 @@ Phase timers: numba has no clock in compiled code, so :func:`drive` counts
 CPU cycles (``llvm.readcyclecounter``, the TSC: constant rate on x86-64) per
 phase into ``cyc``; the caller converts them to seconds with the wall time of
 the whole call (cycles x wall / total cycles), so that the phases add up to
-the measured wall time.
+the measured wall time.  The walls and the integration share one parallel
+region (:func:`finish.finish_forces`); its time is split between them (and the
+pair phase, for the owner strategy's boundary sums or the pair strategy's
+reduction) in the shares of the cycles its chunks spent in each part.
 """
 from __future__ import annotations
 
-from llvmlite import ir
-from numba.core import cgutils, types
-from numba.extending import intrinsic
-
+from ._jit import cycles as _cycles
 from ._jit import njit
-from .integrate import final_then_initial
-from .pair import pair_forces_half, pair_forces_owner, reduce_buffers
-from .walls import mesh_wall_forces, primitive_wall_forces
+from .finish import F_INTEGRATE, F_PAIR, finish_forces
+from .pair import pair_forces_half, pair_forces_owner
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
 C_NEIGH, C_PAIR, C_WALLS, C_INTEGRATE, C_TOTAL = 0, 1, 2, 3, 4
@@ -33,16 +32,6 @@ NCYC = 5
 
 #: why :func:`drive` returned
 DONE, REBUILD_DUE, EVENT = 0, 1, 2
-
-
-@intrinsic
-def _cycles(typingctx):
-    """The CPU's cycle counter (``llvm.readcyclecounter``)."""
-    def codegen(context, builder, signature, args):
-        fnty = ir.FunctionType(ir.IntType(64), [])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
-        return builder.call(fn, [])
-    return types.int64(), codegen
 
 
 @njit
@@ -54,10 +43,10 @@ def _any_nonzero(a):
 
 
 @njit
-def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, dead,
-          dtfm, dtirot, x_build, exit_flag, nb_owner, nb_start, nb_idx, hist, touch, table,
-          roll, pc, mono, gravity, bounds, bounds_pair, bounds_wall, scratch, prim, mesh, lo, hi,
-          outlet, dt, update, skin, overlap_fraction, err, err_next, nexit, maxdisp, cyc):
+def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
+          nb_start, nb_idx, hist, touch, table, roll, pc, mono, gravity, bounds_pair,
+          bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
+          cyc):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
     ``done`` steps were completed (the caller adds them to its step count).
@@ -65,18 +54,19 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     step needs a list rebuild first: nothing of it was done), or
     :data:`EVENT` (the next step ran its forces and fused integration, and an
     error flag or an outlet crossing needs the caller: it finishes that step).
-    ``owner_data`` = ``(res, row_of, rev_start, rev_idx, pend)`` for the owner
+    ``owner_data`` = ``(res, row_of, rev_start, rev_idx, first)`` for the owner
     strategy, with ``buf`` None; None with the pair strategy's ``buf``.
-    ``prim`` / ``mesh``: a flag (walls of that kind to evaluate) and the
-    arguments of :func:`primitive_wall_forces` / :func:`mesh_wall_forces`.
-    ``update`` is True (a run step advances the shear history); it is an argument,
-    not a literal, so that the kernels called here are the ones compiled for the
-    Python path (a literal ``True`` is another type: every kernel compiled twice).
+    ``prim`` / ``mesh`` / ``integ``: the arguments of
+    :func:`finish.finish_forces` (``integ``'s flag true), which runs the
+    walls and the integration of each step in one parallel region after the
+    pair kernel.  ``update`` is True (a run step advances the shear history);
+    it is an argument, not a literal, so that the kernels called here are the
+    ones compiled for the Python path (a literal ``True`` is another type:
+    every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
+    per-chunk cycles, which split its region's time between the timers.
     The rest as in :class:`reference_solver.sim.Simulation`.
     """
-    (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, pscr) = prim
-    (do_mesh, wt_start, wt_code, wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1,
-     scr_f, scr_i, tvel, tedge, tlen, wscr) = mesh
+    (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
     halfsq = 0.25 * skin * skin
     start = _cycles()
     for s in range(nmax):
@@ -94,32 +84,18 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                 pair_forces_half(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
                                  hist, touch, table, roll, pc, mono, dt, update, buf, bounds_pair,
                                  overlap_fraction, err, scratch)
-                reduce_buffers(buf, mass, gravity, f, torque, bounds)
         else:
-            res, row_of, rev_start, rev_idx, pend = owner_data
+            res, row_of, _, _, first = owner_data
             pair_forces_owner(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
                               hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque,
-                              bounds_pair, overlap_fraction, err, scratch, res, row_of,
-                              rev_start, rev_idx, pend)
+                              bounds_pair, overlap_fraction, err, scratch, res, row_of, first)
         c2 = _cycles()
         cyc[C_PAIR] += c2 - c1
-        if do_prim:
-            primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, wp_start, wp_code,
-                                  wp_hist, wp_touch, pkind, paxis, pparam, pwtype, table, roll,
-                                  dt, update, f, torque, bounds_wall, overlap_fraction, err,
-                                  pscr)
-        if do_mesh:
-            mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code, wt_hist,
-                             wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table, roll, dt,
-                             update, f, torque, bounds_wall, scr_f, scr_i, overlap_fraction, err,
-                             tvel, tedge, tlen, wscr)
+        finish_forces(owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, table,
+                      roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
+                      bounds_finish, fcyc)
         c3 = _cycles()
-        cyc[C_WALLS] += c3 - c2
-        final_then_initial(x, x_old, v, omega, f, torque, dtfm, dtirot, dead, lo, hi,
-                           outlet, exit_flag, bounds, nexit, err, dt, x_build, skin,
-                           maxdisp, err_next)
-        c4 = _cycles()
-        cyc[C_INTEGRATE] += c4 - c3
+        split_cycles(c3 - c2, fcyc, cyc)
         event = _any_nonzero(err) or _any_nonzero(err_next)
         if not event and outlet[0] >= 0:
             for c in range(nexit.size):
@@ -130,3 +106,19 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
             return s, EVENT
     cyc[C_TOTAL] += _cycles() - start
     return nmax, DONE
+
+
+@njit
+def split_cycles(region, fcyc, cyc):
+    """Add the ``region`` cycles of one :func:`finish.finish_forces` call to the pair,
+    walls and integration counters of ``cyc``, in the shares of its chunks' parts."""
+    parts = fcyc.sum(axis=0)
+    total = parts.sum()
+    if total <= 0:
+        cyc[C_WALLS] += region
+        return
+    pair = region * parts[F_PAIR] // total
+    integ = region * parts[F_INTEGRATE] // total
+    cyc[C_PAIR] += pair
+    cyc[C_INTEGRATE] += integ
+    cyc[C_WALLS] += region - pair - integ

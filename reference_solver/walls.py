@@ -182,11 +182,13 @@ def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, 
                             pos += 1
 
 
-@njit_parallel
-def primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
-                          kind, axis, param, wtype, table, roll, dt, update, f, torque,
-                          bounds, overlap_fraction, err, wscr):
-    """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``.
+@njit
+def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code,
+                         hist, touch, kind, axis, param, wtype, table, roll, dt, update, f,
+                         torque, overlap_fraction, err, wscr):
+    """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``,
+    for particles ``i0 <= i < i1``, as chunk ``c`` (its scratch and its error row);
+    run per chunk by ``finish.finish_forces``.
 
     ``start``/``code`` CSR: candidate primitive walls per particle (built at
     the neighbour rebuild), ``hist`` (E,3) shear history (m), ``touch`` (E,).
@@ -197,57 +199,55 @@ def primitive_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, 
     10k lattice bed (2516 wall candidates, nearly all touching; 1 thread) the
     kernel took 97-100 -> 78-79 us (minima; the crossing guard below: 2 us of it).
     """
-    nchunk = bounds.size - 1
-    for c in prange(nchunk):
-        WS = wscr[0][c]
-        WI = wscr[1][c]
-        nb = 0
-        for i in range(bounds[c], bounds[c + 1]):
-            k0 = start[i]
-            k1 = start[i + 1]
-            if k0 == k1:
-                continue
-            ri = radius[i]
-            ti = ptype[i]
-            # A crossing needs |s_new| <= |s_new - s_old| <= step length (a plane's or a
-            # cylinder's side is 1-Lipschitz in the position), so the old side is only
-            # computed where the step can reach the surface; margin as for the meshes
-            mvx = x[i, 0] - x_old[i, 0]
-            mvy = x[i, 1] - x_old[i, 1]
-            mvz = x[i, 2] - x_old[i, 2]
-            reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
-            for k in range(k0, k1):
-                w = code[k]
-                dist, wdx, wdy, wdz = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
-                                                         param[w, 2], x[i, 0], x[i, 1], x[i, 2])
-                s_new = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
-                                       x[i, 0], x[i, 1], x[i, 2])
-                if s_new * s_new <= reach:
-                    s_old = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1],
-                                           param[w, 2], x_old[i, 0], x_old[i, 1], x_old[i, 2])
-                    if s_new * s_old < 0.0 and err[c, 0] == 0.0:
-                        err[c, 0] = CROSSED_WALL
-                        err[c, 1] = i
-                        err[c, 2] = w
-                if dist - ri <= 0.0:
-                    if touch[k] == 0:
-                        hist[k, 0] = 0.0
-                        hist[k, 1] = 0.0
-                        hist[k, 2] = 0.0
-                        touch[k] = 1
-                    # primitive walls do not move: the particle's own velocity
-                    nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
-                                              v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
-                                              wtype[w], roll, hist)
-                    if nb == WBATCH:
-                        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
-                                          overlap_fraction, err)
-                        nb = 0
-                else:
-                    touch[k] = 0
-        if nb:
-            _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
-                              overlap_fraction, err)
+    WS = wscr[0][c]
+    WI = wscr[1][c]
+    nb = 0
+    for i in range(i0, i1):
+        k0 = start[i]
+        k1 = start[i + 1]
+        if k0 == k1:
+            continue
+        ri = radius[i]
+        ti = ptype[i]
+        # A crossing needs |s_new| <= |s_new - s_old| <= step length (a plane's or a
+        # cylinder's side is 1-Lipschitz in the position), so the old side is only
+        # computed where the step can reach the surface; margin as for the meshes
+        mvx = x[i, 0] - x_old[i, 0]
+        mvy = x[i, 1] - x_old[i, 1]
+        mvz = x[i, 2] - x_old[i, 2]
+        reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
+        for k in range(k0, k1):
+            w = code[k]
+            dist, wdx, wdy, wdz = primitive_distance(kind[w], axis[w], param[w, 0], param[w, 1],
+                                                     param[w, 2], x[i, 0], x[i, 1], x[i, 2])
+            s_new = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1], param[w, 2],
+                                   x[i, 0], x[i, 1], x[i, 2])
+            if s_new * s_new <= reach:
+                s_old = primitive_side(kind[w], axis[w], param[w, 0], param[w, 1],
+                                       param[w, 2], x_old[i, 0], x_old[i, 1], x_old[i, 2])
+                if s_new * s_old < 0.0 and err[c, 0] == 0.0:
+                    err[c, 0] = CROSSED_WALL
+                    err[c, 1] = i
+                    err[c, 2] = w
+            if dist - ri <= 0.0:
+                if touch[k] == 0:
+                    hist[k, 0] = 0.0
+                    hist[k, 1] = 0.0
+                    hist[k, 2] = 0.0
+                    touch[k] = 1
+                # primitive walls do not move: the particle's own velocity
+                nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
+                                          v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
+                                          wtype[w], roll, hist)
+                if nb == WBATCH:
+                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                                      overlap_fraction, err)
+                    nb = 0
+            else:
+                touch[k] = 0
+    if nb:
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                          overlap_fraction, err)
 
 
 # --------------------------------------------------------------------------- triangles
@@ -546,7 +546,8 @@ NWROW = 28
 
 
 def make_wall_scratch(nchunk):
-    """Per-chunk work arrays of :func:`mesh_wall_forces`: ``(rows, (particle, entry) per slot)``."""
+    """Per-chunk work arrays of :func:`primitive_wall_range` and :func:`mesh_wall_range`:
+    ``(rows, (particle, entry) per slot)``."""
     return (per_chunk_zeros(nchunk, (NWROW * WBATCH,)),
             per_chunk_zeros(nchunk, (WBATCH, 2), np.int64))
 
@@ -658,12 +659,14 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fr
             err[c, 2] = dn / ri
 
 
-@njit_parallel
-def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist, touch,
-                     tri, normals, tri_type, tri_mesh, copl_start, copl_idx,
-                     table, roll, dt, update, f, torque, bounds,
-                     scr_f, scr_i, overlap_fraction, err, tvel, tedge, tlen, wscr):
-    """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts).
+@njit
+def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code, hist,
+                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll,
+                    dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
+                    tlen, wscr):
+    """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts),
+    for particles ``i0 <= i < i1``, as chunk ``c``; run per chunk by
+    ``finish.finish_forces``, after :func:`primitive_wall_range`.
 
     ``start``/``code``: candidate triangles per particle; ``hist``/``touch``:
     per-candidate history (m) and touch flag.  ``scr_f`` (nchunk, maxc, 4)
@@ -674,170 +677,168 @@ def mesh_wall_forces(x, x_old, v, omega, radius, mass, ptype, start, code, hist,
     ``wscr``: :func:`make_wall_scratch`, where each chunk collects its accepted
     contacts for :func:`wall_batch` (in the order the scalar law would take them).
     """
-    nchunk = bounds.size - 1
-    for c in prange(nchunk):
-        sf = scr_f[c]
-        si = scr_i[c]
-        WS = wscr[0][c]
-        WI = wscr[1][c]
-        nb = 0
-        for i in range(bounds[c], bounds[c + 1]):
-            k0 = start[i]
-            k1 = start[i + 1]
-            if k0 == k1:
+    sf = scr_f[c]
+    si = scr_i[c]
+    WS = wscr[0][c]
+    WI = wscr[1][c]
+    nb = 0
+    for i in range(i0, i1):
+        k0 = start[i]
+        k1 = start[i + 1]
+        if k0 == k1:
+            continue
+        px = x[i, 0]
+        py = x[i, 1]
+        pz = x[i, 2]
+        ri = radius[i]
+        ti = ptype[i]
+        ox = x_old[i, 0]
+        oy = x_old[i, 1]
+        oz = x_old[i, 2]
+        # The step's segment can only cross a plane that the new position is closer
+        # to than the step is long (|s_new - s_old| <= |x - x_old| for a unit
+        # normal), so the crossing test runs only for those candidates; the margin
+        # (1e-6 relative) covers the rounding of both sides many times over.  On
+        # hopper_small that is none of 3098 candidates: mesh kernel 48.8 -> 46.6 us.
+        mvx = px - ox
+        mvy = py - oy
+        mvz = pz - oz
+        reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
+        # 1) geometry of every candidate; collect touching ones
+        nc = 0
+        for k in range(k0, k1):
+            t = code[k]
+            nx = normals[t, 0]
+            ny = normals[t, 1]
+            nz = normals[t, 2]
+            # signed distance to the triangle's plane (unit normal)
+            sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
+                  + nz * (pz - tri[t, 0, 2]))
+            if (sp * sp <= reach
+                    and segment_crosses_triangle(ox, oy, oz, px, py, pz, sp, tri, t, nx, ny, nz)
+                    and err[c, 0] == 0.0):
+                err[c, 0] = CROSSED_WALL
+                err[c, 1] = i
+                err[c, 2] = t
+            # Cheap rejection: the distance to the triangle is at least the distance
+            # to its plane, so a particle farther than its radius from the plane
+            # cannot touch it.  Most candidates (within the skin) end here; the
+            # margin (1e-9 of the radius, far above rounding of the closest-point
+            # distance) keeps every accepted contact exactly as before.  NaN
+            # positions fall through to the full test.
+            if abs(sp) > ri * (1.0 + SHADOW_TOL):
                 continue
-            px = x[i, 0]
-            py = x[i, 1]
-            pz = x[i, 2]
-            ri = radius[i]
-            ti = ptype[i]
-            ox = x_old[i, 0]
-            oy = x_old[i, 1]
-            oz = x_old[i, 2]
-            # The step's segment can only cross a plane that the new position is closer
-            # to than the step is long (|s_new - s_old| <= |x - x_old| for a unit
-            # normal), so the crossing test runs only for those candidates; the margin
-            # (1e-6 relative) covers the rounding of both sides many times over.  On
-            # hopper_small that is none of 3098 candidates: mesh kernel 48.8 -> 46.6 us.
-            mvx = px - ox
-            mvy = py - oy
-            mvz = pz - oz
-            reach = (mvx * mvx + mvy * mvy + mvz * mvz) * (1.0 + 1e-6) + 1e-300
-            # 1) geometry of every candidate; collect touching ones
-            nc = 0
+            cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz)
+            wdx = cx - px
+            wdy = cy - py
+            wdz = cz - pz
+            d = math.sqrt(wdx * wdx + wdy * wdy + wdz * wdz)
+            if d - ri <= 0.0:
+                sf[nc, 0] = d
+                sf[nc, 1] = wdx
+                sf[nc, 2] = wdy
+                sf[nc, 3] = wdz
+                si[nc, 0] = k
+                si[nc, 1] = 0  # accepted flag
+                nc += 1
+        if nc == 0:
             for k in range(k0, k1):
-                t = code[k]
-                nx = normals[t, 0]
-                ny = normals[t, 1]
-                nz = normals[t, 2]
-                # signed distance to the triangle's plane (unit normal)
-                sp = (nx * (px - tri[t, 0, 0]) + ny * (py - tri[t, 0, 1])
-                      + nz * (pz - tri[t, 0, 2]))
-                if (sp * sp <= reach
-                        and segment_crosses_triangle(ox, oy, oz, px, py, pz, sp, tri, t, nx, ny, nz)
-                        and err[c, 0] == 0.0):
-                    err[c, 0] = CROSSED_WALL
-                    err[c, 1] = i
-                    err[c, 2] = t
-                # Cheap rejection: the distance to the triangle is at least the distance
-                # to its plane, so a particle farther than its radius from the plane
-                # cannot touch it.  Most candidates (within the skin) end here; the
-                # margin (1e-9 of the radius, far above rounding of the closest-point
-                # distance) keeps every accepted contact exactly as before.  NaN
-                # positions fall through to the full test.
-                if abs(sp) > ri * (1.0 + SHADOW_TOL):
-                    continue
-                cx, cy, cz = closest_point_on_triangle(px, py, pz, tri, t, nx, ny, nz)
-                wdx = cx - px
-                wdy = cy - py
-                wdz = cz - pz
-                d = math.sqrt(wdx * wdx + wdy * wdy + wdz * wdz)
-                if d - ri <= 0.0:
-                    sf[nc, 0] = d
-                    sf[nc, 1] = wdx
-                    sf[nc, 2] = wdy
-                    sf[nc, 3] = wdz
-                    si[nc, 0] = k
-                    si[nc, 1] = 0  # accepted flag
-                    nc += 1
-            if nc == 0:
-                for k in range(k0, k1):
-                    touch[k] = 0
-                continue
-            if nc > 1:
-                # 2) closest first; on a tie the contact that already has history first
-                for a in range(1, nc):
-                    b = a
-                    while b > 0:
-                        ka = si[b, 0]
-                        kb = si[b - 1, 0]
-                        da = sf[b, 0]
-                        db = sf[b - 1, 0]
-                        if da < db or (da == db and touch[ka] > touch[kb]):
-                            for col in range(4):
-                                tmp = sf[b, col]
-                                sf[b, col] = sf[b - 1, col]
-                                sf[b - 1, col] = tmp
-                            si[b, 0] = kb
-                            si[b - 1, 0] = ka
-                            b -= 1
-                        else:
-                            break
-                # 3) shadow test within the same mesh
-                tol = SHADOW_TOL * ri
-                for a in range(nc):
-                    keep = True
-                    ma = tri_mesh[code[si[a, 0]]]
-                    for b in range(a):
-                        if si[b, 1] == 1 and tri_mesh[code[si[b, 0]]] == ma:
-                            db = sf[b, 0]
-                            if db > 0.0:
-                                dot = (sf[a, 1] * sf[b, 1] + sf[a, 2] * sf[b, 2] + sf[a, 3] * sf[b, 3]) / db
-                                if dot >= db - tol:
-                                    keep = False
-                                    break
-                    si[a, 1] = 1 if keep else 0
-            else:
-                si[0, 1] = 1
-            # 4) new contacts inherit history from a coplanar neighbour touched last step
-            for a in range(nc):
-                if si[a, 1] == 1:
-                    ka = si[a, 0]
-                    if touch[ka] == 0:
-                        ta = code[ka]
-                        for k in range(k0, k1):
-                            if touch[k] == 0 or k == ka:
-                                continue
-                            # skip candidates accepted now (they keep their own history)
-                            taken = False
-                            for b in range(nc):
-                                if si[b, 0] == k and si[b, 1] == 1:
-                                    taken = True
-                                    break
-                            if taken:
-                                continue
-                            tk = code[k]
-                            neighbour = False
-                            for m in range(copl_start[ta], copl_start[ta + 1]):
-                                if copl_idx[m] == tk:
-                                    neighbour = True
-                                    break
-                            if neighbour:
-                                hist[ka, 0] = hist[k, 0]
-                                hist[ka, 1] = hist[k, 1]
-                                hist[ka, 2] = hist[k, 2]
-                                touch[ka] = 1
-                                break
-            # 5) candidates that are not accepted contacts lose their history
-            for k in range(k0, k1):
-                acc = False
-                for b in range(nc):
-                    if si[b, 0] == k and si[b, 1] == 1:
-                        acc = True
+                touch[k] = 0
+            continue
+        if nc > 1:
+            # 2) closest first; on a tie the contact that already has history first
+            for a in range(1, nc):
+                b = a
+                while b > 0:
+                    ka = si[b, 0]
+                    kb = si[b - 1, 0]
+                    da = sf[b, 0]
+                    db = sf[b - 1, 0]
+                    if da < db or (da == db and touch[ka] > touch[kb]):
+                        for col in range(4):
+                            tmp = sf[b, col]
+                            sf[b, col] = sf[b - 1, col]
+                            sf[b - 1, col] = tmp
+                        si[b, 0] = kb
+                        si[b - 1, 0] = ka
+                        b -= 1
+                    else:
                         break
-                if not acc:
-                    touch[k] = 0
-            # 6) the accepted contacts join the chunk's batch, in this order (their
-            # forces are added in batch order: the same additions in the same order)
+            # 3) shadow test within the same mesh
+            tol = SHADOW_TOL * ri
             for a in range(nc):
-                if si[a, 1] == 0:
-                    continue
-                k = si[a, 0]
-                if touch[k] == 0:
-                    hist[k, 0] = 0.0
-                    hist[k, 1] = 0.0
-                    hist[k, 2] = 0.0
-                    touch[k] = 1
-                t = code[k]
-                vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
-                nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
-                                          sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
-                                          v[i, 2] - vwz, omega, table, ti, tri_type[t], roll,
-                                          hist)
-                if nb == WBATCH:
-                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
-                                      overlap_fraction, err)
-                    nb = 0
-        if nb:
-            _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
-                              overlap_fraction, err)
+                keep = True
+                ma = tri_mesh[code[si[a, 0]]]
+                for b in range(a):
+                    if si[b, 1] == 1 and tri_mesh[code[si[b, 0]]] == ma:
+                        db = sf[b, 0]
+                        if db > 0.0:
+                            dot = (sf[a, 1] * sf[b, 1] + sf[a, 2] * sf[b, 2] + sf[a, 3] * sf[b, 3]) / db
+                            if dot >= db - tol:
+                                keep = False
+                                break
+                si[a, 1] = 1 if keep else 0
+        else:
+            si[0, 1] = 1
+        # 4) new contacts inherit history from a coplanar neighbour touched last step
+        for a in range(nc):
+            if si[a, 1] == 1:
+                ka = si[a, 0]
+                if touch[ka] == 0:
+                    ta = code[ka]
+                    for k in range(k0, k1):
+                        if touch[k] == 0 or k == ka:
+                            continue
+                        # skip candidates accepted now (they keep their own history)
+                        taken = False
+                        for b in range(nc):
+                            if si[b, 0] == k and si[b, 1] == 1:
+                                taken = True
+                                break
+                        if taken:
+                            continue
+                        tk = code[k]
+                        neighbour = False
+                        for m in range(copl_start[ta], copl_start[ta + 1]):
+                            if copl_idx[m] == tk:
+                                neighbour = True
+                                break
+                        if neighbour:
+                            hist[ka, 0] = hist[k, 0]
+                            hist[ka, 1] = hist[k, 1]
+                            hist[ka, 2] = hist[k, 2]
+                            touch[ka] = 1
+                            break
+        # 5) candidates that are not accepted contacts lose their history
+        for k in range(k0, k1):
+            acc = False
+            for b in range(nc):
+                if si[b, 0] == k and si[b, 1] == 1:
+                    acc = True
+                    break
+            if not acc:
+                touch[k] = 0
+        # 6) the accepted contacts join the chunk's batch, in this order (their
+        # forces are added in batch order: the same additions in the same order)
+        for a in range(nc):
+            if si[a, 1] == 0:
+                continue
+            k = si[a, 0]
+            if touch[k] == 0:
+                hist[k, 0] = 0.0
+                hist[k, 1] = 0.0
+                hist[k, 2] = 0.0
+                touch[k] = 1
+            t = code[k]
+            vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
+            nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
+                                      sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
+                                      v[i, 2] - vwz, omega, table, ti, tri_type[t], roll,
+                                      hist)
+            if nb == WBATCH:
+                _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                                  overlap_fraction, err)
+                nb = 0
+    if nb:
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                          overlap_fraction, err)
