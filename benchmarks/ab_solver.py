@@ -11,8 +11,9 @@ the package ``reference_solver_base`` (the package uses relative imports
 only), so both versions live in one Python process; numba's cache of it
 stays there for the next comparison.  For each version and thread count a
 simulation starts from the same settled bed (LIGGGHTS settles the scene once,
-as ``lgh scaling`` does; kept in ``runs/ab/``), with the scene's ``open``
-stages applied; then every simulation in turn runs ``--steps`` steps, and
+as ``lgh scaling`` does; kept in ``runs/ab/``; a scene without a settle stage
+that starts by loading a bed, such as the beds ``lgh bench`` writes, starts
+from that bed), with the scene's ``open`` stages applied; then every simulation in turn runs ``--steps`` steps, and
 that round is repeated ``--calls`` times.
 
 Why in one process, interleaved: the project's machines are shared VMs whose
@@ -22,7 +23,7 @@ meets the same drift, call by call.  Printed per version and thread count:
 the median and the minimum of the calls (us per step), the 2-thread
 efficiency against the same version's 1 thread, and whether the two versions
 reached the same positions to the bit (they should, unless the change is
-meant to alter results).  Compile time is excluded (a first short run
+meant to alter results), and the median of each phase timer.  Compile time is excluded (a first short run
 compiles, or loads numba's cache).
 
 Nothing here is a test: speed is measured in benchmarks, never asserted.
@@ -87,14 +88,19 @@ def main(argv=None) -> int:
 
     from wrapper.bed import read_bed
     from wrapper.scaling import settled_bed
-    from wrapper.scene import load_scene
+    from wrapper.scene import LoadStage, SettleStage, load_scene
 
     scene = load_scene(Path(args.case))
     out = ROOT / "runs" / "ab"
-    bed_path = out / f"{scene.name}_bed.dump"
-    if not bed_path.exists():
-        made = settled_bed(scene, out / "settle")
-        shutil.copy(made, bed_path)
+    if any(isinstance(s, SettleStage) for s in scene.stages):
+        bed_path = out / f"{scene.name}_bed.dump"
+        if not bed_path.exists():
+            made = settled_bed(scene, out / "settle")
+            shutil.copy(made, bed_path)
+    elif scene.stages and isinstance(scene.stages[0], LoadStage):
+        bed_path = scene.bed_path(scene.stages[0])  # e.g. a bed of `lgh bench`
+    else:
+        ap.error(f"{args.case}: needs a settle stage (to make the bed) or to start with a load stage")
     bed = read_bed(bed_path)
     threads = [int(t) for t in args.threads.split(",")]
 
@@ -108,11 +114,15 @@ def main(argv=None) -> int:
     sims = {(v, t): start(r, scene, bed, t, args.strategy)
             for v, r in runners.items() for t in threads}
     times = {k: [] for k in sims}
+    phases = {k: [] for k in sims}
     for _ in range(args.calls):
         for key, sim in sims.items():
+            before = dict(sim.timers)
             t0 = time.perf_counter()
             sim.run(args.steps)
             times[key].append((time.perf_counter() - t0) / args.steps * 1e6)
+            phases[key].append({p: (sim.timers[p] - before[p]) / args.steps * 1e6
+                                for p in sim.timers})
 
     print(f"{scene.name}, {bed.n} particles, strategy {args.strategy}, base {sha}, {args.calls} interleaved "
           f"calls of {args.steps} steps (us per step)")
@@ -125,6 +135,10 @@ def main(argv=None) -> int:
                 cell += f", efficiency {statistics.median(times[v, 1]) / t / med * 100:.1f} %"
             cells.append(cell)
         print(f"  {v:9s}  " + "; ".join(cells))
+    print("  phases, medians (us per step):")
+    for key, rows in phases.items():
+        print(f"    {key[0]:9s} {key[1]} thread(s): " + ", ".join(
+            f"{p} {statistics.median(r[p] for r in rows):.1f}" for p in rows[0]))
     for t in threads:
         a, b = sims["base", t], sims["work tree", t]
         same = np.array_equal(a.positions, b.positions) and a.step_count == b.step_count
