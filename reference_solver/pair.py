@@ -413,7 +413,7 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
     One of the two holds the entry and is in the chunk; the other may be in an
     earlier chunk (index below ``lo``): its share goes into the next free row
     of ``res`` (force, torque), the row number into ``row_of[k]``, for
-    :func:`pair_forces_owner`'s second loop.  Returns the next free row."""
+    :func:`boundary_sum`.  Returns the next free row."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
             table, roll, pc, mono)
