@@ -19,7 +19,9 @@ the first process pays the compile time.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+from pathlib import Path
 
 import numba
 from llvmlite import ir
@@ -107,6 +109,42 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
             numba.config.THREADING_LAYER = "omp"
     except Exception:  # pragma: no cover - numba internals moved
         pass
+
+
+
+def drop_stale_cache(package: Path) -> bool:
+    """Delete numba's cached kernels of ``package`` when any of its sources changed.
+
+    numba keys a cached kernel by the stamp of its *own* source file only, and
+    links the functions it calls from other modules into it: after a change to
+    walls.py alone (a ``git pull``, an edit), ``finish.finish_forces`` would go on
+    running the old wall law from the cache, silently.  So the package's cache
+    (``__pycache__/*.nbi``/``*.nbc``, numba's default place) is dropped whenever
+    the hash of all its sources differs from the one recorded with it; the next
+    run compiles anew (about a minute).  True if the cache was dropped."""
+    digest = hashlib.sha256()
+    for src in sorted(package.glob("*.py")):
+        digest.update(src.name.encode() + b"\0" + src.read_bytes())
+    cache = package / "__pycache__"
+    stamp = cache / "kernel-sources.sha256"
+    try:
+        if stamp.read_text() == digest.hexdigest():
+            return False
+    except OSError:
+        pass
+    try:
+        for entry in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+            entry.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        tmp = cache / f"kernel-sources.sha256.{os.getpid()}"
+        tmp.write_text(digest.hexdigest())
+        tmp.replace(stamp)
+    except OSError:  # a read-only install: numba then caches elsewhere (or not at all)
+        pass
+    return True
+
+
+drop_stale_cache(Path(__file__).resolve().parent)
 
 FASTMATH = {"nsz"}
 

@@ -239,6 +239,39 @@ def test_pair_strategy_agrees_with_owner_to_rounding(chunks_per_thread):
     assert dv > 0.0
 
 
+def skew_finish_split(sim):
+    """Make every list build cut ``sim``'s finishing region (finish.py: boundary sums or
+    buffer reduction, walls, integration) far from its balanced split: chunk c ends at
+    (c+1)^3 / nchunk^3 of the particles."""
+    rebuild = sim._rebuild
+
+    def skewed():
+        rebuild()
+        b = sim._bounds_finish
+        k = b.size - 1
+        b[:] = np.round(b[-1] * (np.arange(k + 1) / k) ** 3).astype(np.int64)
+    sim._rebuild = skewed
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_finish_region_split_never_changes_the_bits(strategy):
+    # every particle gets its boundary shares or buffer sums, its wall contacts and its
+    # integration inside its own chunk of the finishing region, in the same order for
+    # any cut: a cut far from the balanced one gives the same bits (for the pair strategy
+    # too, whose pair chunks, and so its sums, stay the same)
+    balanced = load_bed(strategy=strategy, threads=2)
+    skewed = load_bed(strategy=strategy, threads=2)
+    skew_finish_split(skewed)
+    balanced.run(150)
+    skewed.run(150)
+    assert skewed.neigh_builds > 1
+    # the two splits really differ (the test is not vacuous)
+    assert not np.array_equal(balanced._bounds_finish, skewed._bounds_finish)
+    np.testing.assert_array_equal(balanced._bounds_pair, skewed._bounds_pair)
+    assert_same_bits(balanced, skewed)
+
+
 def test_owner_strategy_equals_pair_strategy_on_one_thread():
     # the owner strategy sums every particle's contacts in list order: with one chunk
     # these are exactly the pair strategy's additions into its one buffer, so the two
@@ -761,3 +794,26 @@ def test_slab_cell_order_keeps_the_owner_bits_and_the_motion(monkeypatch):
     # rounding differences (1e-19 m on mm positions) grown over 150 steps of a stirred bed;
     # a missed or doubled contact would move a bead by ~1e-7 m (its overlap) or more
     assert 0.0 <= diff < 1e-10
+
+
+def test_kernel_cache_dropped_when_any_source_changes(tmp_path):
+    # numba keys a cached kernel by its own file only; a change to a module it calls
+    # into (walls.py under finish.py's region) must drop the package's whole cache
+    from reference_solver._jit import drop_stale_cache
+
+    pkg = tmp_path / "solver"
+    cache = pkg / "__pycache__"
+    cache.mkdir(parents=True)
+    (pkg / "finish.py").write_text("# calls walls\n")
+    (pkg / "walls.py").write_text("LAW = 1\n")
+    assert drop_stale_cache(pkg)  # no record yet: dropped (nothing there) and recorded
+    for name in ("finish.finish_forces-40.py311.nbi", "finish.finish_forces-40.py311.1.nbc"):
+        (cache / name).write_bytes(b"compiled")
+    (cache / "finish.cpython-311.pyc").write_bytes(b"bytecode")
+    assert not drop_stale_cache(pkg)  # sources unchanged: the cache stays
+    assert len(list(cache.glob("*.nb[ic]"))) == 2
+    (pkg / "walls.py").write_text("LAW = 2\n")  # another module than the kernel's own
+    assert drop_stale_cache(pkg)
+    assert not list(cache.glob("*.nb[ic]"))
+    assert (cache / "finish.cpython-311.pyc").exists()  # Python's own cache is not ours
+    assert not drop_stale_cache(pkg)  # recorded again
