@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from ._jit import cycles as _cycles
 from ._jit import njit
-from .finish import F_INTEGRATE, F_PAIR, finish_forces
+from .finish import F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .pair import pair_forces_half, pair_forces_owner
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
@@ -111,14 +111,20 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
 @njit
 def split_cycles(region, fcyc, cyc):
     """Add the ``region`` cycles of one :func:`finish.finish_forces` call to the pair,
-    walls and integration counters of ``cyc``, in the shares of its chunks' parts."""
-    parts = fcyc.sum(axis=0)
-    total = parts.sum()
+    walls and integration counters of ``cyc``, in the shares of its chunks' parts.
+    (Scalar sums: it runs every compiled step, and ``fcyc.sum(axis=0)`` allocated.)"""
+    pair_part = 0
+    integ_part = 0
+    total = 0
+    for c in range(fcyc.shape[0]):
+        pair_part += fcyc[c, F_PAIR]
+        integ_part += fcyc[c, F_INTEGRATE]
+        total += fcyc[c, F_PAIR] + fcyc[c, F_WALLS] + fcyc[c, F_INTEGRATE]
     if total <= 0:
         cyc[C_WALLS] += region
         return
-    pair = region * parts[F_PAIR] // total
-    integ = region * parts[F_INTEGRATE] // total
+    pair = region * pair_part // total
+    integ = region * integ_part // total
     cyc[C_PAIR] += pair
     cyc[C_INTEGRATE] += integ
     cyc[C_WALLS] += region - pair - integ
