@@ -20,9 +20,10 @@ costs a fork and a join: 1.5 us with one thread and 3.3 us with two on this
 project's 2-vCPU VM (an empty ``prange``); the hopper's step had four regions
 and now has two.
 
-``fcyc`` (nchunk, 3) receives each chunk's cycles in the three parts, so that
+``fcyc`` (nchunk, 4) receives each chunk's cycles in the three parts, so that
 the caller can split the region's time into the pair, walls and integration
-timers.
+timers, and when the chunk ended (for the split's feedback,
+``Simulation._learn_rates``).
 """
 from __future__ import annotations
 
@@ -31,9 +32,10 @@ from .integrate import final_then_initial_range
 from .pair import boundary_sum, reduce_range
 from .walls import mesh_wall_range, primitive_wall_range
 
-#: columns of ``fcyc``: the pair part, the walls, the integration
-F_PAIR, F_WALLS, F_INTEGRATE = 0, 1, 2
-NFCYC = 3
+#: columns of ``fcyc``: the pair part, the walls, the integration; the chunk's end,
+#: counted from the start of the region
+F_PAIR, F_WALLS, F_INTEGRATE, F_END = 0, 1, 2, 3
+NFCYC = 4
 
 
 @njit_parallel
@@ -64,6 +66,7 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     gy = gravity[1]
     gz = gravity[2]
     nchunk = bounds.size - 1
+    start = cycles()
     for c in prange(nchunk):
         i0 = bounds[c]
         i1 = bounds[c + 1]
@@ -95,3 +98,4 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
         fcyc[c, F_PAIR] = t1 - t0
         fcyc[c, F_WALLS] = t2 - t1
         fcyc[c, F_INTEGRATE] = t3 - t2
+        fcyc[c, F_END] = t3 - start

@@ -390,15 +390,17 @@ def transfer_wall_history(start, code, hist, touch, perm, old_start, old_code,
 
 
 @njit
-def balanced_bounds(work, nchunk):
+def balanced_bounds(work, nchunk, ends=None):
     """Split ``range(len(work))`` into ``nchunk`` contiguous chunks of about equal ``work``.
 
     This is the static equivalent of the report's ``schedule(dynamic)``: coarse
     particles have more contacts, so chunks are cut by cumulative work, not by
     particle count.  Chunk c ends at the first particle whose cumulative work
     reaches ``total * c / nchunk`` (numpy's cumsum and searchsorted, compiled: the
-    numpy calls took 30-100 us a split, three splits a list build).  Returns
-    (nchunk+1,) int64 bounds.
+    numpy calls took 30-100 us a split, three splits a list build), or
+    ``total * ends[c - 1]`` where ``ends`` (nchunk - 1,) gives the cumulative
+    shares of unequal chunks (``Simulation._split``).  Returns (nchunk+1,) int64
+    bounds.
     """
     n = work.size
     bounds = np.zeros(nchunk + 1, np.int64)
@@ -413,7 +415,10 @@ def balanced_bounds(work, nchunk):
     total = cum[n - 1]
     i = 0
     for c in range(1, nchunk):
-        target = total * c / nchunk
+        if ends is None:
+            target = total * c / nchunk
+        else:
+            target = total * ends[c - 1]
         while i < n and cum[i] < target:
             i += 1
         bounds[c] = i

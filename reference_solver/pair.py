@@ -64,7 +64,7 @@ import numpy as np
 
 from numba.cpython.unsafe.numbers import trailing_zeros
 
-from ._jit import njit, njit_always_inline, njit_parallel, prange
+from ._jit import cycles, njit, njit_always_inline, njit_parallel, prange
 from .contact import hertz_core_select
 from .errors import OVERLAP_PAIR
 from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
@@ -515,10 +515,13 @@ def per_chunk_zeros(nchunk, tail, dtype=np.float64, page=4096):
 
 
 def make_scratch(nchunk):
-    """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh)`` (see :func:`per_chunk_zeros`)."""
+    """Per-chunk work arrays of the pair kernels: ``(S, kk, fresh, pcyc)`` (see
+    :func:`per_chunk_zeros`); ``pcyc[c, 0]`` receives the cycles from the start of
+    the last call's parallel region to the end of chunk c (``Simulation._learn_rates``)."""
     return (per_chunk_zeros(nchunk, (NROW * BATCH,)),
             per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.int64),
-            per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.uint8))
+            per_chunk_zeros(nchunk, (BATCH + SCAN_BLOCK,), np.uint8),
+            per_chunk_zeros(nchunk, (1,), np.int64))
 
 
 @njit_parallel
@@ -586,8 +589,9 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
     ``overlap_fraction`` in each chunk.
     """
-    S_all, kk_all, fr_all = scratch
+    S_all, kk_all, fr_all, pcyc = scratch
     nchunk = bounds.size - 1
+    t0 = cycles()
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
@@ -632,6 +636,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
             f[i, 0] = f[i, 0] + m * gx
             f[i, 1] = f[i, 1] + m * gy
             f[i, 2] = f[i, 2] + m * gz
+        pcyc[c, 0] = cycles() - t0
 
 
 @njit_always_inline
@@ -680,8 +685,9 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     Chunk c writes only ``buf[c]``.  Other arguments as in
     :func:`pair_forces_owner`.
     """
-    S_all, kk_all, fr_all = scratch
+    S_all, kk_all, fr_all, pcyc = scratch
     nchunk = bounds.size - 1
+    t0 = cycles()
     for c in prange(nchunk):
         b = buf[c]
         S = S_all[c]
@@ -700,7 +706,8 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
         if nb:
             _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                         nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
-                            err)
+                        err)
+        pcyc[c, 0] = cycles() - t0
 
 
 @njit_always_inline

@@ -43,7 +43,7 @@ import numpy as np
 from . import errors as _err
 from . import stepper
 from .errors import SimulationError
-from .finish import NFCYC, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
+from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
@@ -58,6 +58,10 @@ from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
 TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
 #: work weights of the finishing region's split (see Simulation._rebuild)
 FIN_INTEGRATE, FIN_SHARE, FIN_REDUCE = 2.0, 1.0, 1.0
+#: the fewest compiled steps between two list builds whose chunk timings update the splits
+RATE_MIN_STEPS = 20
+#: the bounds of a chunk's learnt relative rate: no chunk gets more than 4x another's share
+RATE_MIN, RATE_MAX = 0.5, 2.0
 STRATEGIES = ("owner", "pair")
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
@@ -228,6 +232,13 @@ class Simulation:
         self._bounds_pair = self._bounds.copy()  # by pair work
         self._bounds_finish = self._bounds.copy()  # by wall and integration work (finish.py)
         self._fcyc = np.zeros((nchunk, NFCYC), np.int64)
+        # the splits' feedback (_learn_rates): cycles per chunk since the last build
+        # (stepper.add_balance), the compiled steps they cover, the work each chunk got,
+        # and each chunk's cost per unit of work (relative) in the pair and finishing regions
+        self._bal = np.zeros((nchunk + 1, 2), np.int64)
+        self._bal_steps = 0
+        self._chunk_work = np.zeros((2, nchunk))
+        self._rate = np.ones((2, nchunk))
         self._buf = np.zeros((nchunk, 0, 6))
         self._pair_scratch = make_scratch(nchunk)
         self._scr_f = per_chunk_zeros(nchunk, (1, 4))
@@ -628,9 +639,11 @@ class Simulation:
             self._torque, self._radius, self._mass, self._ptype, self._nb_owner, self._nb_start,
             self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
             self._mono, self.gravity, self._bounds_pair, self._bounds_finish, self._pair_scratch,
-            prim, mesh, integ, self.dt, True, self.overlap_fraction, self._err, self._fcyc, cyc)
+            prim, mesh, integ, self.dt, True, self.overlap_fraction, self._err, self._fcyc, cyc,
+            self._bal)
         wall = _time.perf_counter() - t0
         self.step_count += done
+        self._bal_steps += done
         total = int(cyc[stepper.C_TOTAL])
         if total > 0:
             scale = wall / total
@@ -727,7 +740,7 @@ class Simulation:
             t2 = perf()
             timers["pair"] += t1 - t0
             # the finishing region's time in the shares of its chunks' parts
-            parts = self._fcyc.sum(axis=0).astype(float)
+            parts = self._fcyc[:, :F_END].sum(axis=0).astype(float)
             share = parts / parts.sum() if parts.sum() > 0 else np.array([0.0, 1.0, 0.0])
             timers["pair"] += (t2 - t1) * share[F_PAIR]
             timers["walls"] += (t2 - t1) * share[F_WALLS]
@@ -818,6 +831,7 @@ class Simulation:
 
     def _rebuild(self):
         """Drop deleted particles, re-sort by cell, rebuild all lists, carry histories over."""
+        self._learn_rates()
         self.neigh_builds += 1
         self._last_build_step = self.step_count
         nchunk = self._nchunk
@@ -950,7 +964,10 @@ class Simulation:
             count_touching(self._x, self._radius, self._nb_start, self._nb_idx, self._nb_owner,
                            bounds0, touching)
         self._bounds = bounds0
-        self._bounds_pair = balanced_bounds(1.0 + np.diff(self._nb_start) + 6.0 * touching, nchunk)
+        # the pair strategy's bits depend on its pair split (which buffer a pair's force
+        # goes to), so that split is never fed back: it stays a function of the lists
+        self._bounds_pair = self._split(1.0 + np.diff(self._nb_start) + 6.0 * touching,
+                                        0 if self.strategy == "owner" else None)
         # the finishing region (finish.py), in the units of the wall weights above (a
         # triangle candidate 3, a primitive 1); measured on the hopper (cycles per
         # chunk, finish.py's fcyc): a triangle candidate 56-58 cycles, a particle's
@@ -964,10 +981,60 @@ class Simulation:
             work += FIN_SHARE * np.where(self._first >= 0, later, 0)
         elif self.strategy == "pair":
             work += FIN_REDUCE
-        self._bounds_finish = balanced_bounds(work, nchunk)
+        self._bounds_finish = self._split(work, 1)
         self._x_build = self._x.copy()
         if self.strategy == "pair" and self._buf.shape[1] != n:
             self._buf = np.zeros((nchunk, n, 6))
+
+    def _learn_rates(self):
+        """Update each chunk's measured cost per unit of predicted work (``_rate``), from
+        when its chunks ended, since the last list build (``_bal``, counted from
+        the start of each parallel region, so a thread that starts late counts).
+
+        The work weights predict each particle's cost; what they cannot see is
+        that the same work can take longer on one thread than on the other.  On
+        the hopper discharge (2 threads, AMD EPYC VM) the second chunk took
+        0-9 % longer than the first in the pair region and 4-12 % longer in the
+        finishing region, interval after interval, with splits that run level
+        (0-2.5 %) when one thread runs both chunks; the faster thread then
+        waited at the end of every region.  So each split (:meth:`_split`)
+        gives chunk c a share of the work in inverse proportion to its rate; the
+        rates stop changing when the chunks end together.
+        Rates are relative (mean 1), averaged over the intervals (each new
+        estimate weighs half), and kept within [``RATE_MIN``, ``RATE_MAX``]; intervals of fewer
+        than ``RATE_MIN_STEPS`` compiled steps are not used.  Only the owner
+        strategy's pair split and both strategies' finishing split learn: their
+        bits do not depend on the split (tests), so the feedback changes the
+        speed and never the results.
+        """
+        bal = self._bal
+        nchunk = self._nchunk
+        if nchunk > 1 and self._chunksize == 0 and bal[nchunk].min() > 0:
+            steps = self._bal_steps
+            for region in (0, 1):
+                work = self._chunk_work[region]
+                spent = bal[:nchunk, region].astype(float)
+                if steps >= RATE_MIN_STEPS and work.min() > 0 and spent.min() > 0:
+                    rate = spent / work
+                    rate /= rate.mean()
+                    mixed = 0.5 * self._rate[region] + 0.5 * rate
+                    self._rate[region] = np.clip(mixed / mixed.mean(), RATE_MIN, RATE_MAX)
+        bal[:] = 0
+        self._bal_steps = 0
+
+    def _split(self, work, region):
+        """Chunk bounds for ``work`` (one weight a particle): equal predicted time per
+        chunk, each chunk's share in inverse proportion to its learnt rate
+        (:meth:`_learn_rates`) for ``region`` 0 (pair) or 1 (finishing); equal
+        work for None.  Remembers the work each chunk got, for the next estimate."""
+        nchunk = self._nchunk
+        if region is None or nchunk == 1:
+            return balanced_bounds(work, nchunk)
+        share = 1.0 / self._rate[region]
+        bounds = balanced_bounds(work, nchunk, np.cumsum(share / share.sum())[:-1])
+        cum = np.concatenate([[0.0], np.cumsum(work)])
+        self._chunk_work[region] = cum[bounds[1:]] - cum[bounds[:-1]]
+        return bounds
 
     def _one_type_constants(self):
         """The pair kernels' constants when all particles have one type, else None."""

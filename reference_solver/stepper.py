@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from ._jit import cycles as _cycles
 from ._jit import njit
-from .finish import F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
+from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .pair import pair_forces_half, pair_forces_owner
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
@@ -46,7 +46,7 @@ def _any_nonzero(a):
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
           nb_start, nb_idx, hist, touch, table, roll, pc, mono, gravity, bounds_pair,
           bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
-          cyc):
+          cyc, bal):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
     ``done`` steps were completed (the caller adds them to its step count).
@@ -63,7 +63,8 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     it is an argument, not a literal, so that the kernels called here are the
     ones compiled for the Python path (a literal ``True`` is another type:
     every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
-    per-chunk cycles, which split its region's time between the timers.
+    per-chunk cycles, which split its region's time between the timers;
+    ``bal``: see :func:`add_balance`.
     The rest as in :class:`reference_solver.sim.Simulation`.
     """
     (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
@@ -96,6 +97,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                       bounds_finish, fcyc)
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
+        add_balance(bal, scratch[3], fcyc, c2 - c1, c3 - c2)
         event = _any_nonzero(err) or _any_nonzero(err_next)
         if not event and outlet[0] >= 0:
             for c in range(nexit.size):
@@ -106,6 +108,20 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
             return s, EVENT
     cyc[C_TOTAL] += _cycles() - start
     return nmax, DONE
+
+
+@njit
+def add_balance(bal, pcyc, fcyc, pair_region, finish_region):
+    """Add one step's per-chunk cycles to ``bal`` (nchunk + 1, 2): row c when chunk c
+    ended, counted from the start of the region, in the pair region (column 0,
+    the pair kernel's ``pcyc``) and in the finishing region (column 1), the last
+    row the two regions' own cycles, fork and join included."""
+    nchunk = fcyc.shape[0]
+    for c in range(nchunk):
+        bal[c, 0] += pcyc[c, 0]
+        bal[c, 1] += fcyc[c, F_END]
+    bal[nchunk, 0] += pair_region
+    bal[nchunk, 1] += finish_region
 
 
 @njit

@@ -262,6 +262,8 @@ def test_finish_region_split_never_changes_the_bits(strategy):
     # too, whose pair chunks, and so its sums, stay the same)
     balanced = load_bed(strategy=strategy, threads=2)
     skewed = load_bed(strategy=strategy, threads=2)
+    for sim in (balanced, skewed):
+        sim._learn_rates = lambda: None  # splits from the lists alone, not from timings
     skew_finish_split(skewed)
     balanced.run(150)
     skewed.run(150)
@@ -270,6 +272,61 @@ def test_finish_region_split_never_changes_the_bits(strategy):
     assert not np.array_equal(balanced._bounds_finish, skewed._bounds_finish)
     np.testing.assert_array_equal(balanced._bounds_pair, skewed._bounds_pair)
     assert_same_bits(balanced, skewed)
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_splits_learn_which_chunk_ends_late():
+    # Simulation._learn_rates: a chunk that ended late since the last list build gets
+    # less work at the next one, in both regions, and in proportion.  The timings
+    # here are made up (chunk 1 ended 1.5x as late per unit of work as chunk 0), so
+    # that the expected rates are exact: relative 0.8 / 1.2, half-way from 1 / 1
+    # (each interval weighs half) gives 0.9 / 1.1.
+    sim = load_bed(strategy="owner", threads=2)
+    sim.run(0)  # the first list build
+    sim._rate[:] = 1.0
+    work = sim._chunk_work.copy()
+    assert work.min() > 0
+    sim._bal[:] = 0
+    sim._bal[:2, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[:2, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[2] = sim._bal[:2].max(axis=0)
+    sim._bal_steps = 100
+    sim._rebuild()
+    np.testing.assert_allclose(sim._rate, [[0.9, 1.1], [0.9, 1.1]], rtol=1e-9)
+    # chunk 1 now gets ~0.9 / 1.1 of chunk 0's work (a whole particle of slack: the
+    # cut falls at a particle)
+    for region in (0, 1):
+        w = sim._chunk_work[region]
+        assert abs(w[1] / w[0] - 0.9 / 1.1) < 0.02, (region, w)
+    # too short an interval teaches nothing
+    sim._bal[:] = sim._bal[:] + 1
+    sim._bal_steps = 5
+    sim._rebuild()
+    np.testing.assert_allclose(sim._rate, [[0.9, 1.1], [0.9, 1.1]], rtol=1e-9)
+    # and in a real run the compiled steps' timings reach it (the wiring works)
+    sim._rate[:] = 1.0
+    sim.run(150)
+    assert sim.neigh_builds > 1 and not np.all(sim._rate == 1.0)
+    assert np.all((sim._rate >= 0.5) & (sim._rate <= 2.0))
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_learnt_splits_never_change_the_owner_bits():
+    # the owner strategy sums each particle's contacts in list order whatever the
+    # chunks, so splits fed back from timings (here forced far off: chunk 0 rated 4x
+    # as slow) change the speed, never the trajectory: the same bits as 1 thread
+    one = load_bed(strategy="owner", threads=1)
+    fed = load_bed(strategy="owner", threads=2)
+    fed._rate[:] = [[2.0, 0.5], [0.5, 2.0]]
+    fed._learn_rates = lambda: None
+    one.run(150)
+    fed.run(150)
+    assert fed.neigh_builds > 1
+    # the splits really are skewed: chunk 0 got ~1/4 of chunk 1's pair work and ~4x
+    # its finishing work
+    w = fed._chunk_work
+    assert w[0, 0] < 0.3 * w[0, 1] and w[1, 0] > 3.0 * w[1, 1]
+    assert_same_bits(one, fed)
 
 
 def test_owner_strategy_equals_pair_strategy_on_one_thread():
