@@ -390,6 +390,20 @@ def transfer_wall_history(start, code, hist, touch, perm, old_start, old_code,
 
 
 @njit
+def chunk_work(work, bounds):
+    """The sum of ``work`` in each chunk of ``bounds`` (nchunk,); numpy's cumsum and
+    concatenate took 24 us a split on 3000 particles."""
+    nchunk = bounds.size - 1
+    out = np.zeros(nchunk)
+    for c in range(nchunk):
+        acc = 0.0
+        for i in range(bounds[c], bounds[c + 1]):
+            acc += work[i]
+        out[c] = acc
+    return out
+
+
+@njit
 def balanced_bounds(work, nchunk, ends=None):
     """Split ``range(len(work))`` into ``nchunk`` contiguous chunks of about equal ``work``.
 

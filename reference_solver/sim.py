@@ -46,8 +46,8 @@ from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
-from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
-                       slab_rows, sort_by_cell, transfer_pair_history, transfer_wall_history)
+from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, chunk_work,
+                       count_touching, slab_rows, sort_by_cell, transfer_pair_history, transfer_wall_history)
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
                    pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
@@ -1032,8 +1032,7 @@ class Simulation:
             return balanced_bounds(work, nchunk)
         share = 1.0 / self._rate[region]
         bounds = balanced_bounds(work, nchunk, np.cumsum(share / share.sum())[:-1])
-        cum = np.concatenate([[0.0], np.cumsum(work)])
-        self._chunk_work[region] = cum[bounds[1:]] - cum[bounds[:-1]]
+        self._chunk_work[region] = chunk_work(work, bounds)
         return bounds
 
     def _one_type_constants(self):

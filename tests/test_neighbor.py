@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from reference_solver.neighbor import (balanced_bounds, build_neighbor_list, cell_grid, cell_rank,
-                                       slab_rows, sort_by_cell)
+                                       chunk_work, slab_rows, sort_by_cell)
 
 
 @pytest.mark.parametrize("ncell", [(5, 7, 3), (4, 9, 2), (6, 1, 4)])
@@ -65,6 +65,17 @@ def test_balanced_bounds_cut_where_numpy_cuts(nchunk):
             want[1:-1] = np.searchsorted(cum, cum[-1] * np.arange(1, nchunk) / nchunk)
             want = np.maximum.accumulate(want)
         assert np.array_equal(balanced_bounds(work, nchunk), want)
+        if work.size and nchunk > 1:
+            # unequal shares (Simulation._split): the cut at each cumulative share
+            ends = np.cumsum(np.arange(1.0, nchunk + 1.0))[:-1] / (nchunk * (nchunk + 1) / 2)
+            got = balanced_bounds(work, nchunk, ends)
+            want[1:-1] = np.searchsorted(cum, cum[-1] * ends)
+            want = np.maximum.accumulate(want)
+            assert np.array_equal(got, want)
+            # and what each chunk got (chunk_work), empty chunks included; numpy sums
+            # pairwise, chunk_work in order: ~1e-16 x 1000 terms apart at most
+            sums = [work[a:b].sum() for a, b in zip(got[:-1], got[1:])]
+            np.testing.assert_allclose(chunk_work(work, got), sums, rtol=1e-12, atol=0)
 
 
 def test_cell_grid_covers_only_the_kept_points():
