@@ -60,6 +60,8 @@ TIMER_PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
 FIN_INTEGRATE, FIN_SHARE, FIN_REDUCE = 2.0, 1.0, 1.0
 #: the fewest compiled steps between two list builds whose chunk timings update the splits
 RATE_MIN_STEPS = 20
+#: compiled steps after which the splits learn and are cut anew without a list build
+RESPLIT_STEPS = 250
 #: the bounds of a chunk's learnt relative rate: no chunk gets more than 4x another's share
 RATE_MIN, RATE_MAX = 0.5, 2.0
 STRATEGIES = ("owner", "pair")
@@ -237,6 +239,7 @@ class Simulation:
         # and each chunk's cost per unit of work (relative) in the pair and finishing regions
         self._bal = np.zeros((nchunk + 1, 2), np.int64)
         self._bal_steps = 0
+        self._learns = nchunk > 1 and self._chunksize == 0  # a static split of several chunks
         self._chunk_work = np.zeros((2, nchunk))
         self._rate = np.ones((2, nchunk))
         self._buf = np.zeros((nchunk, 0, 6))
@@ -571,6 +574,10 @@ class Simulation:
                 k = nsteps - 1 - s
                 if callback is not None and every:
                     k = min(k, (-(first + s)) % every)
+                if self._learns:
+                    if self._bal_steps >= RESPLIT_STEPS:
+                        self._resplit()
+                    k = min(k, RESPLIT_STEPS - self._bal_steps)
                 if k > 0:
                     done, why = self._drive(k, timers)
                     s += done
@@ -964,27 +971,41 @@ class Simulation:
             count_touching(self._x, self._radius, self._nb_start, self._nb_idx, self._nb_owner,
                            bounds0, touching)
         self._bounds = bounds0
-        # the pair strategy's bits depend on its pair split (which buffer a pair's force
-        # goes to), so that split is never fed back: it stays a function of the lists
-        self._bounds_pair = self._split(1.0 + np.diff(self._nb_start) + 6.0 * touching,
-                                        0 if self.strategy == "owner" else None)
+        self._pair_work = 1.0 + np.diff(self._nb_start) + 6.0 * touching
         # the finishing region (finish.py), in the units of the wall weights above (a
         # triangle candidate 3, a primitive 1); measured on the hopper (cycles per
         # chunk, finish.py's fcyc): a triangle candidate 56-58 cycles, a particle's
         # integration 37, a share a boundary particle collects from a later chunk
         # 15-22, the pair strategy's reduction 17 a particle
-        work = FIN_INTEGRATE + np.diff(self._wp_start) + 3.0 * np.diff(self._wt_start)
+        self._wall_work = FIN_INTEGRATE + np.diff(self._wp_start) + 3.0 * np.diff(self._wt_start)
+        self._set_splits()
+        self._x_build = self._x.copy()
+        if self.strategy == "pair" and self._buf.shape[1] != n:
+            self._buf = np.zeros((nchunk, n, 6))
+
+    def _set_splits(self):
+        """The pair and finishing splits, from the list build's work weights and the
+        learnt rates (:meth:`_learn_rates`); the owner strategy's boundary particles
+        follow its pair split."""
+        # the pair strategy's bits depend on its pair split (which buffer a pair's force
+        # goes to), so that split is never fed back: it stays a function of the lists
+        self._bounds_pair = self._split(self._pair_work, 0 if self.strategy == "owner" else None)
+        work = self._wall_work
+        n = work.size
         if self.strategy == "owner" and n:
             boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
                                self._first)
             later = self._rev_start[1:] - self._first
-            work += FIN_SHARE * np.where(self._first >= 0, later, 0)
+            work = work + FIN_SHARE * np.where(self._first >= 0, later, 0)
         elif self.strategy == "pair":
-            work += FIN_REDUCE
+            work = work + FIN_REDUCE
         self._bounds_finish = self._split(work, 1)
-        self._x_build = self._x.copy()
-        if self.strategy == "pair" and self._buf.shape[1] != n:
-            self._buf = np.zeros((nchunk, n, 6))
+
+    def _resplit(self):
+        """Between list builds: learn from the chunks' timings and split anew (a bed
+        whose lists are never rebuilt would otherwise keep its first split)."""
+        self._learn_rates()
+        self._set_splits()
 
     def _learn_rates(self):
         """Update each chunk's measured cost per unit of predicted work (``_rate``), from
@@ -1002,14 +1023,15 @@ class Simulation:
         rates stop changing when the chunks end together.
         Rates are relative (mean 1), averaged over the intervals (each new
         estimate weighs half), and kept within [``RATE_MIN``, ``RATE_MAX``]; intervals of fewer
-        than ``RATE_MIN_STEPS`` compiled steps are not used.  Only the owner
+        than ``RATE_MIN_STEPS`` compiled steps are not used.  Called at every list
+        build, and after ``RESPLIT_STEPS`` compiled steps without one (:meth:`_resplit`).  Only the owner
         strategy's pair split and both strategies' finishing split learn: their
         bits do not depend on the split (tests), so the feedback changes the
         speed and never the results.
         """
         bal = self._bal
         nchunk = self._nchunk
-        if nchunk > 1 and self._chunksize == 0 and bal[nchunk].min() > 0:
+        if self._learns and bal[nchunk].min() > 0:
             steps = self._bal_steps
             for region in (0, 1):
                 work = self._chunk_work[region]

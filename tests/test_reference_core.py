@@ -15,6 +15,7 @@ import pytest
 
 from reference_solver import Simulation, SimulationError
 from reference_solver import errors as E
+from reference_solver import sim as sim_module
 
 BED = Path(__file__).parent / "data" / "reference" / "bed.npz"
 TWO_THREADS = numba.config.NUMBA_NUM_THREADS >= 2
@@ -303,6 +304,22 @@ def test_splits_learn_which_chunk_ends_late():
     sim._bal_steps = 5
     sim._rebuild()
     np.testing.assert_allclose(sim._rate, [[0.9, 1.1], [0.9, 1.1]], rtol=1e-9)
+    # without a list build, after RESPLIT_STEPS compiled steps (a bed whose lists are
+    # never rebuilt): the same made-up timings again move the rates on to 0.85 / 1.15
+    # (half-way from 0.9 / 1.1 to 0.8 / 1.2), and the splits follow
+    work = sim._chunk_work.copy()
+    sim._bal[:] = 0
+    sim._bal[:2, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[:2, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[2] = sim._bal[:2].max(axis=0)
+    sim._bal_steps = sim_module.RESPLIT_STEPS
+    builds = sim.neigh_builds
+    sim.run(2, setup=False)
+    assert sim.neigh_builds == builds
+    np.testing.assert_allclose(sim._rate, [[0.85, 1.15], [0.85, 1.15]], rtol=1e-9)
+    for region in (0, 1):
+        w = sim._chunk_work[region]
+        assert abs(w[1] / w[0] - 0.85 / 1.15) < 0.02, (region, w)
     # and in a real run the compiled steps' timings reach it (the wiring works)
     sim._rate[:] = 1.0
     sim.run(150)
@@ -311,21 +328,34 @@ def test_splits_learn_which_chunk_ends_late():
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
-def test_learnt_splits_never_change_the_owner_bits():
+def test_learnt_splits_never_change_the_owner_bits(monkeypatch):
     # the owner strategy sums each particle's contacts in list order whatever the
-    # chunks, so splits fed back from timings (here forced far off: chunk 0 rated 4x
-    # as slow) change the speed, never the trajectory: the same bits as 1 thread
+    # chunks, so splits fed back from timings (here forced far off: one chunk rated 4x
+    # as slow as the other) change the speed, never the trajectory: the same bits as
+    # 1 thread
     one = load_bed(strategy="owner", threads=1)
     fed = load_bed(strategy="owner", threads=2)
-    fed._rate[:] = [[2.0, 0.5], [0.5, 2.0]]
+    skews = ([[2.0, 0.5], [0.5, 2.0]], [[0.5, 2.0], [2.0, 0.5]])
     fed._learn_rates = lambda: None
+    splits = []
+    real = fed._set_splits
+
+    def set_splits():
+        # every split swaps the skews, so that each one cuts far from the last
+        fed._rate[:] = skews[len(splits) % 2]
+        splits.append(1)
+        real()
+    fed._set_splits = set_splits
+    # cut anew every 30 compiled steps too, so that the split also changes between
+    # two list builds (the rows, boundary particles and sums must follow)
+    monkeypatch.setattr(sim_module, "RESPLIT_STEPS", 30)
     one.run(150)
     fed.run(150)
-    assert fed.neigh_builds > 1
-    # the splits really are skewed: chunk 0 got ~1/4 of chunk 1's pair work and ~4x
-    # its finishing work
+    assert fed.neigh_builds > 1 and len(splits) > fed.neigh_builds
+    # the splits really are skewed: one chunk got ~1/4 of the other's pair work and
+    # ~4x its finishing work
     w = fed._chunk_work
-    assert w[0, 0] < 0.3 * w[0, 1] and w[1, 0] > 3.0 * w[1, 1]
+    assert min(w[0]) < 0.3 * max(w[0]) and min(w[1]) < 0.3 * max(w[1])
     assert_same_bits(one, fed)
 
 
