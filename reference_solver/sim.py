@@ -47,7 +47,8 @@ from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, chunk_work,
-                       count_touching, slab_rows, sort_by_cell, transfer_pair_history, transfer_wall_history)
+                       count_touching, slab_rows, sort_by_cell, transfer_pair_history,
+                       transfer_wall_history)
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
                    pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
@@ -1022,12 +1023,15 @@ class Simulation:
         gives chunk c a share of the work in inverse proportion to its rate; the
         rates stop changing when the chunks end together.
         Rates are relative (mean 1), averaged over the intervals (each new
-        estimate weighs half), and kept within [``RATE_MIN``, ``RATE_MAX``]; intervals of fewer
-        than ``RATE_MIN_STEPS`` compiled steps are not used.  Called at every list
-        build, and after ``RESPLIT_STEPS`` compiled steps without one (:meth:`_resplit`).  Only the owner
-        strategy's pair split and both strategies' finishing split learn: their
-        bits do not depend on the split (tests), so the feedback changes the
-        speed and never the results.
+        estimate weighs half), and kept within [``RATE_MIN``, ``RATE_MAX``];
+        intervals of fewer than ``RATE_MIN_STEPS`` compiled steps are not used.
+        Called at every list build, and after ``RESPLIT_STEPS`` compiled steps
+        without one (:meth:`_resplit`).  Only the owner strategy's pair split and
+        both strategies' finishing split learn: their bits do not depend on the
+        split (tests), so the feedback changes the speed, not the trajectories
+        (only which particle an error names, when several fail in one step).
+        Nothing is learnt with one chunk or with ``chunks_per_thread > 1``
+        (chunks handed out dynamically, not one per thread).
         """
         bal = self._bal
         nchunk = self._nchunk
@@ -1050,7 +1054,7 @@ class Simulation:
         (:meth:`_learn_rates`) for ``region`` 0 (pair) or 1 (finishing); equal
         work for None.  Remembers the work each chunk got, for the next estimate."""
         nchunk = self._nchunk
-        if region is None or nchunk == 1:
+        if region is None or not self._learns:
             return balanced_bounds(work, nchunk)
         share = 1.0 / self._rate[region]
         bounds = balanced_bounds(work, nchunk, np.cumsum(share / share.sum())[:-1])
