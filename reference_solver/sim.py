@@ -238,7 +238,7 @@ class Simulation:
         # the splits' feedback (_learn_rates): cycles per chunk since the last build
         # (stepper.add_balance), the compiled steps they cover, the work each chunk got,
         # and each chunk's cost per unit of work (relative) in the pair and finishing regions
-        self._bal = np.zeros((nchunk + 1, 2), np.int64)
+        self._bal = np.zeros((nchunk, 2), np.int64)
         self._bal_steps = 0
         self._learns = nchunk > 1 and self._chunksize == 0  # a static split of several chunks
         self._chunk_work = np.zeros((2, nchunk))
@@ -1034,13 +1034,11 @@ class Simulation:
         (chunks handed out dynamically, not one per thread).
         """
         bal = self._bal
-        nchunk = self._nchunk
-        if self._learns and bal[nchunk].min() > 0:
-            steps = self._bal_steps
+        if self._learns and self._bal_steps >= RATE_MIN_STEPS:
             for region in (0, 1):
                 work = self._chunk_work[region]
-                spent = bal[:nchunk, region].astype(float)
-                if steps >= RATE_MIN_STEPS and work.min() > 0 and spent.min() > 0:
+                spent = bal[:, region].astype(float)
+                if work.min() > 0 and spent.min() > 0:
                     rate = spent / work
                     rate /= rate.mean()
                     mixed = 0.5 * self._rate[region] + 0.5 * rate

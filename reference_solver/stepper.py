@@ -97,7 +97,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                       bounds_finish, fcyc)
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
-        add_balance(bal, scratch[3], fcyc, c2 - c1, c3 - c2)
+        add_balance(bal, scratch[3], fcyc)
         event = _any_nonzero(err) or _any_nonzero(err_next)
         if not event and outlet[0] >= 0:
             for c in range(nexit.size):
@@ -111,17 +111,13 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
 
 
 @njit
-def add_balance(bal, pcyc, fcyc, pair_region, finish_region):
-    """Add one step's per-chunk cycles to ``bal`` (nchunk + 1, 2): row c when chunk c
+def add_balance(bal, pcyc, fcyc):
+    """Add one step's per-chunk cycles to ``bal`` (nchunk, 2): row c when chunk c
     ended, counted from the start of the region, in the pair region (column 0,
-    the pair kernel's ``pcyc``) and in the finishing region (column 1), the last
-    row the two regions' own cycles, fork and join included."""
-    nchunk = fcyc.shape[0]
-    for c in range(nchunk):
+    the pair kernel's ``pcyc``) and in the finishing region (column 1)."""
+    for c in range(fcyc.shape[0]):
         bal[c, 0] += pcyc[c, 0]
         bal[c, 1] += fcyc[c, F_END]
-    bal[nchunk, 0] += pair_region
-    bal[nchunk, 1] += finish_region
 
 
 @njit

@@ -288,9 +288,8 @@ def test_splits_learn_which_chunk_ends_late():
     work = sim._chunk_work.copy()
     assert work.min() > 0
     sim._bal[:] = 0
-    sim._bal[:2, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
-    sim._bal[:2, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
-    sim._bal[2] = sim._bal[:2].max(axis=0)
+    sim._bal[:, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[:, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
     sim._bal_steps = 100
     sim._rebuild()
     np.testing.assert_allclose(sim._rate, [[0.9, 1.1], [0.9, 1.1]], rtol=1e-9)
@@ -309,9 +308,8 @@ def test_splits_learn_which_chunk_ends_late():
     # (half-way from 0.9 / 1.1 to 0.8 / 1.2), and the splits follow
     work = sim._chunk_work.copy()
     sim._bal[:] = 0
-    sim._bal[:2, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
-    sim._bal[:2, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
-    sim._bal[2] = sim._bal[:2].max(axis=0)
+    sim._bal[:, 0] = np.round(1e6 * work[0] * [1.0, 1.5]).astype(np.int64)
+    sim._bal[:, 1] = np.round(1e6 * work[1] * [1.0, 1.5]).astype(np.int64)
     sim._bal_steps = sim_module.RESPLIT_STEPS
     builds = sim.neigh_builds
     sim.run(2, setup=False)
