@@ -18,7 +18,8 @@ same order as from three separate kernels, and the bits do not depend on how
 the particles are chunked (tests compare thread counts).  Each parallel region
 costs a fork and a join: 1.5 us with one thread and 3.3 us with two on this
 project's 2-vCPU VM (an empty ``prange``); the hopper's step had four regions
-and now has two.
+and now has two, or none of its own where ``stepper.one_region`` runs each
+chunk's :func:`finish_chunk` between two barriers.
 
 ``fcyc`` (nchunk, 4) receives each chunk's cycles in the three parts, so that
 the caller can split the region's time into the pair, walls and integration
@@ -27,7 +28,7 @@ timers, and when the chunk ended (for the split's feedback,
 """
 from __future__ import annotations
 
-from ._jit import cycles, njit_parallel, prange
+from ._jit import cycles, njit, njit_parallel, prange
 from .integrate import final_then_initial_range
 from .pair import boundary_sum, reduce_range
 from .walls import mesh_wall_range, primitive_wall_range
@@ -48,16 +49,32 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     strategy (``buf`` None), None for the pair strategy with its per-thread
     ``buf`` (nchunk, n, 6).  ``prim`` / ``mesh``: a flag (walls of that kind to
     evaluate) and the arguments of :func:`walls.primitive_wall_range` /
-    :func:`walls.mesh_wall_range`, as ``stepper.drive`` takes them.  ``integ`` =
+    :func:`walls.mesh_wall_range`, as ``stepper.drive`` takes them, the two
+    arrays of the walls' scratch last, apart (a tuple inside a tuple cannot
+    enter a parallel loop: numba passes it as a scalar).  ``integ`` =
     ``(do, dtfm, dtirot, dead, lo, hi, outlet, exit_flag, nexit, x_build, skin,
     maxdisp, err_next)``: with ``do`` true each chunk then integrates its
     particles (:func:`integrate.final_then_initial_range`, its final-half errors
     in ``err``).  ``do`` and ``update`` are run-time flags, so one compiled
     kernel serves the compiled step loop and the Python path.
     """
-    (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, pscr) = prim
+    start = cycles()
+    for c in prange(bounds.size - 1):
+        finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass,
+                     ptype, table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh,
+                     integ, bounds, fcyc)
+
+
+@njit
+def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
+                 table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
+                 bounds, fcyc):
+    """Chunk c of :func:`finish_forces` (also run by ``stepper.one_region``);
+    ``fcyc[c, F_END]`` counts from ``start``."""
+    (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, prow,
+     pslot) = prim
     (do_mesh, wt_start, wt_code, wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1,
-     scr_f, scr_i, tvel, tedge, tlen, wscr) = mesh
+     scr_f, scr_i, tvel, tedge, tlen, wrow, wslot) = mesh
     (do_integ, dtfm, dtirot, dead, lo, hi, outlet, exit_flag, nexit, x_build, skin, maxdisp,
      err_next) = integ
     if owner_fin is not None:
@@ -65,37 +82,34 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
-    nchunk = bounds.size - 1
-    start = cycles()
-    for c in prange(nchunk):
-        i0 = bounds[c]
-        i1 = bounds[c + 1]
-        t0 = cycles()
-        if owner_fin is not None:
-            for i in range(i0, i1):
-                r0 = first[i]
-                if r0 >= 0:
-                    boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f,
-                                 torque)
-        if buf is not None:
-            reduce_range(i0, i1, buf, mass, gx, gy, gz, f, torque)
-        t1 = cycles()
-        if do_prim:
-            primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wp_start,
-                                 wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, table,
-                                 roll, dt, update, f, torque, overlap_fraction, err, pscr)
-        if do_mesh:
-            mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code,
-                            wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table,
-                            roll, dt, update, f, torque, scr_f, scr_i, overlap_fraction, err,
-                            tvel, tedge, tlen, wscr)
-        t2 = cycles()
-        if do_integ:
-            final_then_initial_range(c, i0, i1, x, x_old, v, omega, f, torque, dtfm, dtirot,
-                                     dead, lo, hi, outlet, exit_flag, nexit, err, dt, x_build,
-                                     skin, maxdisp, err_next)
-        t3 = cycles()
-        fcyc[c, F_PAIR] = t1 - t0
-        fcyc[c, F_WALLS] = t2 - t1
-        fcyc[c, F_INTEGRATE] = t3 - t2
-        fcyc[c, F_END] = t3 - start
+    i0 = bounds[c]
+    i1 = bounds[c + 1]
+    t0 = cycles()
+    if owner_fin is not None:
+        for i in range(i0, i1):
+            r0 = first[i]
+            if r0 >= 0:
+                boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f,
+                             torque)
+    if buf is not None:
+        reduce_range(i0, i1, buf, mass, gx, gy, gz, f, torque)
+    t1 = cycles()
+    if do_prim:
+        primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wp_start,
+                             wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, table,
+                             roll, dt, update, f, torque, overlap_fraction, err, (prow, pslot))
+    if do_mesh:
+        mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code,
+                        wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table,
+                        roll, dt, update, f, torque, scr_f, scr_i, overlap_fraction, err,
+                        tvel, tedge, tlen, (wrow, wslot))
+    t2 = cycles()
+    if do_integ:
+        final_then_initial_range(c, i0, i1, x, x_old, v, omega, f, torque, dtfm, dtirot,
+                                 dead, lo, hi, outlet, exit_flag, nexit, err, dt, x_build,
+                                 skin, maxdisp, err_next)
+    t3 = cycles()
+    fcyc[c, F_PAIR] = t1 - t0
+    fcyc[c, F_WALLS] = t2 - t1
+    fcyc[c, F_INTEGRATE] = t3 - t2
+    fcyc[c, F_END] = t3 - start

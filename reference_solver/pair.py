@@ -589,54 +589,65 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
     ``overlap_fraction`` in each chunk.
     """
-    S_all, kk_all, fr_all, pcyc = scratch
     nchunk = bounds.size - 1
     t0 = cycles()
+    for c in prange(nchunk):
+        owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist,
+                    touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
+                    overlap_fraction, err, scratch, res, row_of, first)
+
+
+@njit
+def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
+                table, roll, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
+                err, scratch, res, row_of, first):
+    """Chunk c of :func:`pair_forces_owner` (also run by ``stepper.one_region``);
+    ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
+    S_all, kk_all, fr_all, pcyc = scratch
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
-    for c in prange(nchunk):
-        S = S_all[c]
-        kk = kk_all[c]
-        fresh = fr_all[c]
-        lo = bounds[c]
-        hi = bounds[c + 1]
-        klo = nb_start[lo]
-        khi = nb_start[hi]
-        nb = 0
-        # rows of this chunk: one per list entry of the chunk at most, after row 0
-        row = klo + 1
-        for i in range(lo, hi):
-            f[i, 0] = 0.0
-            f[i, 1] = 0.0
-            f[i, 2] = 0.0
-            torque[i, 0] = 0.0
-            torque[i, 1] = 0.0
-            torque[i, 2] = 0.0
-        # the chunk's entries in blocks, one flat pass over all of them (a loop
-        # per particle, 2-10 entries long, cost a mispredicted exit branch per particle)
-        for k0 in range(klo, khi, SCAN_BLOCK):
-            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
-                                  kk, fresh, nb)
-            if nb >= BATCH:
-                row = _flush_slots(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                                   owner, nb_idx, hist, table, roll, pc, mono, dt, update, f,
-                                   torque, res, row_of, row, lo, overlap_fraction, err)
-                nb = _carry_over(kk, fresh, nb)
-        if nb:
-            _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                         nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, row_of,
-                         row, lo, overlap_fraction, err)
-        # gravity after the pair forces (boundary particles: in boundary_sum, after
-        # their shares from later chunks)
-        for i in range(lo, hi):
-            if first[i] >= 0:
-                continue
-            m = mass[i]
-            f[i, 0] = f[i, 0] + m * gx
-            f[i, 1] = f[i, 1] + m * gy
-            f[i, 2] = f[i, 2] + m * gz
-        pcyc[c, 0] = cycles() - t0
+    S = S_all[c]
+    kk = kk_all[c]
+    fresh = fr_all[c]
+    lo = bounds[c]
+    hi = bounds[c + 1]
+    klo = nb_start[lo]
+    khi = nb_start[hi]
+    nb = 0
+    # rows of this chunk: one per list entry of the chunk at most, after row 0
+    row = klo + 1
+    for i in range(lo, hi):
+        f[i, 0] = 0.0
+        f[i, 1] = 0.0
+        f[i, 2] = 0.0
+        torque[i, 0] = 0.0
+        torque[i, 1] = 0.0
+        torque[i, 2] = 0.0
+    # the chunk's entries in blocks, one flat pass over all of them (a loop
+    # per particle, 2-10 entries long, cost a mispredicted exit branch per particle)
+    for k0 in range(klo, khi, SCAN_BLOCK):
+        nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
+                              kk, fresh, nb)
+        if nb >= BATCH:
+            row = _flush_slots(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
+                               owner, nb_idx, hist, table, roll, pc, mono, dt, update, f,
+                               torque, res, row_of, row, lo, overlap_fraction, err)
+            nb = _carry_over(kk, fresh, nb)
+    if nb:
+        _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
+                     nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, row_of,
+                     row, lo, overlap_fraction, err)
+    # gravity after the pair forces (boundary particles: in boundary_sum, after
+    # their shares from later chunks)
+    for i in range(lo, hi):
+        if first[i] >= 0:
+            continue
+        m = mass[i]
+        f[i, 0] = f[i, 0] + m * gx
+        f[i, 1] = f[i, 1] + m * gy
+        f[i, 2] = f[i, 2] + m * gz
+    pcyc[c, 0] = cycles() - t0
 
 
 @njit_always_inline
@@ -685,29 +696,38 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     Chunk c writes only ``buf[c]``.  Other arguments as in
     :func:`pair_forces_owner`.
     """
-    S_all, kk_all, fr_all, pcyc = scratch
     nchunk = bounds.size - 1
     t0 = cycles()
     for c in prange(nchunk):
-        b = buf[c]
-        S = S_all[c]
-        kk = kk_all[c]
-        fresh = fr_all[c]
-        nb = 0
-        khi = nb_start[bounds[c + 1]]
-        for k0 in range(nb_start[bounds[c]], khi, SCAN_BLOCK):
-            nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
-                                  kk, fresh, nb)
-            if nb >= BATCH:
-                _flush_half(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                            nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
-                            err)
-                nb = _carry_over(kk, fresh, nb)
-        if nb:
-            _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
+        half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
+                   table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch)
+
+
+@njit
+def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
+               table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
+    """Chunk c of :func:`pair_forces_half` (also run by ``stepper.one_region``);
+    ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
+    S_all, kk_all, fr_all, pcyc = scratch
+    b = buf[c]
+    S = S_all[c]
+    kk = kk_all[c]
+    fresh = fr_all[c]
+    nb = 0
+    khi = nb_start[bounds[c + 1]]
+    for k0 in range(nb_start[bounds[c]], khi, SCAN_BLOCK):
+        nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
+                              kk, fresh, nb)
+        if nb >= BATCH:
+            _flush_half(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
                         nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
                         err)
-        pcyc[c, 0] = cycles() - t0
+            nb = _carry_over(kk, fresh, nb)
+    if nb:
+        _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
+                    nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
+                    err)
+    pcyc[c, 0] = cycles() - t0
 
 
 @njit_always_inline

@@ -345,6 +345,10 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         # Same names as the LIGGGHTS log's "Neighbor list builds" and "Dangerous builds".
         meta["neighbor_builds"] = int(sim.neigh_builds)
         meta["dangerous_builds"] = int(sim.dangerous_builds)
+        # parallel regions a compiled step ran in (Simulation's one_region) and why
+        if sim.step_regions is not None:
+            meta["step_regions"] = int(sim.step_regions)
+            meta["step_regions_reason"] = sim.step_regions_reason
         if getattr(sim, "lost_count", 0):
             meta["warnings"].append(f"{sim.lost_count} particles left the domain and were deleted "
                                     "(as LIGGGHTS' thermo_modify lost ignore)")

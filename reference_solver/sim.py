@@ -35,13 +35,14 @@ Units are SI throughout: m, s, kg, m/s, rad/s, N, N m, J.
 from __future__ import annotations
 
 import math
+import os
 import time as _time
 
 import numba
 import numpy as np
 
 from . import errors as _err
-from . import stepper
+from . import stepper, sync
 from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
@@ -63,6 +64,9 @@ FIN_INTEGRATE, FIN_SHARE, FIN_REDUCE = 2.0, 1.0, 1.0
 RATE_MIN_STEPS = 20
 #: compiled steps after which the splits learn and are cut anew without a list build
 RESPLIT_STEPS = 250
+#: cycles (~40 ms at 2.5 GHz) that the threads of stepper.one_region have to start
+#: (microseconds when the workers spin), before it is abandoned for two regions a step
+ENTER_LIMIT = 100_000_000
 #: the bounds of a chunk's learnt relative rate: no chunk gets more than 4x another's share
 RATE_MIN, RATE_MAX = 0.5, 2.0
 STRATEGIES = ("owner", "pair")
@@ -133,12 +137,20 @@ class Simulation:
         A particle leaving the domain box raises :class:`SimulationError`
         (``"error"``), or is deleted and counted in :attr:`lost_count`
         (``"ignore"``: LIGGGHTS' ``thermo_modify lost ignore``).
+    one_region : bool
+        True (default): the plain steps of a compiled call run in one parallel
+        region, the threads meeting at a spinning barrier between the phases
+        (``stepper.one_region``), where that is safe: one thread, or numba's
+        OpenMP layer with one chunk per thread and workers that spin (not
+        ``OMP_WAIT_POLICY=PASSIVE``).  Otherwise, or False, two regions a step.
+        The same bits either way; :attr:`step_regions` says which ran, and
+        :attr:`step_regions_reason` why.
     """
 
     def __init__(self, dt, gravity, domain_lo, domain_hi, skin,
                  youngs, poisson, restitution, friction,
                  rolling_friction=None, threads=1, strategy="owner",
-                 overlap_fraction=0.05, chunks_per_thread=1, lost="error"):
+                 overlap_fraction=0.05, chunks_per_thread=1, lost="error", one_region=True):
         self.dt = float(dt)
         if not (self.dt > 0.0 and math.isfinite(self.dt)):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
@@ -253,6 +265,11 @@ class Simulation:
         self._err = np.zeros((nchunk, 3))
         self._err_next = np.zeros((nchunk, 3))
         self._outlet = np.array([-1.0, 0.0, -1.0])
+        # one parallel region per compiled call (stepper.one_region), decided at the first
+        self.one_region = bool(one_region)
+        self.step_regions = None   #: parallel regions a compiled step ran in (1 or 2)
+        self.step_regions_reason = ""
+        self._sync = None
 
         self.step_count = 0
         self.timers = {k: 0.0 for k in TIMER_PHASES}
@@ -641,6 +658,8 @@ class Simulation:
         numba.set_num_threads(self.threads)  # as before each parallel call (a callback may change it)
         cyc = np.zeros(stepper.NCYC, np.int64)
         owner_fin, buf, prim, mesh, integ = self._finish_args(True)
+        if self.step_regions is None:
+            self._choose_regions()
         t0 = _time.perf_counter()
         done, why = stepper.drive(
             nmax, owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
@@ -648,8 +667,14 @@ class Simulation:
             self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
             self._mono, self.gravity, self._bounds_pair, self._bounds_finish, self._pair_scratch,
             prim, mesh, integ, self.dt, True, self.overlap_fraction, self._err, self._fcyc, cyc,
-            self._bal)
+            self._bal, self._sync, ENTER_LIMIT)
         wall = _time.perf_counter() - t0
+        if self._sync is not None and self._sync[sync.STATE] == sync.ABORT:
+            # its threads did not all start (nothing was done in it): two regions from now on
+            self._sync = None
+            self.step_regions = 2
+            self.step_regions_reason = (f"the {self._nchunk} threads of one region did not all "
+                                        f"start within {ENTER_LIMIT} cycles")
         self.step_count += done
         self._bal_steps += done
         total = int(cyc[stepper.C_TOTAL])
@@ -663,6 +688,27 @@ class Simulation:
             timers["other"] += wall
         return done, why
 
+    def _choose_regions(self):
+        """One parallel region per compiled call where its spinning barrier is safe and
+        useful (see ``one_region`` in the class docstring, and sync.py)."""
+        reason = None
+        if not self.one_region:
+            reason = "one_region=False"
+        elif self._nchunk > 1:
+            try:
+                layer = numba.threading_layer()
+            except ValueError:  # no parallel kernel has run yet
+                layer = None
+            if self._chunksize != 0:
+                reason = "several chunks per thread"
+            elif layer != "omp":
+                reason = f"numba's threading layer is {layer}, not omp"
+            elif os.environ.get("OMP_WAIT_POLICY", "").strip().upper() == "PASSIVE":
+                reason = "OMP_WAIT_POLICY=PASSIVE (busy cores: spinning threads would stall)"
+        self.step_regions = 2 if reason else 1
+        self.step_regions_reason = reason or "one region a call, threads meet at a barrier"
+        self._sync = None if reason else sync.make_sync()
+
     def _finish_args(self, integrate):
         """The strategy's, walls' and integration arguments of :func:`finish.finish_forces`
         (and :func:`stepper.drive`); ``integrate``: fuse this step's final and the next
@@ -672,11 +718,11 @@ class Simulation:
         buf = None if self.strategy == "owner" else self._buf
         prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
                 self._wp_hist, self._wp_touch, self._pkind, self._paxis, self._pparam,
-                self._pwtype, self._wall_scratch)
+                self._pwtype) + self._wall_scratch
         mesh = (bool(self._tri.shape[0] and self._wt_code.size), self._wt_start, self._wt_code,
                 self._wt_hist, self._wt_touch, self._tri, self._tnorm, self._ttype, self._tmesh,
                 self._copl[0], self._copl[1], self._scr_f, self._scr_i, self._tvel, self._tedge,
-                self._tlen, self._wall_scratch)
+                self._tlen) + self._wall_scratch
         integ = (bool(integrate), self._dtfm, self._dtirot, self._dead, self.domain_lo,
                  self.domain_hi, self._outlet, self._exit, self._nexit, self._x_build, self.skin,
                  self._maxdisp, self._err_next)

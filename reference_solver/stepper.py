@@ -18,13 +18,24 @@ the measured wall time.  The walls and the integration share one parallel
 region (:func:`finish.finish_forces`); its time is split between them (and the
 pair phase, for the owner strategy's boundary sums or the pair strategy's
 reduction) in the shares of the cycles its chunks spent in each part.
+
+One region for many steps: each ``prange`` is a fork and a join, ~2.4 us on
+one thread and ~3.5 us on two here, twice a step.  Where it is safe
+(``Simulation._choose_regions``), :func:`drive` hands the steps to
+:func:`one_region`: one ``prange`` iteration per chunk runs all of them, the
+chunks meeting at a spinning barrier (sync.py, ~0.3 us for the two of a step
+on two threads) after the pair part and after the finishing part; the last
+to arrive does the serial part of the step (:func:`_end_of_step`).  Same
+functions, same splits, same bits.
 """
 from __future__ import annotations
 
 from ._jit import cycles as _cycles
-from ._jit import njit
-from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
-from .pair import pair_forces_half, pair_forces_owner
+from ._jit import njit, njit_parallel, prange
+from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
+from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
+from .sync import GO, STATE, STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
+from .sync import release, wait
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
 C_NEIGH, C_PAIR, C_WALLS, C_INTEGRATE, C_TOTAL = 0, 1, 2, 3, 4
@@ -46,7 +57,7 @@ def _any_nonzero(a):
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
           nb_start, nb_idx, hist, touch, table, roll, pc, mono, gravity, bounds_pair,
           bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
-          cyc, bal):
+          cyc, bal, sync, limit):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
     ``done`` steps were completed (the caller adds them to its step count).
@@ -65,11 +76,29 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
     per-chunk cycles, which split its region's time between the timers;
     ``bal``: see :func:`add_balance`.
+    ``sync`` (:func:`sync.make_sync`): run the steps in one parallel region
+    (:func:`one_region`), waiting at most ``limit`` cycles for its threads to
+    start; if they did not (``sync[STATE]`` is then ``ABORT``: nothing was
+    done in it), or with ``sync`` None, two regions a step, as below.
     The rest as in :class:`reference_solver.sim.Simulation`.
     """
     (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
     halfsq = 0.25 * skin * skin
     start = _cycles()
+    if sync is not None and nmax > 0:
+        c0 = _cycles()
+        if maxdisp.max() > halfsq:
+            cyc[C_NEIGH] += _cycles() - c0
+            cyc[C_TOTAL] += _cycles() - start
+            return 0, REBUILD_DUE
+        cyc[C_NEIGH] += _cycles() - c0
+        one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
+                   mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, pc, mono,
+                   gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
+                   overlap_fraction, err, fcyc, cyc, bal)
+        if sync[STATE] == GO:
+            cyc[C_TOTAL] += _cycles() - start
+            return sync[STEPS], sync[WHY]
     for s in range(nmax):
         c0 = _cycles()
         if maxdisp.max() > halfsq:
@@ -98,16 +127,115 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
         add_balance(bal, scratch[3], fcyc)
-        event = _any_nonzero(err) or _any_nonzero(err_next)
-        if not event and outlet[0] >= 0:
-            for c in range(nexit.size):
-                if nexit[c] != 0:
-                    event = True
-        if event:
+        if _event(err, err_next, outlet, nexit):
             cyc[C_TOTAL] += _cycles() - start
             return s, EVENT
     cyc[C_TOTAL] += _cycles() - start
     return nmax, DONE
+
+
+@njit
+def _event(err, err_next, outlet, nexit):
+    """An error flag is set, or a particle went through the outlet."""
+    if _any_nonzero(err) or _any_nonzero(err_next):
+        return True
+    if outlet[0] >= 0:
+        for c in range(nexit.size):
+            if nexit[c] != 0:
+                return True
+    return False
+
+
+@njit_parallel
+def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass,
+               ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, pc, mono, gravity,
+               bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
+               overlap_fraction, err, fcyc, cyc, bal):
+    """:func:`drive`'s steps in one parallel region: one ``prange`` iteration per chunk
+    (thread) runs every step, the threads meeting at a barrier (sync.py) after the
+    pair part and after the finishing part of each step.
+
+    Each chunk runs the very functions the two regions' kernels run for it
+    (``pair.owner_chunk`` / ``pair.half_chunk``, ``finish.finish_chunk``) on the
+    same splits, so the bits are those of :func:`drive`'s loop (tests).  The last
+    thread to reach the second barrier does the serial part of the step: the
+    timers (:func:`split_cycles`), the balance sums, the event check, the step
+    count, and the next step's rebuild check; its decision (``sync[STOP]``,
+    ``sync[WHY]``, the steps done in ``sync[STEPS]``) is read by all after the
+    barrier.  The first rebuild check is the caller's.  If the threads do not all
+    start within ``limit`` cycles (:func:`sync.enter`), nothing is done and
+    ``sync[STATE]`` is not ``GO``."""
+    (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
+    halfsq = 0.25 * skin * skin
+    if owner_data is not None:
+        res, row_of, _, _, first = owner_data
+    pcyc = scratch[3]
+    nchunk = bounds_pair.size - 1
+    for q in range(sync.size):
+        sync[q] = 0
+    sync[T_STEP] = _cycles()
+    for c in prange(nchunk):
+        if enter(sync, nchunk, limit):
+            while atomic_load(sync, STOP) == 0:
+                t_step = sync[T_STEP]
+                if owner_data is None:
+                    if buf is not None:
+                        half_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner,
+                                   nb_start, nb_idx, hist, touch, table, roll, pc, mono, dt,
+                                   update, buf, bounds_pair, overlap_fraction, err, scratch)
+                else:
+                    owner_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start,
+                                nb_idx, hist, touch, table, roll, pc, mono, dt, update, gravity,
+                                f, torque, bounds_pair, overlap_fraction, err, scratch, res,
+                                row_of, first)
+                last, gen = arrive(sync, nchunk)
+                if last:
+                    now = _cycles()
+                    cyc[C_PAIR] += now - t_step
+                    sync[T_PAIR] = now
+                    release(sync)
+                else:
+                    wait(sync, gen)
+                finish_chunk(c, sync[T_PAIR], owner_data, buf, x, x_old, v, omega, f, torque,
+                             radius, mass, ptype, table, roll, gravity, dt, update,
+                             overlap_fraction, err, prim, mesh, integ, bounds_finish, fcyc)
+                last, gen = arrive(sync, nchunk)
+                if last:
+                    _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc,
+                                 pcyc, cyc, bal)
+                    release(sync)
+                else:
+                    wait(sync, gen)
+
+
+@njit
+def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc, pcyc, cyc,
+                 bal):
+    """The serial part of a step of :func:`one_region`, run by the last thread to
+    finish it, in :func:`drive`'s order: timers, balance, event, step count, the
+    next step's rebuild check."""
+    c3 = _cycles()
+    split_cycles(c3 - sync[T_PAIR], fcyc, cyc)
+    add_balance(bal, pcyc, fcyc)
+    if _event(err, err_next, outlet, nexit):
+        sync[WHY] = EVENT
+        sync[STOP] = 1
+        return
+    done = sync[STEPS] + 1
+    sync[STEPS] = done
+    if done >= nmax:
+        sync[WHY] = DONE
+        sync[STOP] = 1
+        return
+    c0 = _cycles()
+    due = maxdisp.max() > halfsq
+    c1 = _cycles()
+    cyc[C_NEIGH] += c1 - c0
+    if due:
+        sync[WHY] = REBUILD_DUE
+        sync[STOP] = 1
+        return
+    sync[T_STEP] = c1
 
 
 @njit

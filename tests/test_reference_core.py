@@ -357,6 +357,93 @@ def test_learnt_splits_never_change_the_owner_bits(monkeypatch):
     assert_same_bits(one, fed)
 
 
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_one_region_equals_two_regions(strategy, monkeypatch):
+    # stepper.one_region runs a call's plain steps in one parallel region, the chunks
+    # meeting at a barrier (sync.py) after the pair part and after the finishing part:
+    # the same functions on the same splits as two regions a step, so the same bits,
+    # through list builds (the calls end when one is due), resplits between builds,
+    # and outlet events.  The choice of one region also reads the wait policy libgomp
+    # started with (PASSIVE on busy cores); the barrier is correct under either, so
+    # the test uses it whatever the policy.
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    monkeypatch.setattr(sim_module, "RESPLIT_STEPS", 40)
+    one = load_bed(strategy=strategy, threads=2)
+    two = load_bed(strategy=strategy, threads=2)
+    two.one_region = False
+    one.run(300)
+    two.run(300)
+    assert (one.step_regions, two.step_regions) == (1, 2), one.step_regions_reason
+    assert one.neigh_builds == two.neigh_builds > 1
+    assert_same_bits(one, two)
+    if strategy == "pair":
+        return
+    logs = []
+    for single in (True, False):
+        sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
+                         [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]],
+                         [[0.5, 0.5], [0.5, 0.5]], threads=2, one_region=single)
+        x = np.array([[i * 0.011, 0.0, 0.005 + 0.002 * i] for i in range(-3, 4)])
+        sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
+        sim.set_outlet(-0.05)
+        sim.run(12000)
+        assert sim.step_regions == (1 if single else 2)
+        logs.append(sim.discharge_log)
+    assert len(logs[0]) == 7 and logs[0] == logs[1]  # 7 events, at the same steps
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_one_region_abandoned_when_its_threads_do_not_all_start(monkeypatch):
+    # A spinning barrier waits forever if two chunks run one after the other on one
+    # thread; numba given one thread for two chunks does exactly that.  sync.enter sees
+    # that not every chunk started within ENTER_LIMIT cycles (shortened here), the region
+    # is left before any work, and the steps run in two regions a step from then on:
+    # the run neither hangs nor changes (the bits of 1 thread).
+    if numba.threading_layer() != "omp":
+        pytest.skip("one region is only chosen with numba's OpenMP layer")
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    monkeypatch.setattr(sim_module, "ENTER_LIMIT", 5_000_000)
+    one = load_bed(threads=1)
+    one.run(150)
+    starved = load_bed(threads=2)
+    real = numba.set_num_threads
+    monkeypatch.setattr(numba, "set_num_threads", lambda n: real(1))
+    try:
+        starved.run(150)
+    finally:
+        real(numba.config.NUMBA_NUM_THREADS)
+    assert starved.step_regions == 2
+    assert "did not all start" in starved.step_regions_reason
+    assert_same_bits(one, starved)
+
+
+def test_one_region_only_where_its_barrier_is_safe(monkeypatch):
+    # where a spinning barrier could hang (a layer other than OpenMP may run two chunks
+    # on one thread; so do several chunks per thread) or stall (workers told to sleep
+    # because the cores are busy), two regions a step; one thread is always safe
+    def regions(policy=None, layer="omp", **kw):
+        if policy is None:
+            monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+        else:
+            monkeypatch.setenv("OMP_WAIT_POLICY", policy)
+        monkeypatch.setattr(numba, "threading_layer", lambda: layer)
+        sim = Simulation(1e-5, [0, 0, 0], [-1] * 3, [1] * 3, 0.001, [5e6], [0.3], [[0.5]],
+                         [[0.5]], **kw)
+        sim._choose_regions()
+        assert (sim._sync is not None) == (sim.step_regions == 1)
+        return sim.step_regions, sim.step_regions_reason
+    assert regions(threads=2)[0] == 1
+    assert regions(policy="active", threads=2)[0] == 1
+    assert regions(policy="passive", threads=2) == (
+        2, "OMP_WAIT_POLICY=PASSIVE (busy cores: spinning threads would stall)")
+    assert regions(layer="tbb", threads=2) == (2, "numba's threading layer is tbb, not omp")
+    if TWO_THREADS:
+        assert regions(threads=2, chunks_per_thread=4)[1] == "several chunks per thread"
+    assert regions(policy="passive", layer="tbb", threads=1)[0] == 1
+    assert regions(threads=2, one_region=False) == (2, "one_region=False")
+
+
 def test_owner_strategy_equals_pair_strategy_on_one_thread():
     # the owner strategy sums every particle's contacts in list order: with one chunk
     # these are exactly the pair strategy's additions into its one buffer, so the two
