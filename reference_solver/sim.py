@@ -660,21 +660,32 @@ class Simulation:
         owner_fin, buf, prim, mesh, integ = self._finish_args(True)
         if self.step_regions is None:
             self._choose_regions()
+        args = (owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
+                self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
+                self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll,
+                self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
+                self._pair_scratch, prim, mesh, integ, self.dt, True, self.overlap_fraction,
+                self._err, self._fcyc, cyc, self._bal)
         t0 = _time.perf_counter()
-        done, why = stepper.drive(
-            nmax, owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
-            self._torque, self._radius, self._mass, self._ptype, self._nb_owner, self._nb_start,
-            self._nb_idx, self._hist, self._touch, self.table, self._roll, self._pconst,
-            self._mono, self.gravity, self._bounds_pair, self._bounds_finish, self._pair_scratch,
-            prim, mesh, integ, self.dt, True, self.overlap_fraction, self._err, self._fcyc, cyc,
-            self._bal, self._sync, ENTER_LIMIT)
+        if self._sync is not None:
+            # stepper.one_region leaves the first rebuild check to its caller
+            if self._maxdisp.max() > 0.25 * self.skin * self.skin:
+                timers["neigh"] += _time.perf_counter() - t0
+                return 0, stepper.REBUILD_DUE
+            stepper.one_region(nmax, self._sync, ENTER_LIMIT, *args)
+            if self._sync[sync.STATE] == sync.GO:
+                done, why = int(self._sync[sync.STEPS]), int(self._sync[sync.WHY])
+            else:
+                # its threads did not all start (nothing was done): two regions from now on
+                self._sync = None
+                self.step_regions = 2
+                self.step_regions_reason = (f"the {self._nchunk} threads of one region did not "
+                                            f"all start within {ENTER_LIMIT} cycles")
+                cyc[:] = 0
+                t0 = _time.perf_counter()
+        if self._sync is None:
+            done, why = stepper.drive(nmax, *args)
         wall = _time.perf_counter() - t0
-        if self._sync is not None and self._sync[sync.STATE] == sync.ABORT:
-            # its threads did not all start (nothing was done in it): two regions from now on
-            self._sync = None
-            self.step_regions = 2
-            self.step_regions_reason = (f"the {self._nchunk} threads of one region did not all "
-                                        f"start within {ENTER_LIMIT} cycles")
         self.step_count += done
         self._bal_steps += done
         total = int(cyc[stepper.C_TOTAL])

@@ -21,8 +21,8 @@ reduction) in the shares of the cycles its chunks spent in each part.
 
 One region for many steps: each ``prange`` is a fork and a join, ~2.4 us on
 one thread and ~3.5 us on two here, twice a step.  Where it is safe
-(``Simulation._choose_regions``), :func:`drive` hands the steps to
-:func:`one_region`: one ``prange`` iteration per chunk runs all of them, the
+(``Simulation._choose_regions``), the steps run in :func:`one_region`
+instead of :func:`drive`: one ``prange`` iteration per chunk runs all of them, the
 chunks meeting at a spinning barrier (sync.py, ~0.3 us for the two of a step
 on two threads) after the pair part and after the finishing part; the last
 to arrive does the serial part of the step (:func:`_end_of_step`).  Same
@@ -34,7 +34,7 @@ from ._jit import cycles as _cycles
 from ._jit import njit, njit_parallel, prange
 from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
 from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
-from .sync import GO, STATE, STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
+from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
 from .sync import release, wait
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
@@ -57,7 +57,7 @@ def _any_nonzero(a):
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
           nb_start, nb_idx, hist, touch, table, roll, pc, mono, gravity, bounds_pair,
           bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
-          cyc, bal, sync, limit):
+          cyc, bal):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
     ``done`` steps were completed (the caller adds them to its step count).
@@ -76,29 +76,11 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
     per-chunk cycles, which split its region's time between the timers;
     ``bal``: see :func:`add_balance`.
-    ``sync`` (:func:`sync.make_sync`): run the steps in one parallel region
-    (:func:`one_region`), waiting at most ``limit`` cycles for its threads to
-    start; if they did not (``sync[STATE]`` is then ``ABORT``: nothing was
-    done in it), or with ``sync`` None, two regions a step, as below.
     The rest as in :class:`reference_solver.sim.Simulation`.
     """
     (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
     halfsq = 0.25 * skin * skin
     start = _cycles()
-    if sync is not None and nmax > 0:
-        c0 = _cycles()
-        if maxdisp.max() > halfsq:
-            cyc[C_NEIGH] += _cycles() - c0
-            cyc[C_TOTAL] += _cycles() - start
-            return 0, REBUILD_DUE
-        cyc[C_NEIGH] += _cycles() - c0
-        one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
-                   mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, pc, mono,
-                   gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
-                   overlap_fraction, err, fcyc, cyc, bal)
-        if sync[STATE] == GO:
-            cyc[C_TOTAL] += _cycles() - start
-            return sync[STEPS], sync[WHY]
     for s in range(nmax):
         c0 = _cycles()
         if maxdisp.max() > halfsq:
@@ -162,9 +144,15 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     timers (:func:`split_cycles`), the balance sums, the event check, the step
     count, and the next step's rebuild check; its decision (``sync[STOP]``,
     ``sync[WHY]``, the steps done in ``sync[STEPS]``) is read by all after the
-    barrier.  The first rebuild check is the caller's.  If the threads do not all
-    start within ``limit`` cycles (:func:`sync.enter`), nothing is done and
-    ``sync[STATE]`` is not ``GO``."""
+    barrier.  The first rebuild check is the caller's (a call with a rebuild due
+    would run a step).  If the threads do not all start within ``limit`` cycles
+    (:func:`sync.enter`), nothing is done and ``sync[STATE]`` is not ``GO``.
+    ``cyc[C_TOTAL]`` receives the cycles of the whole call.
+
+    It is called from Python, not from :func:`drive`: numba compiles into every
+    kernel the code of all the kernels it calls, so a :func:`drive` holding
+    both loops would compile the whole step a third time (~12 s a scene type).
+    """
     (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
     halfsq = 0.25 * skin * skin
     if owner_data is not None:
@@ -173,7 +161,8 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     nchunk = bounds_pair.size - 1
     for q in range(sync.size):
         sync[q] = 0
-    sync[T_STEP] = _cycles()
+    start = _cycles()
+    sync[T_STEP] = start
     for c in prange(nchunk):
         if enter(sync, nchunk, limit):
             while atomic_load(sync, STOP) == 0:
@@ -206,6 +195,7 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
                     release(sync)
                 else:
                     wait(sync, gen)
+    cyc[C_TOTAL] += _cycles() - start
 
 
 @njit
