@@ -28,7 +28,7 @@ timers, and when the chunk ended (for the split's feedback,
 """
 from __future__ import annotations
 
-from ._jit import cycles, njit_always_inline, njit_parallel, prange
+from ._jit import cycles, njit, njit_parallel, prange
 from .integrate import final_then_initial_range
 from .pair import boundary_sum, reduce_range
 from .walls import mesh_wall_range, primitive_wall_range
@@ -65,7 +65,7 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
                      integ, bounds, fcyc)
 
 
-@njit_always_inline
+@njit
 def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
                  table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                  bounds, fcyc):

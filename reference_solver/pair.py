@@ -597,7 +597,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                     overlap_fraction, err, scratch, res, row_of, first)
 
 
-@njit_always_inline
+@njit
 def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                 table, roll, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
                 err, scratch, res, row_of, first):
@@ -703,7 +703,7 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
                    table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch)
 
 
-@njit_always_inline
+@njit
 def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Chunk c of :func:`pair_forces_half` (also run by ``stepper.one_region``);

@@ -251,6 +251,7 @@ class Simulation:
         # (stepper.add_balance), the compiled steps they cover, the work each chunk got,
         # and each chunk's cost per unit of work (relative) in the pair and finishing regions
         self._bal = np.zeros((nchunk, 2), np.int64)
+        self._bal_py = np.zeros((nchunk, 2), np.int64)  # the Python path's (not used)
         self._bal_steps = 0
         self._learns = nchunk > 1 and self._chunksize == 0  # a static split of several chunks
         self._chunk_work = np.zeros((2, nchunk))
@@ -573,6 +574,8 @@ class Simulation:
             raise self._failed
         numba.set_num_threads(self.threads)
         numba.set_parallel_chunksize(self._chunksize)
+        if self.step_regions is None:
+            self._choose_regions()
         if not self._warm and self._features() not in _WARM_FEATURES:
             self._warmup()
         t0 = _time.perf_counter()
@@ -653,41 +656,57 @@ class Simulation:
         timers["other"] += _time.perf_counter() - t3
 
     def _drive(self, nmax, timers):
-        """Up to ``nmax`` plain steps in compiled code (:func:`stepper.drive`); the
-        cycle counts of its phases become seconds of the timers."""
+        """Up to ``nmax`` plain steps in compiled code (:func:`stepper.one_region`, or
+        :func:`stepper.drive` in two regions a step); the cycle counts of its phases
+        become seconds of the timers."""
         numba.set_num_threads(self.threads)  # as before each parallel call (a callback may change it)
         cyc = np.zeros(stepper.NCYC, np.int64)
-        owner_fin, buf, prim, mesh, integ = self._finish_args(True)
-        if self.step_regions is None:
-            self._choose_regions()
-        args = (owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
-                self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
-                self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll,
-                self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
-                self._pair_scratch, prim, mesh, integ, self.dt, True, self.overlap_fraction,
-                self._err, self._fcyc, cyc, self._bal)
+        args = self._step_args(True, True, cyc, self._bal)
         t0 = _time.perf_counter()
         if self._sync is not None:
             # stepper.one_region leaves the first rebuild check to its caller
             if self._maxdisp.max() > 0.25 * self.skin * self.skin:
                 timers["neigh"] += _time.perf_counter() - t0
                 return 0, stepper.REBUILD_DUE
-            stepper.one_region(nmax, self._sync, ENTER_LIMIT, *args)
-            if self._sync[sync.STATE] == sync.GO:
+            if self._one_region_call(nmax, args):
                 done, why = int(self._sync[sync.STEPS]), int(self._sync[sync.WHY])
             else:
-                # its threads did not all start (nothing was done): two regions from now on
-                self._sync = None
-                self.step_regions = 2
-                self.step_regions_reason = (f"the {self._nchunk} threads of one region did not "
-                                            f"all start within {ENTER_LIMIT} cycles")
                 cyc[:] = 0
                 t0 = _time.perf_counter()
         if self._sync is None:
             done, why = stepper.drive(nmax, *args)
-        wall = _time.perf_counter() - t0
+        self._add_cycles(cyc, _time.perf_counter() - t0, timers)
         self.step_count += done
         self._bal_steps += done
+        return done, why
+
+    def _step_args(self, update, integrate, cyc, bal):
+        """The arguments of :func:`stepper.drive` after ``nmax`` (and of
+        :func:`stepper.one_region` after ``limit``)."""
+        owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
+        return (owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
+                self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
+                self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll,
+                self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
+                self._pair_scratch, prim, mesh, integ, self.dt, update, self.overlap_fraction,
+                self._err, self._fcyc, cyc, bal)
+
+    def _one_region_call(self, nmax, args):
+        """:func:`stepper.one_region`; False if its threads did not all start (nothing
+        was done), and from then on two regions a step."""
+        stepper.one_region(nmax, self._sync, ENTER_LIMIT, *args)
+        if self._sync[sync.STATE] == sync.GO:
+            return True
+        self._sync = None
+        self.step_regions = 2
+        self.step_regions_reason = (f"the {self._nchunk} threads of one region did not all "
+                                    f"start within {ENTER_LIMIT} cycles")
+        return False
+
+    @staticmethod
+    def _add_cycles(cyc, wall, timers):
+        """Add a compiled call's phase cycles ``cyc`` to ``timers`` as seconds, in the
+        shares of its measured ``wall`` time."""
         total = int(cyc[stepper.C_TOTAL])
         if total > 0:
             scale = wall / total
@@ -697,7 +716,6 @@ class Simulation:
             timers["other"] += wall - scale * int(cyc[:stepper.C_TOTAL].sum())
         else:
             timers["other"] += wall
-        return done, why
 
     def _choose_regions(self):
         """One parallel region per compiled call where its spinning barrier is safe and
@@ -707,8 +725,10 @@ class Simulation:
             reason = "one_region=False"
         elif self._nchunk > 1:
             try:
+                from numba.np.ufunc.parallel import _launch_threads
+                _launch_threads()  # numba picks its layer when it starts its threads
                 layer = numba.threading_layer()
-            except ValueError:  # no parallel kernel has run yet
+            except (ImportError, ValueError):
                 layer = None
             if self._chunksize != 0:
                 reason = "several chunks per thread"
@@ -779,9 +799,19 @@ class Simulation:
 
     def _forces(self, update, timers=None, integrate=False):
         """Pair forces, then (:func:`finish.finish_forces`) walls and, with ``integrate``,
-        this step's final and the next step's initial integration."""
+        this step's final and the next step's initial integration.  With one region
+        (:meth:`_choose_regions`) as one step of :func:`stepper.one_region`, so that
+        the two-region kernels are not compiled at all."""
         perf = _time.perf_counter
         t0 = perf()
+        if self._sync is not None:
+            cyc = np.zeros(stepper.NCYC, np.int64)
+            # its timings stay out of the splits' feedback (only compiled steps feed it)
+            if self._one_region_call(1, self._step_args(update, integrate, cyc, self._bal_py)):
+                if timers is not None:
+                    self._add_cycles(cyc, perf() - t0, timers)
+                return
+            t0 = perf()
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
@@ -1166,7 +1196,7 @@ class Simulation:
         # kernel of this feature set is called (compiled) without any physics.
         w = Simulation(self.dt, np.zeros(3), self.domain_lo, self.domain_hi, 4.0 * s,
                        y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy,
-                       overlap_fraction=1e9)
+                       overlap_fraction=1e9, one_region=self.one_region)
         w._warm = True
         w._pkind = self._pkind.copy()
         w._paxis = self._paxis.copy()

@@ -153,49 +153,61 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     kernel the code of all the kernels it calls, so a :func:`drive` holding
     both loops would compile the whole step a third time (~12 s a scene type).
     """
-    (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
-    halfsq = 0.25 * skin * skin
-    if owner_data is not None:
-        res, row_of, _, _, first = owner_data
-    pcyc = scratch[3]
     nchunk = bounds_pair.size - 1
     for q in range(sync.size):
         sync[q] = 0
     start = _cycles()
     sync[T_STEP] = start
+    # the loop's body is one call: numba's parallel-loop passes are slow on a big body
     for c in prange(nchunk):
-        if enter(sync, nchunk, limit):
-            while atomic_load(sync, STOP) == 0:
-                t_step = sync[T_STEP]
-                if owner_data is None:
-                    if buf is not None:
-                        half_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner,
-                                   nb_start, nb_idx, hist, touch, table, roll, pc, mono, dt,
-                                   update, buf, bounds_pair, overlap_fraction, err, scratch)
-                else:
-                    owner_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start,
-                                nb_idx, hist, touch, table, roll, pc, mono, dt, update, gravity,
-                                f, torque, bounds_pair, overlap_fraction, err, scratch, res,
-                                row_of, first)
-                last, gen = arrive(sync, nchunk)
-                if last:
-                    now = _cycles()
-                    cyc[C_PAIR] += now - t_step
-                    sync[T_PAIR] = now
-                    release(sync)
-                else:
-                    wait(sync, gen)
-                finish_chunk(c, sync[T_PAIR], owner_data, buf, x, x_old, v, omega, f, torque,
-                             radius, mass, ptype, table, roll, gravity, dt, update,
-                             overlap_fraction, err, prim, mesh, integ, bounds_finish, fcyc)
-                last, gen = arrive(sync, nchunk)
-                if last:
-                    _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc,
-                                 pcyc, cyc, bal)
-                    release(sync)
-                else:
-                    wait(sync, gen)
+        _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque,
+                     radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll,
+                     pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ,
+                     dt, update, overlap_fraction, err, fcyc, cyc, bal)
     cyc[C_TOTAL] += _cycles() - start
+
+
+@njit
+def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
+                 mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, pc, mono,
+                 gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
+                 overlap_fraction, err, fcyc, cyc, bal):
+    """Chunk c's part of :func:`one_region`: every step, between barriers."""
+    (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
+    halfsq = 0.25 * skin * skin
+    nchunk = bounds_pair.size - 1
+    if not enter(sync, nchunk, limit):
+        return
+    while atomic_load(sync, STOP) == 0:
+        t_step = sync[T_STEP]
+        if owner_data is None:
+            if buf is not None:
+                half_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start,
+                           nb_idx, hist, touch, table, roll, pc, mono, dt, update, buf,
+                           bounds_pair, overlap_fraction, err, scratch)
+        else:
+            res, row_of, _, _, first = owner_data
+            owner_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
+                        hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque,
+                        bounds_pair, overlap_fraction, err, scratch, res, row_of, first)
+        last, gen = arrive(sync, nchunk)
+        if last:
+            now = _cycles()
+            cyc[C_PAIR] += now - t_step
+            sync[T_PAIR] = now
+            release(sync)
+        else:
+            wait(sync, gen)
+        finish_chunk(c, sync[T_PAIR], owner_data, buf, x, x_old, v, omega, f, torque, radius,
+                     mass, ptype, table, roll, gravity, dt, update, overlap_fraction, err, prim,
+                     mesh, integ, bounds_finish, fcyc)
+        last, gen = arrive(sync, nchunk)
+        if last:
+            _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc,
+                         scratch[3], cyc, bal)
+            release(sync)
+        else:
+            wait(sync, gen)
 
 
 @njit
