@@ -149,16 +149,20 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     (:func:`sync.enter`), nothing is done and ``sync[STATE]`` is not ``GO``.
     ``cyc[C_TOTAL]`` receives the cycles of the whole call.
 
-    It is called from Python, not from :func:`drive`: numba compiles into every
-    kernel the code of all the kernels it calls, so a :func:`drive` holding
-    both loops would compile the whole step a third time (~12 s a scene type).
+    Compile time, measured (hopper scene, cold, side by side with the code
+    before one region: 131.7 against 130.7 s): the loop's body is one call
+    (:func:`_chunk_steps`); with the chunk bodies inlined into it, numba's
+    parallel-loop passes took 16-18 % longer.  It is called from Python (also
+    for the Python path's single steps, ``Simulation._forces``), so the
+    two-region kernels and :func:`drive` compile only where one region falls
+    back.
     """
     nchunk = bounds_pair.size - 1
     for q in range(sync.size):
         sync[q] = 0
     start = _cycles()
     sync[T_STEP] = start
-    # the loop's body is one call: numba's parallel-loop passes are slow on a big body
+    # the loop's body is one call: numba's parallel-loop passes are slow on a big body (above)
     for c in prange(nchunk):
         _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque,
                      radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll,
