@@ -16,6 +16,20 @@ Floating-point flags are chosen knowingly:
 checks) instead of a Python exception branch in every division.
 ``cache=True`` stores compiled machine code next to the sources so that only
 the first process pays the compile time.
+
+One compile a signature.  numba compiles a called kernel once for every
+distinct tuple of argument *types*, and two rules made it compile most of the
+code two to six times over, for nothing:
+
+* a ``prange`` index is ``int64`` while the caller is typed and ``uint64`` in
+  the parallel loop's body, so a function called with it was compiled for
+  both (only the second ever ran);
+* a counter started as ``nb = 0`` is typed ``Literal[int](0)`` for a while
+  during type inference, and a call taking it was compiled for that literal too.
+
+So the parallel loops pass ``np.int64(c)`` and the counters start at
+``np.int64(0)``.  Of the 241 kernel compiles of the test suite 123 were such
+twins; ``tests/test_reference_core.py`` checks that none come back.
 """
 from __future__ import annotations
 

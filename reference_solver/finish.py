@@ -28,6 +28,8 @@ timers, and when the chunk ended (for the split's feedback,
 """
 from __future__ import annotations
 
+import numpy as np
+
 from ._jit import cycles, njit, njit_parallel, prange
 from .integrate import final_then_initial_range
 from .pair import boundary_sum, reduce_range
@@ -60,7 +62,8 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     """
     start = cycles()
     for c in prange(bounds.size - 1):
-        finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass,
+        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
+        finish_chunk(np.int64(c), start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass,
                      ptype, table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh,
                      integ, bounds, fcyc)
 

@@ -592,7 +592,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     nchunk = bounds.size - 1
     t0 = cycles()
     for c in prange(nchunk):
-        owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist,
+        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
+        owner_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist,
                     touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
                     overlap_fraction, err, scratch, res, row_of, first)
 
@@ -614,7 +615,7 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
     hi = bounds[c + 1]
     klo = nb_start[lo]
     khi = nb_start[hi]
-    nb = 0
+    nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     # rows of this chunk: one per list entry of the chunk at most, after row 0
     row = klo + 1
     for i in range(lo, hi):
@@ -699,7 +700,8 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     nchunk = bounds.size - 1
     t0 = cycles()
     for c in prange(nchunk):
-        half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
+        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
+        half_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                    table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch)
 
 
@@ -713,7 +715,7 @@ def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
     S = S_all[c]
     kk = kk_all[c]
     fresh = fr_all[c]
-    nb = 0
+    nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     khi = nb_start[bounds[c + 1]]
     for k0 in range(nb_start[bounds[c]], khi, SCAN_BLOCK):
         nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),

@@ -30,6 +30,8 @@ functions, same splits, same bits.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from ._jit import cycles as _cycles
 from ._jit import njit, njit_parallel, prange
 from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
@@ -164,7 +166,8 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     sync[T_STEP] = start
     # the loop's body is one call: numba's parallel-loop passes are slow on a big body (above)
     for c in prange(nchunk):
-        _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque,
+        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
+        _chunk_steps(np.int64(c), nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque,
                      radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll,
                      pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ,
                      dt, update, overlap_fraction, err, fcyc, cyc, bal)

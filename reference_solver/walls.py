@@ -201,7 +201,7 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
     """
     WS = wscr[0][c]
     WI = wscr[1][c]
-    nb = 0
+    nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     for i in range(i0, i1):
         k0 = start[i]
         k1 = start[i + 1]
@@ -242,7 +242,7 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
                 if nb == WBATCH:
                     _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
                                       overlap_fraction, err)
-                    nb = 0
+                    nb = np.int64(0)
             else:
                 touch[k] = 0
     if nb:
@@ -681,7 +681,7 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
     si = scr_i[c]
     WS = wscr[0][c]
     WI = wscr[1][c]
-    nb = 0
+    nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     for i in range(i0, i1):
         k0 = start[i]
         k1 = start[i + 1]
@@ -838,7 +838,7 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
             if nb == WBATCH:
                 _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
                                   overlap_fraction, err)
-                nb = 0
+                nb = np.int64(0)
     if nb:
         _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
                           overlap_fraction, err)
