@@ -24,12 +24,17 @@ code two to six times over, for nothing:
 * a ``prange`` index is ``int64`` while the caller is typed and ``uint64`` in
   the parallel loop's body, so a function called with it was compiled for
   both (only the second ever ran);
-* a counter started as ``nb = 0`` is typed ``Literal[int](0)`` for a while
-  during type inference, and a call taking it was compiled for that literal too.
+* a constant argument is a type of its own (``Literal[int](64)``, the full
+  batch), and a counter started as ``nb = 0`` is typed ``Literal[int](0)`` for
+  a while during type inference: a call taking either was compiled for that
+  literal too.  The full batch ran no faster for its constant length (A/B in
+  one process, pair strategy, hopper bed: pair phase 414.2 against 414.4 us).
 
-So the parallel loops pass ``np.int64(c)`` and the counters start at
-``np.int64(0)``.  Of the 241 kernel compiles of the test suite 123 were such
-twins; ``tests/test_reference_core.py`` checks that none come back.
+So the parallel loops pass ``np.int64(c)``, counters start at ``np.int64(0)``
+and the full batch passes ``np.int64(BATCH)``.  Of the 241 kernel compiles of
+the test suite 123 were such twins; the hopper scene's cold warm-up made 63
+compiles in 121.2 s with them, 42 in 86.4 s without (compiled side by side).
+``tests/test_reference_core.py`` checks that none come back.
 """
 from __future__ import annotations
 

@@ -593,8 +593,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     t0 = cycles()
     for c in prange(nchunk):
         # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        owner_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist,
-                    touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
+        owner_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
+                    hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
                     overlap_fraction, err, scratch, res, row_of, first)
 
 
@@ -631,9 +631,9 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
         nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
                               kk, fresh, nb)
         if nb >= BATCH:
-            row = _flush_slots(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                               owner, nb_idx, hist, table, roll, pc, mono, dt, update, f,
-                               torque, res, row_of, row, lo, overlap_fraction, err)
+            row = _flush_slots(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass,
+                               ptype, owner, nb_idx, hist, table, roll, pc, mono, dt, update,
+                               f, torque, res, row_of, row, lo, overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
@@ -701,8 +701,9 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     t0 = cycles()
     for c in prange(nchunk):
         # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        half_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
-                   table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch)
+        half_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
+                   hist, touch, table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction,
+                   err, scratch)
 
 
 @njit
@@ -721,9 +722,9 @@ def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
         nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
                               kk, fresh, nb)
         if nb >= BATCH:
-            _flush_half(BATCH, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                        nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
-                        err)
+            _flush_half(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
+                        owner, nb_idx, hist, table, roll, pc, mono, dt, update, b,
+                        overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,

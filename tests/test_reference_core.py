@@ -35,19 +35,21 @@ def zeros(n):
 
 
 def two_body(e=0.6, mu=0.5, dt=2e-7, v=(1.5, -0.4, 0.2), w1=(30.0, 0.0, -80.0),
-             w2=(0.0, 50.0, 0.0), strategy="owner", skin=0.001):
+             w2=(0.0, 50.0, 0.0), strategy="owner", skin=0.001, types=(0, 1)):
     sim = Simulation(dt, [0, 0, 0], [-0.05] * 3, [0.05] * 3, skin,
                      [5e7, 2e8], [0.25, 0.35], [[e, e], [e, e]], [[mu, mu], [mu, mu]],
                      strategy=strategy, overlap_fraction=0.1)
     sim.add_particles([[-0.0046, 0.0012, -0.0008], [0.0051, -0.0012, 0.0009]],
                       [list(v), [-0.8, 0.3, 0.0]], [list(w1), list(w2)],
-                      [0.004, 0.006], [2500, 7800], [0, 1])
+                      [0.004, 0.006], [2500, 7800], list(types))
     return sim
 
 
-def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7, chunks_per_thread=1):
+def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_thread=1,
+             one_material=False):
     """The settled polydisperse bed of tests/data/reference/bed.npz, stirred with random
-    velocities and spins so that contacts load, slide and open during the test."""
+    velocities and spins so that contacts load, slide and open during the test; its
+    beads alternate between two materials unless ``one_material``."""
     data = np.load(BED)
     x, r = data["x"], data["radius"]
     lo, hi = data["box"]
@@ -56,6 +58,8 @@ def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7,
     v = rng.normal(0.0, 0.2, (n, 3))
     w = rng.normal(0.0, 20.0, (n, 3))
     types = (np.arange(n) % 2).astype(np.int64)  # two particle materials, type 2 = walls
+    if one_material:
+        types[:] = 0
     roll = [[0.05, 0.08, 0.1], [0.08, 0.05, 0.1], [0.1, 0.1, 0.1]] if rolling else None
     sim = Simulation(5e-6, [0, 0, -9.81], lo - 0.002, hi + 0.002, 0.3e-3,
                      [5e6, 8e6, 1e8], [0.3, 0.25, 0.3],
@@ -71,13 +75,10 @@ def load_bed(strategy="owner", threads=1, rolling=True, mesh_floor=True, seed=7,
             nrm = np.zeros(3)
             nrm[axis] = 1.0
             sim.add_plane(p, nrm, 2)
-    if mesh_floor:
-        a, b = lo[:2] - 0.001, hi[:2] + 0.001
-        floor = np.array([[[a[0], a[1], 0.0], [b[0], a[1], 0.0], [b[0], b[1], 0.0]],
-                          [[a[0], a[1], 0.0], [b[0], b[1], 0.0], [a[0], b[1], 0.0]]])
-        sim.add_mesh(floor, 2)
-    else:
-        sim.add_plane([0, 0, 0], [0, 0, 1], 2)
+    a, b = lo[:2] - 0.001, hi[:2] + 0.001  # a mesh floor
+    floor = np.array([[[a[0], a[1], 0.0], [b[0], a[1], 0.0], [b[0], b[1], 0.0]],
+                      [[a[0], a[1], 0.0], [b[0], b[1], 0.0], [a[0], b[1], 0.0]]])
+    sim.add_mesh(floor, 2)
     return sim
 
 
@@ -115,7 +116,9 @@ def test_momentum_conserved_in_oblique_frictional_impact():
 
 
 def test_momentum_conserved_with_pair_strategy():
-    sim = two_body(strategy="pair")
+    # one material (still unequal masses): the kernels of the one-type impacts of
+    # test_reference_liggghts.py, nothing compiled for this test alone
+    sim = two_body(strategy="pair", types=(0, 0))
     p0 = (sim.masses[:, None] * sim.velocities).sum(axis=0)
     sim.run(2500)
     p = (sim.masses[:, None] * sim.velocities).sum(axis=0)
@@ -159,10 +162,14 @@ def test_normal_restitution_matches_coefficient(e):
     assert measured == pytest.approx(e, rel=0.01)
 
 
+# Each set of scene features (rolling friction, walls, mesh, outlet, one material or
+# several, strategy) is a kernel variant of its own, compiled cold in 20-90 s on the
+# project's VM; the tests below use the variants that other tests or the cases need.
+
 def test_rolling_friction_none_equals_zero_coefficients():
     # the rolling-free kernel and the rolling kernel with rmu = 0 give the same bits
-    a = load_bed(rolling=False, mesh_floor=False)
-    b = load_bed(rolling=False, mesh_floor=False)
+    a = load_bed(rolling=False, one_material=True)
+    b = load_bed(rolling=False, one_material=True)
     b._roll = np.zeros_like(b.table[:, :, 0])
     a.run(40)
     b.run(40)
@@ -178,6 +185,9 @@ def test_rolling_friction_decelerates_rolling_sphere():
                          rolling_friction=roll)
         sim.add_particles([[0, 0, 0.004998]], [[0.3, 0, 0]], [[0, 60.0, 0]], [0.005], [2500], [0])
         sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+        # a mesh end wall out of reach (the sphere rolls ~1 mm): the kernel variant of
+        # test_rolling_friction_none_equals_zero_coefficients
+        sim.add_mesh(np.array([[[0.09, -0.04, 0.0], [0.09, 0.04, 0.0], [0.09, 0.0, 0.04]]]), 1)
         sim.run(3000)
         return sim.omegas[0, 1], sim.velocities[0, 0]
     w0, v0 = final_spin(None)
@@ -380,17 +390,13 @@ def test_one_region_equals_two_regions(strategy, monkeypatch):
     if strategy == "pair":
         return
     logs = []
-    for single in (True, False):
-        sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
-                         [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]],
-                         [[0.5, 0.5], [0.5, 0.5]], threads=2, one_region=single)
-        x = np.array([[i * 0.011, 0.0, 0.005 + 0.002 * i] for i in range(-3, 4)])
-        sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
-        sim.set_outlet(-0.05)
+    for threads, single in ((1, True), (2, True), (2, False)):
+        sim, plug, _ = row_over_outlet(threads, single, stagger=0.002)  # 7 crossing times
+        sim.remove_wall(plug)
         sim.run(12000)
         assert sim.step_regions == (1 if single else 2)
         logs.append(sim.discharge_log)
-    assert len(logs[0]) == 7 and logs[0] == logs[1]  # 7 events, at the same steps
+    assert len(logs[0]) == 7 and logs[0] == logs[1] == logs[2]  # 7 events, at the same steps
 
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
@@ -577,15 +583,26 @@ def test_compiled_steps_equal_python_steps():
     assert runs[0].discharge_log == runs[1].discharge_log
 
 
+def row_over_outlet(threads=1, one_region=True, stagger=0.0):
+    """Seven spheres in a row on a plug (a plane; sphere i ``i * stagger`` m higher), an
+    outlet 5 cm below, and a mesh side wall out of reach: the hopper's kernel variant
+    (plane, mesh, outlet, one material).  Returns the simulation, the plug's wall id
+    and the particle ids."""
+    sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
+                     [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]],
+                     threads=threads, one_region=one_region)
+    x = np.array([[i * 0.011, 0.0, 0.005 + stagger * (i + 3)] for i in range(-3, 4)])
+    ids = sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
+    plug = sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+    sim.add_mesh(np.array([[[-0.04, 0.04, -0.1], [0.04, 0.04, -0.1], [0.0, 0.04, 0.04]]]), 1)
+    sim.set_outlet(-0.05)
+    return sim, plug, ids
+
+
 def test_remove_wall_and_outlet_discharge():
     """Particles rest on a plug; removing it lets them fall through an outlet where they
     are counted (mass, count) and deleted."""
-    sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
-                     [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]])
-    x = np.array([[i * 0.011, 0.0, 0.005] for i in range(-3, 4)])
-    ids = sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
-    plug = sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-    sim.set_outlet(-0.05)
+    sim, plug, ids = row_over_outlet()
     sim.run(2000)
     assert sim.n == 7 and sim.discharged == (0.0, 0)
     assert np.all(sim.positions[:, 2] > 0.004)
@@ -989,3 +1006,35 @@ def test_kernel_cache_dropped_when_any_source_changes(tmp_path):
     assert not list(cache.glob("*.nb[ic]"))
     assert (cache / "finish.cpython-311.pyc").exists()  # Python's own cache is not ours
     assert not drop_stale_cache(pkg)  # recorded again
+
+
+def test_each_kernel_compiles_once_a_signature():
+    # numba compiles a kernel once for every tuple of argument types; a prange index
+    # (unsigned in the parallel body, signed while the caller is typed) or a literal
+    # constant (Literal[int](0), Literal[int](64): types of their own) made it compile
+    # most kernels two to six times over, for nothing (reference_solver/_jit.py).  This
+    # fails if any such twin comes back (two signatures of one kernel that differ only
+    # by literals or the index's sign), on both strategies' one- and two-region paths.
+    import importlib
+
+    from numba.core import types
+    from numba.core.registry import CPUDispatcher
+
+    for strategy in ("owner", "pair"):
+        for chunks in ((1, 8) if TWO_THREADS else (1,)):
+            load_bed(strategy=strategy, threads=2 if TWO_THREADS else 1,
+                     chunks_per_thread=chunks).run(30)
+    twins = []
+    for name in ("contact", "finish", "integrate", "neighbor", "pair", "stepper", "sync", "walls"):
+        module = importlib.import_module("reference_solver." + name)
+        for fn_name, fn in vars(module).items():
+            if not isinstance(fn, CPUDispatcher) or fn.__module__ != module.__name__:
+                continue
+            seen = {}
+            for sig in fn.signatures:
+                plain = tuple(types.int64 if t == types.uint64 else types.unliteral(t)
+                              for t in sig)
+                if plain in seen:
+                    twins.append(f"{name}.{fn_name}: {seen[plain]} and {sig}")
+                seen[plain] = sig
+    assert not twins, twins
