@@ -1174,8 +1174,11 @@ class Simulation:
 
     # ------------------------------------------------------------------ compilation
     def _features(self):
+        """What decides which kernels a run compiles (its region mode included: a run in
+        two regions a step compiles the two-region kernels in its warm-up, not in its loop)."""
         return (self.ntypes, self._roll is not None, self.strategy, bool(self._pkind.size),
-                bool(self._tri.shape[0]), self._outlet[0] >= 0, self._mixed_types())
+                bool(self._tri.shape[0]), self._outlet[0] >= 0, self._mixed_types(),
+                self.step_regions == 1)
 
     def _mixed_types(self):
         """Whether the particles have more than one type (the pair kernels then read
@@ -1196,7 +1199,7 @@ class Simulation:
         # kernel of this feature set is called (compiled) without any physics.
         w = Simulation(self.dt, np.zeros(3), self.domain_lo, self.domain_hi, 4.0 * s,
                        y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy,
-                       overlap_fraction=1e9, one_region=self.one_region)
+                       overlap_fraction=1e9, one_region=self.step_regions == 1)
         w._warm = True
         w._pkind = self._pkind.copy()
         w._paxis = self._paxis.copy()
@@ -1215,7 +1218,8 @@ class Simulation:
         if self._outlet[0] >= 0:
             w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
         w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
-                        [0.5 * s, 0.5 * s], [1000.0, 1000.0], [0, 1] if key[-1] else [0, 0])
+                        [0.5 * s, 0.5 * s], [1000.0, 1000.0],
+                        [0, 1] if self._mixed_types() else [0, 0])
         try:
             w.run(2)
             w.kinetic_energy()

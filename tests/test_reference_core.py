@@ -424,6 +424,25 @@ def test_one_region_abandoned_when_its_threads_do_not_all_start(monkeypatch):
     assert_same_bits(one, starved)
 
 
+@pytest.mark.parametrize("chunks_per_thread", [1, 4])
+def test_warm_up_compiles_the_kernels_of_the_run_s_region_mode(chunks_per_thread, monkeypatch):
+    # compile time is reported apart from the loop (compile_seconds): a run that falls
+    # back to two regions a step (here: several chunks per thread; also busy cores, a
+    # layer other than OpenMP) must call its two-region loop (stepper.drive) in the
+    # warm-up, not first in its loop; a run in one region never calls it
+    from reference_solver import stepper
+
+    calls = []
+    real = stepper.drive
+    monkeypatch.setattr(stepper, "drive", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(sim_module, "_WARM_FEATURES", set())  # as in a fresh process
+    sim = load_bed(threads=1, chunks_per_thread=chunks_per_thread)
+    sim.run(0)  # the warm-up and the setup, no step
+    fallback = chunks_per_thread > 1
+    assert sim.step_regions == (2 if fallback else 1), sim.step_regions_reason
+    assert bool(calls) == fallback
+
+
 def test_one_region_only_where_its_barrier_is_safe(monkeypatch):
     # where a spinning barrier could hang (a layer other than OpenMP may run two chunks
     # on one thread; so do several chunks per thread) or stall (workers told to sleep
