@@ -35,21 +35,19 @@ def zeros(n):
 
 
 def two_body(e=0.6, mu=0.5, dt=2e-7, v=(1.5, -0.4, 0.2), w1=(30.0, 0.0, -80.0),
-             w2=(0.0, 50.0, 0.0), strategy="owner", skin=0.001, types=(0, 1)):
+             w2=(0.0, 50.0, 0.0), strategy="owner", skin=0.001):
     sim = Simulation(dt, [0, 0, 0], [-0.05] * 3, [0.05] * 3, skin,
                      [5e7, 2e8], [0.25, 0.35], [[e, e], [e, e]], [[mu, mu], [mu, mu]],
                      strategy=strategy, overlap_fraction=0.1)
     sim.add_particles([[-0.0046, 0.0012, -0.0008], [0.0051, -0.0012, 0.0009]],
                       [list(v), [-0.8, 0.3, 0.0]], [list(w1), list(w2)],
-                      [0.004, 0.006], [2500, 7800], list(types))
+                      [0.004, 0.006], [2500, 7800], [0, 1])
     return sim
 
 
-def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_thread=1,
-             one_material=False):
+def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_thread=1):
     """The settled polydisperse bed of tests/data/reference/bed.npz, stirred with random
-    velocities and spins so that contacts load, slide and open during the test; its
-    beads alternate between two materials unless ``one_material``."""
+    velocities and spins so that contacts load, slide and open during the test."""
     data = np.load(BED)
     x, r = data["x"], data["radius"]
     lo, hi = data["box"]
@@ -58,8 +56,6 @@ def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_threa
     v = rng.normal(0.0, 0.2, (n, 3))
     w = rng.normal(0.0, 20.0, (n, 3))
     types = (np.arange(n) % 2).astype(np.int64)  # two particle materials, type 2 = walls
-    if one_material:
-        types[:] = 0
     roll = [[0.05, 0.08, 0.1], [0.08, 0.05, 0.1], [0.1, 0.1, 0.1]] if rolling else None
     sim = Simulation(5e-6, [0, 0, -9.81], lo - 0.002, hi + 0.002, 0.3e-3,
                      [5e6, 8e6, 1e8], [0.3, 0.25, 0.3],
@@ -116,9 +112,7 @@ def test_momentum_conserved_in_oblique_frictional_impact():
 
 
 def test_momentum_conserved_with_pair_strategy():
-    # one material (still unequal masses): the kernels of the one-type impacts of
-    # test_reference_liggghts.py, nothing compiled for this test alone
-    sim = two_body(strategy="pair", types=(0, 0))
+    sim = two_body(strategy="pair")
     p0 = (sim.masses[:, None] * sim.velocities).sum(axis=0)
     sim.run(2500)
     p = (sim.masses[:, None] * sim.velocities).sum(axis=0)
@@ -163,16 +157,32 @@ def test_normal_restitution_matches_coefficient(e):
 
 
 # Each set of scene features (rolling friction, walls, mesh, outlet, one material or
-# several, strategy) is a kernel variant of its own, compiled cold in 20-90 s on the
-# project's VM; the tests below use the variants that other tests or the cases need.
+# several, one size or several, strategy) is a kernel variant of its own, compiled cold
+# in 20-50 s on the project's VM; the tests below share theirs with other tests.
+
+def sliding_pair(skin=2e-4, rolling=True):
+    """Two touching spheres of one size, sliding and spinning fast along a plane and a
+    mesh floor (contacts with each other and with both walls)."""
+    sim = Simulation(1e-6, [0, 0, -9.81], [-1, -1, -0.05], [1, 1, 0.05], skin,
+                     [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.6, 0.4], [0.4, 0.4]],
+                     rolling_friction=[[0.05, 0.05], [0.05, 0.05]] if rolling else None)
+    sim.add_particles([[0.0, 0.0, 0.004998], [0.009999, 0.0, 0.004998]],
+                      [[20.0, 0.3, 0.0], [20.0, -0.3, 0.0]],
+                      [[0.0, 50.0, 10.0], [0.0, 40.0, -10.0]], [0.005, 0.005], [2500, 2500], [0, 0])
+    sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+    sim.add_mesh(np.array([[[-1, -1, 0.0], [1, -1, 0.0], [1, 1, 0.0]],
+                           [[-1, -1, 0.0], [1, 1, 0.0], [-1, 1, 0.0]]]), 1)
+    return sim
+
 
 def test_rolling_friction_none_equals_zero_coefficients():
     # the rolling-free kernel and the rolling kernel with rmu = 0 give the same bits
-    a = load_bed(rolling=False, one_material=True)
-    b = load_bed(rolling=False, one_material=True)
+    a = sliding_pair(rolling=False)
+    b = sliding_pair(rolling=False)
     b._roll = np.zeros_like(b.table[:, :, 0])
-    a.run(40)
-    b.run(40)
+    a.run(400)
+    b.run(400)
+    assert np.all(a.forces[:, 0] != 0.0) and a.neigh_builds > 10  # sliding contacts
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.omegas, b.omegas)
 
@@ -185,8 +195,8 @@ def test_rolling_friction_decelerates_rolling_sphere():
                          rolling_friction=roll)
         sim.add_particles([[0, 0, 0.004998]], [[0.3, 0, 0]], [[0, 60.0, 0]], [0.005], [2500], [0])
         sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-        # a mesh end wall out of reach (the sphere rolls ~1 mm): the kernel variant of
-        # test_rolling_friction_none_equals_zero_coefficients
+        # a mesh end wall out of reach (the sphere rolls ~1 mm): the kernel variants of
+        # sliding_pair
         sim.add_mesh(np.array([[[0.09, -0.04, 0.0], [0.09, 0.04, 0.0], [0.09, 0.0, 0.04]]]), 1)
         sim.run(3000)
         return sim.omegas[0, 1], sim.velocities[0, 0]
@@ -499,15 +509,7 @@ def test_history_survives_rebuilds_and_resorting():
     steps, particles re-sorted) must give the same bits as with a skin so large that
     the lists are never rebuilt."""
     def run(skin):
-        sim = Simulation(1e-6, [0, 0, -9.81], [-1, -1, -0.05], [1, 1, 0.05], skin,
-                         [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.6, 0.4], [0.4, 0.4]],
-                         rolling_friction=[[0.05, 0.05], [0.05, 0.05]])
-        sim.add_particles([[0.0, 0.0, 0.004998], [0.009999, 0.0, 0.004998]],
-                          [[20.0, 0.3, 0.0], [20.0, -0.3, 0.0]],
-                          [[0.0, 50.0, 10.0], [0.0, 40.0, -10.0]], [0.005, 0.005], [2500, 2500], [0, 0])
-        sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-        sim.add_mesh(np.array([[[-1, -1, 0.0], [1, -1, 0.0], [1, 1, 0.0]],
-                               [[-1, -1, 0.0], [1, 1, 0.0], [-1, 1, 0.0]]]), 1)
+        sim = sliding_pair(skin)
         sim.run(800)
         return sim
     small, large = run(2e-4), run(0.5)
