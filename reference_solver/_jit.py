@@ -30,7 +30,9 @@ code two to six times over, for nothing:
   literal too.  The full batch ran no faster for its constant length (A/B in
   one process, pair strategy, hopper bed: pair phase 414.2 against 414.4 us).
 
-So the parallel loops pass ``np.int64(c)``, counters start at ``np.int64(0)``
+So the parallel loops pass ``np.uint64(c)`` (the body's own type: with a
+signed index the 1-thread pair phase ran 5-10 % slower in two A/B sittings,
+with the unsigned one as fast as before), counters start at ``np.int64(0)``
 and the full batch passes ``np.int64(BATCH)``.  Of the 241 kernel compiles of
 the test suite 123 were such twins; the hopper scene's cold warm-up made 63
 compiles in 121.2 s with them, 42 in 86.4 s without (compiled side by side).

@@ -62,8 +62,8 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     """
     start = cycles()
     for c in prange(bounds.size - 1):
-        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        finish_chunk(np.int64(c), start, owner_fin, buf, x, x_old, v, omega, f, torque, radius,
+        # unsigned while the caller is typed too: one compile, not two (see _jit.py)
+        finish_chunk(np.uint64(c), start, owner_fin, buf, x, x_old, v, omega, f, torque, radius,
                      mass, ptype, table, roll, gravity, dt, update, overlap_fraction, err, prim,
                      mesh, integ, bounds, fcyc)
 

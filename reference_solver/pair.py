@@ -592,8 +592,8 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     nchunk = bounds.size - 1
     t0 = cycles()
     for c in prange(nchunk):
-        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        owner_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
+        # unsigned while the caller is typed too: one compile, not two (see _jit.py)
+        owner_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
                     hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
                     overlap_fraction, err, scratch, res, row_of, first)
 
@@ -700,8 +700,8 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     nchunk = bounds.size - 1
     t0 = cycles()
     for c in prange(nchunk):
-        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        half_chunk(np.int64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
+        # unsigned while the caller is typed too: one compile, not two (see _jit.py)
+        half_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
                    hist, touch, table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction,
                    err, scratch)
 

@@ -166,11 +166,11 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     sync[T_STEP] = start
     # the loop's body is one call: numba's parallel-loop passes are slow on a big body (above)
     for c in prange(nchunk):
-        # a signed index: prange's is unsigned (see _jit.py, one compile a signature)
-        _chunk_steps(np.int64(c), nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque,
-                     radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll,
-                     pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ,
-                     dt, update, overlap_fraction, err, fcyc, cyc, bal)
+        # unsigned while the caller is typed too: one compile, not two (see _jit.py)
+        _chunk_steps(np.uint64(c), nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f,
+                     torque, radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table,
+                     roll, pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh,
+                     integ, dt, update, overlap_fraction, err, fcyc, cyc, bal)
     cyc[C_TOTAL] += _cycles() - start
 
 
