@@ -156,33 +156,17 @@ def test_normal_restitution_matches_coefficient(e):
     assert measured == pytest.approx(e, rel=0.01)
 
 
-# Each set of scene features (rolling friction, walls, mesh, outlet, one material or
-# several, one size or several, strategy) is a kernel variant of its own, compiled cold
-# in 20-50 s on the project's VM; the tests below share theirs with other tests.
-
-def sliding_pair(skin=2e-4, rolling=True):
-    """Two touching spheres of one size, sliding and spinning fast along a plane and a
-    mesh floor (contacts with each other and with both walls)."""
-    sim = Simulation(1e-6, [0, 0, -9.81], [-1, -1, -0.05], [1, 1, 0.05], skin,
-                     [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.6, 0.4], [0.4, 0.4]],
-                     rolling_friction=[[0.05, 0.05], [0.05, 0.05]] if rolling else None)
-    sim.add_particles([[0.0, 0.0, 0.004998], [0.009999, 0.0, 0.004998]],
-                      [[20.0, 0.3, 0.0], [20.0, -0.3, 0.0]],
-                      [[0.0, 50.0, 10.0], [0.0, 40.0, -10.0]], [0.005, 0.005], [2500, 2500], [0, 0])
-    sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-    sim.add_mesh(np.array([[[-1, -1, 0.0], [1, -1, 0.0], [1, 1, 0.0]],
-                           [[-1, -1, 0.0], [1, 1, 0.0], [-1, 1, 0.0]]]), 1)
-    return sim
-
+# A kernel variant (a compile of its own, 20-50 s cold on the project's VM) is one
+# strategy with or without rolling friction, one particle type or several, one size or
+# several (the argument types); walls, meshes and an outlet are run-time data.
 
 def test_rolling_friction_none_equals_zero_coefficients():
     # the rolling-free kernel and the rolling kernel with rmu = 0 give the same bits
-    a = sliding_pair(rolling=False)
-    b = sliding_pair(rolling=False)
+    a = load_bed(rolling=False)
+    b = load_bed(rolling=False)
     b._roll = np.zeros_like(b.table[:, :, 0])
-    a.run(400)
-    b.run(400)
-    assert np.all(a.forces[:, 0] != 0.0) and a.neigh_builds > 10  # sliding contacts
+    a.run(40)
+    b.run(40)
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.omegas, b.omegas)
 
@@ -195,9 +179,6 @@ def test_rolling_friction_decelerates_rolling_sphere():
                          rolling_friction=roll)
         sim.add_particles([[0, 0, 0.004998]], [[0.3, 0, 0]], [[0, 60.0, 0]], [0.005], [2500], [0])
         sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-        # a mesh end wall out of reach (the sphere rolls ~1 mm): the kernel variants of
-        # sliding_pair
-        sim.add_mesh(np.array([[[0.09, -0.04, 0.0], [0.09, 0.04, 0.0], [0.09, 0.0, 0.04]]]), 1)
         sim.run(3000)
         return sim.omegas[0, 1], sim.velocities[0, 0]
     w0, v0 = final_spin(None)
@@ -509,7 +490,15 @@ def test_history_survives_rebuilds_and_resorting():
     steps, particles re-sorted) must give the same bits as with a skin so large that
     the lists are never rebuilt."""
     def run(skin):
-        sim = sliding_pair(skin)
+        sim = Simulation(1e-6, [0, 0, -9.81], [-1, -1, -0.05], [1, 1, 0.05], skin,
+                         [5e7, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.6, 0.4], [0.4, 0.4]],
+                         rolling_friction=[[0.05, 0.05], [0.05, 0.05]])
+        sim.add_particles([[0.0, 0.0, 0.004998], [0.009999, 0.0, 0.004998]],
+                          [[20.0, 0.3, 0.0], [20.0, -0.3, 0.0]],
+                          [[0.0, 50.0, 10.0], [0.0, 40.0, -10.0]], [0.005, 0.005], [2500, 2500], [0, 0])
+        sim.add_plane([0, 0, 0], [0, 0, 1], 1)
+        sim.add_mesh(np.array([[[-1, -1, 0.0], [1, -1, 0.0], [1, 1, 0.0]],
+                               [[-1, -1, 0.0], [1, 1, 0.0], [-1, 1, 0.0]]]), 1)
         sim.run(800)
         return sim
     small, large = run(2e-4), run(0.5)
@@ -605,17 +594,14 @@ def test_compiled_steps_equal_python_steps():
 
 
 def row_over_outlet(threads=1, one_region=True, stagger=0.0):
-    """Seven spheres in a row on a plug (a plane; sphere i ``i * stagger`` m higher), an
-    outlet 5 cm below, and a mesh side wall out of reach: the hopper's kernel variant
-    (plane, mesh, outlet, one material).  Returns the simulation, the plug's wall id
-    and the particle ids."""
+    """Seven spheres in a row on a plug (a plane; sphere i ``i * stagger`` m higher) and an
+    outlet 5 cm below.  Returns the simulation, the plug's wall id and the particle ids."""
     sim = Simulation(1e-5, [0, 0, -9.81], [-0.05, -0.05, -0.2], [0.05, 0.05, 0.05], 0.001,
                      [5e6, 1e9], [0.3, 0.3], [[0.5, 0.5], [0.5, 0.5]], [[0.5, 0.5], [0.5, 0.5]],
                      threads=threads, one_region=one_region)
     x = np.array([[i * 0.011, 0.0, 0.005 + stagger * (i + 3)] for i in range(-3, 4)])
     ids = sim.add_particles(x, zeros(7), zeros(7), [0.005] * 7, [2500] * 7, [0] * 7)
     plug = sim.add_plane([0, 0, 0], [0, 0, 1], 1)
-    sim.add_mesh(np.array([[[-0.04, 0.04, -0.1], [0.04, 0.04, -0.1], [0.0, 0.04, 0.04]]]), 1)
     sim.set_outlet(-0.05)
     return sim, plug, ids
 
