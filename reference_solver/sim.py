@@ -1174,11 +1174,14 @@ class Simulation:
 
     # ------------------------------------------------------------------ compilation
     def _features(self):
-        """What decides which kernels a run compiles (its region mode included: a run in
-        two regions a step compiles the two-region kernels in its warm-up, not in its loop)."""
+        """What decides which kernels a run compiles: their argument types (rolling
+        friction, strategy, one particle type, one size: the pair kernels' ``pc`` and
+        ``mono``) and which kernels it calls (walls, meshes, an outlet, the region mode:
+        a run in two regions a step compiles the two-region kernels in its warm-up)."""
         return (self.ntypes, self._roll is not None, self.strategy, bool(self._pkind.size),
-                bool(self._tri.shape[0]), self._outlet[0] >= 0, self._mixed_types(),
-                self.step_regions == 1)
+                bool(self._tri.shape[0]), self._outlet[0] >= 0,
+                self._one_type_constants() is not None,
+                mono_values(self._radius, self._mass) is not None, self.step_regions == 1)
 
     def _mixed_types(self):
         """Whether the particles have more than one type (the pair kernels then read
@@ -1217,9 +1220,10 @@ class Simulation:
             w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
         if self._outlet[0] >= 0:
             w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
+        one_type, one_size = key[6], key[7]  # as the scene's, so the same kernel variant
         w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
-                        [0.5 * s, 0.5 * s], [1000.0, 1000.0],
-                        [0, 1] if self._mixed_types() else [0, 0])
+                        [0.5 * s, 0.5 * s if one_size else 0.4 * s], [1000.0, 1000.0],
+                        [0, 0] if one_type else [0, 1])
         try:
             w.run(2)
             w.kinetic_energy()

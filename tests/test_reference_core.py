@@ -434,6 +434,34 @@ def test_warm_up_compiles_the_kernels_of_the_run_s_region_mode(chunks_per_thread
     assert bool(calls) == fallback
 
 
+@pytest.mark.parametrize("scene", ["polydisperse bed", "one-size pair"])
+def test_warm_up_calls_the_kernel_variant_the_run_calls(scene, monkeypatch):
+    # the warm-up's tiny copy must have the scene's kernel variant (one particle type or
+    # several, one size or several), or the run compiles its own kernels after the
+    # warm-up, outside compile_seconds (it did for polydisperse scenes: the copy's two
+    # spheres had one size)
+    from reference_solver import stepper
+
+    calls = []
+    real = stepper.one_region
+    monkeypatch.setattr(stepper, "one_region", lambda *a: calls.append(
+        tuple(numba.typeof(v) for v in a)) or real(*a))
+    monkeypatch.setattr(sim_module, "_WARM_FEATURES", set())  # as in a fresh process
+    if scene == "polydisperse bed":
+        sim = load_bed()
+    else:
+        sim = Simulation(5e-7, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001, [2e8], [0.3],
+                         [[0.5]], [[0.5]])
+        sim.add_particles([[-0.00505, 0, 0], [0.00505, 0, 0]], [[0.5, 0, 0], [-0.5, 0, 0]],
+                          zeros(2), [0.005, 0.005], [2500, 2500], [0, 0])
+    sim._choose_regions()
+    sim._warmup()
+    warm = set(calls)
+    calls.clear()
+    sim.run(30)
+    assert calls and set(calls) <= warm
+
+
 def test_one_region_only_where_its_barrier_is_safe(monkeypatch):
     # where a spinning barrier could hang (a layer other than OpenMP may run two chunks
     # on one thread; so do several chunks per thread) or stall (workers told to sleep
