@@ -349,6 +349,8 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         if sim.step_regions is not None:
             meta["step_regions"] = int(sim.step_regions)
             meta["step_regions_reason"] = sim.step_regions_reason
+        # the parallel regions' own time and the chunks' time in them (lgh scaling's loss budget)
+        meta["parallel"] = sim.parallel_profile()
         if getattr(sim, "lost_count", 0):
             meta["warnings"].append(f"{sim.lost_count} particles left the domain and were deleted "
                                     "(as LIGGGHTS' thermo_modify lost ignore)")

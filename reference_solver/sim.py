@@ -253,6 +253,14 @@ class Simulation:
         self._bal = np.zeros((nchunk, 2), np.int64)
         self._bal_py = np.zeros((nchunk, 2), np.int64)  # the Python path's (not used)
         self._bal_steps = 0
+        # the loss budget's sums over the compiled steps (parallel_profile): the steps, the
+        # calls' cycles and seconds, the chunks' cycles summed over chunks and the regions'
+        # own cycles, each for the pair and the finishing region
+        self._par_steps = 0
+        self._par_cycles = 0
+        self._par_wall = 0.0
+        self._par_busy = np.zeros(2, np.int64)
+        self._par_region = np.zeros(2, np.int64)
         self._learns = nchunk > 1 and self._chunksize == 0  # a static split of several chunks
         self._chunk_work = np.zeros((2, nchunk))
         self._rate = np.ones((2, nchunk))
@@ -662,6 +670,7 @@ class Simulation:
         numba.set_num_threads(self.threads)  # as before each parallel call (a callback may change it)
         cyc = np.zeros(stepper.NCYC, np.int64)
         args = self._step_args(True, True, cyc, self._bal)
+        busy0 = self._bal.sum(axis=0)
         t0 = _time.perf_counter()
         if self._sync is not None:
             # stepper.one_region leaves the first rebuild check to its caller
@@ -675,7 +684,14 @@ class Simulation:
                 t0 = _time.perf_counter()
         if self._sync is None:
             done, why = stepper.drive(nmax, *args)
-        self._add_cycles(cyc, _time.perf_counter() - t0, timers)
+        wall = _time.perf_counter() - t0
+        self._add_cycles(cyc, wall, timers)
+        # an EVENT's step ran its regions here (the caller finishes it): it counts too
+        self._par_steps += done + (why == stepper.EVENT)
+        self._par_cycles += int(cyc[stepper.C_TOTAL])
+        self._par_wall += wall
+        self._par_busy += self._bal.sum(axis=0) - busy0
+        self._par_region += cyc[stepper.C_PAIR_REGION:stepper.C_FINISH_REGION + 1]
         self.step_count += done
         self._bal_steps += done
         return done, why
@@ -702,6 +718,29 @@ class Simulation:
         self.step_regions_reason = (f"the {self._nchunk} threads of one region did not all "
                                     f"start within {ENTER_LIMIT} cycles")
         return False
+
+    def parallel_profile(self):
+        """Where a parallel run's time went, summed over its compiled steps, or None
+        before any: ``{"compiled_steps", "chunks", "calls_s", "tsc_hz", "busy_s",
+        "region_s"}`` (``calls_s``: the wall time of the compiled calls).
+
+        For each of the step's two parallel regions (``"pair"``, ``"finish"``),
+        ``region_s`` is the region's own time (its start to its last chunk's end)
+        and ``busy_s`` the sum over the chunks of each chunk's time in it (its
+        start to its own end, :func:`stepper.add_balance`), in seconds at the
+        cycle rate measured over the same calls (``tsc_hz``).  ``chunks *
+        region_s - busy_s`` is time threads spent waiting for the last chunk;
+        on one chunk ``busy_s`` is the region's work.  ``lgh scaling`` turns
+        these into a loss budget (:func:`wrapper.scaling.add_loss_budget`).
+        """
+        if self._par_steps == 0 or self._par_cycles <= 0 or self._par_wall <= 0:
+            return None
+        hz = self._par_cycles / self._par_wall
+        names = ("pair", "finish")
+        return {"compiled_steps": int(self._par_steps), "chunks": int(self._nchunk),
+                "calls_s": float(self._par_wall), "tsc_hz": float(hz),
+                "busy_s": {k: float(v) / hz for k, v in zip(names, self._par_busy)},
+                "region_s": {k: float(v) / hz for k, v in zip(names, self._par_region)}}
 
     @staticmethod
     def _add_cycles(cyc, wall, timers):

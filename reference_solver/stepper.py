@@ -39,9 +39,13 @@ from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
 from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
 from .sync import release, wait
 
-#: slots of the cycle counters: neighbour check, pair, walls, integration, whole call
+#: slots of the cycle counters: neighbour check, pair, walls, integration, whole call;
+#: then, apart from the phases, the two parallel regions' own times (the pair region, the
+#: finishing region: start to last chunk, as the phases above count them), for the loss
+#: budget of a parallel run (``Simulation.parallel_profile``)
 C_NEIGH, C_PAIR, C_WALLS, C_INTEGRATE, C_TOTAL = 0, 1, 2, 3, 4
-NCYC = 5
+C_PAIR_REGION, C_FINISH_REGION = 5, 6
+NCYC = 7
 
 #: why :func:`drive` returned
 DONE, REBUILD_DUE, EVENT = 0, 1, 2
@@ -105,11 +109,13 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                               bounds_pair, overlap_fraction, err, scratch, res, row_of, first)
         c2 = _cycles()
         cyc[C_PAIR] += c2 - c1
+        cyc[C_PAIR_REGION] += c2 - c1
         finish_forces(owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, table,
                       roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                       bounds_finish, fcyc)
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
+        cyc[C_FINISH_REGION] += c3 - c2
         add_balance(bal, scratch[3], fcyc)
         if _event(err, err_next, outlet, nexit):
             cyc[C_TOTAL] += _cycles() - start
@@ -201,6 +207,7 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
         if last:
             now = _cycles()
             cyc[C_PAIR] += now - t_step
+            cyc[C_PAIR_REGION] += now - t_step
             sync[T_PAIR] = now
             release(sync)
         else:
@@ -225,6 +232,7 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
     next step's rebuild check."""
     c3 = _cycles()
     split_cycles(c3 - sync[T_PAIR], fcyc, cyc)
+    cyc[C_FINISH_REGION] += c3 - sync[T_PAIR]
     add_balance(bal, pcyc, fcyc)
     if _event(err, err_next, outlet, nexit):
         sync[WHY] = EVENT

@@ -276,6 +276,51 @@ def test_finish_region_split_never_changes_the_bits(strategy):
     assert_same_bits(balanced, skewed)
 
 
+def finish_wait(sim):
+    """The share of the finishing region's thread time spent waiting for its last chunk,
+    from :meth:`Simulation.parallel_profile`."""
+    par = sim.parallel_profile()
+    region = par["chunks"] * par["region_s"]["finish"]
+    return (region - par["busy_s"]["finish"]) / region
+
+
+def test_parallel_profile_one_chunk_is_busy_for_its_whole_region():
+    # on one thread the region is the chunk: busy_s is the work, a hair below the region
+    # (the region ends a few cycles after its chunk; a bed step takes ~100 us, so 5 % is
+    # thousands of times that), and each region fits in the time of the compiled calls
+    sim = load_bed(threads=1)
+    assert sim.parallel_profile() is None  # nothing compiled ran yet
+    sim.run(150)
+    par = sim.parallel_profile()
+    assert par["chunks"] == 1 and 0 < par["compiled_steps"] < 150  # steps after builds: Python
+    for name in ("pair", "finish"):
+        busy, region = par["busy_s"][name], par["region_s"][name]
+        assert 0.95 * region <= busy <= region
+    assert sum(par["region_s"].values()) <= par["calls_s"]
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_parallel_profile_sees_a_skewed_split_as_waiting():
+    # the loss budget's waiting term: a finishing split that gives chunk 0 one eighth of
+    # the particles (skew_finish_split) leaves that thread idle for ~(7/8 - 1/8) of the
+    # region, 0.43 of the two threads' time there (measured: 0.42, twice); the split from
+    # the lists waits less (measured 0.20 on this 1000-bead bed: its finishing regions
+    # are ~16 us a chunk, and the lists' weights do not foresee them to 1 us)
+    balanced = load_bed(threads=2)
+    skewed = load_bed(threads=2)
+    for sim in (balanced, skewed):
+        sim._learn_rates = lambda: None  # splits from the lists alone, not from timings
+    skew_finish_split(skewed)
+    balanced.run(150)
+    skewed.run(150)
+    assert finish_wait(skewed) > 0.3
+    assert finish_wait(balanced) < finish_wait(skewed) - 0.05
+    for sim in (balanced, skewed):
+        par = sim.parallel_profile()
+        for name in ("pair", "finish"):
+            assert 0 < par["busy_s"][name] <= 2 * par["region_s"][name]
+
+
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_splits_learn_which_chunk_ends_late():
     # Simulation._learn_rates: a chunk that ended late since the last list build gets

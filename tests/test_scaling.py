@@ -138,3 +138,59 @@ def test_spread_of_the_repeats_is_printed_and_named_when_wide():
 def test_report_and_command_line_show_the_spread(study):
     out, _ = study
     assert "loop_spread" in (out / "report.md").read_text()
+
+
+def test_loss_budget_splits_the_lost_time_exactly():
+    """add_loss_budget's arithmetic on made-up medians whose answer is known: per step,
+    2 threads x 0.6 ms = 1.2 ms against 1.0 ms on one thread; of the 0.2 ms lost,
+    2 x 0.55 - 1.00 = 0.10 ms waited, 1.00 - 0.95 = 0.05 ms of extra work, and the rest,
+    2 x (0.60 - 0.55) - (1.00 - 0.95) = 0.05 ms, outside the regions."""
+    from wrapper.scaling import LOSSES, add_loss_budget, loss_note, median_table
+
+    def row(engine, workers, repeat, loop, busy, region):
+        return dict(engine=engine, strategy="mpi" if engine == "liggghts" else "owner",
+                    workers=workers, repeat=repeat, status="ok", steps=1000, loop_s=loop,
+                    compiled_steps=1000 if busy else math.nan, busy_s=busy or math.nan,
+                    region_s=region or math.nan, compile_s=0.0, particle_steps_per_s=1.0,
+                    speedup=1.0, efficiency=1.0 if workers == 1 else 1.0 / 1.2,
+                    karp_flatt=math.nan, amdahl_speedup=1.0, mpi_imbalance=math.nan)
+
+    rows = [row("reference", 1, 0, 1.0, 0.95, 0.96),
+            # the median of three repeats is the middle one (1.0 s busy, 0.55 s in regions)
+            row("reference", 2, 0, 0.6, 1.0, 0.55), row("reference", 2, 1, 0.5, 0.9, 0.45),
+            row("reference", 2, 2, 0.7, 1.1, 0.65),
+            row("liggghts", 1, 0, 2.0, None, None), row("liggghts", 2, 0, 1.2, None, None)]
+    table = add_loss_budget(pd.DataFrame(rows))
+    two = table[(table.engine == "reference") & (table.workers == 2)]
+    assert two.loss_wait.tolist() == pytest.approx([0.10 / 1.2] * 3, rel=1e-12)
+    assert two.loss_work.tolist() == pytest.approx([0.05 / 1.2] * 3, rel=1e-12)
+    assert two.loss_outside.tolist() == pytest.approx([0.05 / 1.2] * 3, rel=1e-12)
+    # with the efficiency, the losses account for all the time of the two threads
+    assert (two.efficiency + two.loss_wait + two.loss_work + two.loss_outside).tolist() == \
+        pytest.approx([1.0] * 3, rel=1e-12)
+    # one worker has nothing to lose; LIGGGHTS has no chunk timings
+    rest = table[(table.engine == "liggghts") | (table.workers == 1)]
+    assert rest[list(LOSSES)].isna().all().all()
+    note = loss_note(median_table(table))
+    assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in note
+    assert "x1" not in note and "mpi" not in note
+
+
+def test_loss_budget_of_a_real_study_adds_up(study):
+    # the study's 2-thread reference point: run.json's chunk and region times are
+    # consistent (a chunk is never busy longer than its region; the regions fit in the
+    # loop) and the budget accounts for exactly the time efficiency misses
+    out, table = study
+    ref = table[table.engine == "reference"].set_index("workers")
+    for w, r in ref.iterrows():
+        par = json.loads((Path(r.run_dir) / "run.json").read_text())["parallel"]
+        assert par["chunks"] == w and par["compiled_steps"] == r.compiled_steps
+        assert 0 < r.compiled_steps <= r.steps
+        assert 0 < r.busy_s <= w * r.region_s * (1 + 1e-9)
+        assert r.region_s < r.loop_s
+    two = ref.loc[2]
+    total = two.efficiency + two.loss_wait + two.loss_work + two.loss_outside
+    assert total == pytest.approx(1.0, rel=1e-9)
+    assert 0 <= two.loss_wait < 1
+    assert table[table.engine == "liggghts"].loss_wait.isna().all()
+    assert "Where the reference solver's efficiency went" in (out / "report.md").read_text()

@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .plots import PHASE_COLORS  # noqa: E402
-from .scaling import REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
+from .scaling import LOSSES, REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
 
 COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
           ("reference", "pair"): "tab:green"}
@@ -18,8 +18,9 @@ COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
 
 def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     """Speedup (with ideal, Amdahl and the report's curve), efficiency (with the machine
-    check's ceiling when given), and the phase profile."""
-    fig, axs = plt.subplots(1, 3, figsize=(15, 4.6), dpi=110)
+    check's ceiling when given), the phase profile, and the reference solver's loss budget."""
+    fig, axs = plt.subplots(1, 4, figsize=(20, 4.6), dpi=110,
+                            gridspec_kw={"width_ratios": [1.25, 1, 1, 0.8]})
     ok = table[table.status == "ok"]
     nmax = max(8, int(ok.workers.max()) if len(ok) else 1)
     n = np.arange(1, nmax + 1)
@@ -80,11 +81,46 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
         ax.set_title("per-phase profile (single worker)")
         ax.legend(fontsize=7, loc="upper right")
         ax.tick_params(axis="x", labelsize=7)
+    loss_panel(axs[3], ok)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+# neither a phase colour (PHASE_COLORS, the panel beside) nor an engine's
+LOSS_COLORS = {"loss_wait": "#f2c14e", "loss_work": "#5b5b5b", "loss_outside": "#c8c8c8"}
+
+
+def loss_panel(ax, ok) -> None:
+    """Stacked bars: each multi-thread reference point's efficiency and its losses
+    (wrapper.scaling.add_loss_budget), adding up to 100 %."""
+    rows = ok[ok.loss_wait.notna()] if "loss_wait" in ok else ok.iloc[0:0]
+    ax.set_title("reference solver: where the efficiency went", fontsize=9)
+    if rows.empty:
+        ax.text(0.5, 0.5, "no multi-thread reference point", ha="center", va="center",
+                transform=ax.transAxes, fontsize=8)
+        ax.set_axis_off()
+        return
+    med = rows.groupby(["strategy", "workers"])[["efficiency", *LOSSES]].median()
+    labels = [f"{s} x{w}" for s, w in med.index]
+    colors = [COLORS.get(("reference", s), "tab:orange") for s, _ in med.index]
+    ax.bar(labels, med.efficiency * 100, color=colors, label="efficiency (its strategy's colour)")
+    bottom = med.efficiency.values * 100
+    names = {"loss_wait": "waiting at region ends", "loss_work": "slower work (cores busy together)",
+             "loss_outside": "outside the regions (rebuilds, serial)"}
+    for col in LOSSES:
+        # a loss below zero (work faster than on one thread) is drawn as nothing
+        h = np.clip(med[col].values * 100, 0, None)
+        ax.bar(labels, h, bottom=bottom, color=LOSS_COLORS[col], label=names[col])
+        bottom = bottom + h
+    ax.axhline(100, color="k", ls=":", lw=1)
+    ax.set_ylabel("share of n threads' time (%)")
+    ax.set_ylim(0, 140)
+    ax.set_yticks(range(0, 101, 20))
+    ax.legend(fontsize=6.5, loc="upper center", ncol=2)
+    ax.tick_params(axis="x", labelsize=7)
 
 
 def bench_plot(table, path: Path, title: str) -> Path:

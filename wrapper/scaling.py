@@ -110,6 +110,11 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
             row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
                                     if apr and apr["atoms"] else np.nan)
+            # the reference solver's parallel regions, for the loss budget (add_loss_budget)
+            par = m.get("parallel") or {}
+            row["compiled_steps"] = par.get("compiled_steps", np.nan)
+            row["busy_s"] = sum(par["busy_s"].values()) if par else np.nan
+            row["region_s"] = sum(par["region_s"].values()) if par else np.nan
             n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
             row["particle_steps_per_s"] = (row["steps"] or 0) * n / row["loop_s"] if row["loop_s"] else np.nan
             rows.append(row)
@@ -153,7 +158,7 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     the spread of their loop times (:func:`spread`)."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
-            "amdahl_speedup", "mpi_imbalance"]
+            "amdahl_speedup", "mpi_imbalance"] + [c for c in LOSSES if c in ok]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
@@ -189,6 +194,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
         note += "\n\n" + report_line(check)
     if spread_note(med):
         note += "\n\n" + spread_note(med)
+    if loss_note(med):
+        note += "\n\n" + loss_note(med)
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
                     for r in failed.itertuples())
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)
@@ -221,6 +228,72 @@ def parallel_fraction(prof: pd.DataFrame, engine: str, strategy: str) -> float:
     return float(1.0 - serial / total) if total > 0 else float("nan")
 
 
+#: the loss budget's columns (add_loss_budget) and what each one is
+LOSSES = {
+    "loss_wait": "threads waiting at the ends of the parallel regions (an uneven split, "
+                 "starting and ending a region)",
+    "loss_work": "the threads' own work taking longer than on one thread (both cores busy: "
+                 "shared caches and memory, a slower core, data moving between cores)",
+    "loss_outside": "time outside the parallel regions not shared out (list rebuilds, the "
+                    "steps run from Python after each rebuild, the serial part of each step)",
+}
+
+
+def add_loss_budget(table: pd.DataFrame) -> pd.DataFrame:
+    """Where a reference point's parallel efficiency went, against its 1-thread point.
+
+    Per step, from the medians of the repeats: ``T`` the loop time, ``R`` the two
+    parallel regions' time and ``B`` the chunks' time in them summed over the
+    chunks (run.json's ``parallel``, over the compiled steps), ``n`` the threads.
+    The time ``n T - T1`` that ``n`` threads spend beyond one thread's loop
+    splits exactly into waiting ``n R - B``, extra work ``B - B1`` and the rest
+    ``n (T - R) - (T1 - B1)``, outside the regions; each over ``n T``, so that
+    ``efficiency + loss_wait + loss_work + loss_outside = 1`` (given equal steps
+    per point, as a study runs them).  LIGGGHTS rows and 1-thread rows get NaN.
+    """
+    table = table.copy()
+    for col in LOSSES:
+        table[col] = np.nan
+    if "busy_s" not in table:
+        return table
+    ok = table[(table.status == "ok") & (table.engine == "reference") & (table.busy_s > 0)]
+    for strat, g in ok.groupby("strategy"):
+        per = pd.DataFrame({"workers": g.workers, "t": g.loop_s / g.steps,
+                            "r": g.region_s / g.compiled_steps, "b": g.busy_s / g.compiled_steps})
+        med = per.groupby("workers").median()
+        if 1 not in med.index:
+            continue
+        t1, b1 = med.loc[1, "t"], med.loc[1, "b"]
+        for w, m in med.iterrows():
+            if w == 1:
+                continue
+            total = w * m.t
+            sel = (table.engine == "reference") & (table.strategy == strat) & (table.workers == w)
+            wait, work = (w * m.r - m.b) / total, (m.b - b1) / total
+            table.loc[sel, "loss_wait"] = wait
+            table.loc[sel, "loss_work"] = work
+            table.loc[sel, "loss_outside"] = 1.0 - t1 / total - wait - work
+    return table
+
+
+def loss_note(med: pd.DataFrame) -> str:
+    """The loss budget of each multi-thread reference point as sentences, or ''."""
+    if "loss_wait" not in med:
+        return ""
+    rows = med[med.loss_wait.notna()]
+    if rows.empty:
+        return ""
+    parts = []
+    for r in rows.itertuples():
+        parts.append(f"{r.strategy} x{r.workers}: efficiency {100 * r.efficiency:.0f} % = 100 "
+                     f"- {100 * r.loss_wait:.0f} (waiting) - {100 * r.loss_work:.0f} (slower "
+                     f"work) - {100 * r.loss_outside:.0f} (outside the regions)")
+    legend = "; ".join(f"{k.removeprefix('loss_')}: {v}" for k, v in LOSSES.items())
+    return ("Where the reference solver's efficiency went, per step against its 1-thread run "
+            "(scaling.csv: loss_wait, loss_work, loss_outside, from the chunks' own cycle "
+            "counts): " + "; ".join(parts) + ". (" + legend + ".)")
+
+
 def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame:
     """Speedup, efficiency, Karp-Flatt and Amdahl prediction per row (from medians)."""
     table = table.copy()
@@ -240,4 +313,4 @@ def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame
             table.loc[sel, "karp_flatt"] = karp_flatt(s, w)
             table.loc[sel, "parallel_fraction"] = pf
             table.loc[sel, "amdahl_speedup"] = float(amdahl(pf, w)) if pf == pf else np.nan
-    return table
+    return add_loss_budget(table)

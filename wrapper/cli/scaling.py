@@ -2,7 +2,7 @@ import os
 from pathlib import Path
 
 from ..machine_check import report_line
-from ..scaling import median_table, run_scaling, spread_note
+from ..scaling import loss_note, median_table, run_scaling, spread_note
 from ..scene import load_scene
 from .args import count, counts
 
@@ -54,6 +54,8 @@ def main(args) -> int:
         print(report_line(table.attrs.get("machine_check")))
     if spread_note(med):
         print(spread_note(med))
+    if loss_note(med):
+        print(loss_note(med))
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
