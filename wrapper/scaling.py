@@ -12,7 +12,10 @@ Method (the report's, made repeatable):
    fraction come from the medians; the Amdahl prediction uses the measured
    single-worker profile (which phases run in parallel, which do not);
 4. before and after the runs, :mod:`wrapper.machine_check` measures how many
-   cores the machine delivers at each worker count (the curve's ceiling).
+   cores the machine delivers at each worker count (the curve's ceiling);
+5. for the reference solver, the chunks' own cycle stamps split each
+   multi-thread point's lost time into waiting, slower work and time outside
+   the parallel regions (:func:`add_loss_budget`).
 """
 from __future__ import annotations
 
