@@ -730,7 +730,9 @@ class Simulation:
         start to its own end, :func:`stepper.add_balance`), in seconds at the
         cycle rate measured over the same calls (``tsc_hz``).  ``chunks *
         region_s - busy_s`` is time threads spent waiting for the last chunk;
-        on one chunk ``busy_s`` is the region's work.  ``lgh scaling`` turns
+        on one chunk ``busy_s`` is the region's work.  (With ``chunks_per_thread``
+        > 1 a chunk's time counts from the region's start, so it includes the
+        chunks its thread ran before it.)  ``lgh scaling`` turns
         these into a loss budget (:func:`wrapper.scaling.add_loss_budget`).
         """
         if self._par_steps == 0 or self._par_cycles <= 0 or self._par_wall <= 0:

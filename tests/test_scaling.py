@@ -151,6 +151,7 @@ def test_loss_budget_splits_the_lost_time_exactly():
         return dict(engine=engine, strategy="mpi" if engine == "liggghts" else "owner",
                     workers=workers, repeat=repeat, status="ok", steps=1000, loop_s=loop,
                     compiled_steps=1000 if busy else math.nan, busy_s=busy or math.nan,
+                    chunks=workers if busy else math.nan,
                     region_s=region or math.nan, compile_s=0.0, particle_steps_per_s=1.0,
                     speedup=1.0, efficiency=1.0 if workers == 1 else 1.0 / 1.2,
                     karp_flatt=math.nan, amdahl_speedup=1.0, mpi_imbalance=math.nan)
@@ -171,6 +172,9 @@ def test_loss_budget_splits_the_lost_time_exactly():
     # one worker has nothing to lose; LIGGGHTS has no chunk timings
     rest = table[(table.engine == "liggghts") | (table.workers == 1)]
     assert rest[list(LOSSES)].isna().all().all()
+    # dynamic chunks (chunks_per_thread > 1): a chunk's stamps include earlier chunks
+    dynamic = pd.DataFrame(rows).assign(chunks=lambda t: 2 * t.workers)
+    assert add_loss_budget(dynamic)[list(LOSSES)].isna().all().all()
     note = loss_note(median_table(table))
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in note
     assert "x1" not in note and "mpi" not in note

@@ -116,6 +116,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             # the reference solver's parallel regions, for the loss budget (add_loss_budget)
             par = m.get("parallel") or {}
             row["compiled_steps"] = par.get("compiled_steps", np.nan)
+            row["chunks"] = par.get("chunks", np.nan)
             row["busy_s"] = sum(par["busy_s"].values()) if par else np.nan
             row["region_s"] = sum(par["region_s"].values()) if par else np.nan
             n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
@@ -252,7 +253,10 @@ def add_loss_budget(table: pd.DataFrame) -> pd.DataFrame:
     splits exactly into waiting ``n R - B``, extra work ``B - B1`` and the rest
     ``n (T - R) - (T1 - B1)``, outside the regions; each over ``n T``, so that
     ``efficiency + loss_wait + loss_work + loss_outside = 1`` (given equal steps
-    per point, as a study runs them).  LIGGGHTS rows and 1-thread rows get NaN.
+    per point, as a study runs them).  LIGGGHTS rows and 1-thread rows get NaN, and
+    so do rows whose run had other than one chunk per thread (``chunks_per_thread``
+    > 1: a chunk's time from its region's start then includes the chunks its
+    thread ran before it).
     """
     table = table.copy()
     for col in LOSSES:
@@ -260,6 +264,8 @@ def add_loss_budget(table: pd.DataFrame) -> pd.DataFrame:
     if "busy_s" not in table:
         return table
     ok = table[(table.status == "ok") & (table.engine == "reference") & (table.busy_s > 0)]
+    if "chunks" in ok:
+        ok = ok[ok.chunks == ok.workers]
     for strat, g in ok.groupby("strategy"):
         per = pd.DataFrame({"workers": g.workers, "t": g.loop_s / g.steps,
                             "r": g.region_s / g.compiled_steps, "b": g.busy_s / g.compiled_steps})
