@@ -14,7 +14,9 @@ simulation starts from the same settled bed (LIGGGHTS settles the scene once,
 as ``lgh scaling`` does; kept in ``runs/ab/``; a scene without a settle stage
 that starts by loading a bed, such as the beds ``lgh bench`` writes, starts
 from that bed), with the scene's ``open`` stages applied; then every simulation in turn runs ``--steps`` steps, and
-that round is repeated ``--calls`` times.
+that round is repeated ``--calls`` times.  Each call continues the run without a
+setup (no list build or force evaluation of its own, as within one LIGGGHTS
+``run``; until session 15 each call had one).
 
 Why in one process, interleaved: the project's machines are shared VMs whose
 speed drifts by 10-60 % from one minute to the next (benchmarks/RESULTS.md).
@@ -119,7 +121,11 @@ def main(argv=None) -> int:
         for key, sim in sims.items():
             before = dict(sim.timers)
             t0 = time.perf_counter()
-            sim.run(args.steps)
+            # no setup: a call continues the run, as the steps of one LIGGGHTS `run` do
+            # (lgh's runner times them so); until session 15 every call began with a
+            # setup (a list build and a force evaluation, ~2.5 ms on the hopper on 2
+            # threads), which the loop times of lgh scaling leave out
+            sim.run(args.steps, setup=False)
             times[key].append((time.perf_counter() - t0) / args.steps * 1e6)
             phases[key].append({p: (sim.timers[p] - before[p]) / args.steps * 1e6
                                 for p in sim.timers})

@@ -108,7 +108,7 @@ def loss_panel(ax, ok) -> None:
     colors = [COLORS.get(("reference", s), "tab:orange") for s, _ in med.index]
     ax.bar(labels, med.efficiency * 100, color=colors, label="efficiency (its strategy's colour)")
     bottom = med.efficiency.values * 100
-    names = {"loss_wait": "waiting at region ends", "loss_work": "slower work (cores busy together)",
+    names = {"loss_wait": "waiting at region ends", "loss_work": "slower work (same work, more time)",
              "loss_outside": "outside the regions (rebuilds, serial)"}
     for col in LOSSES:
         # a loss below zero (work faster than on one thread) is drawn as nothing

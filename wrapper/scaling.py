@@ -236,8 +236,9 @@ def parallel_fraction(prof: pd.DataFrame, engine: str, strategy: str) -> float:
 LOSSES = {
     "loss_wait": "threads waiting at the ends of the parallel regions (an uneven split, "
                  "starting and ending a region)",
-    "loss_work": "the threads' own work taking longer than on one thread (both cores busy: "
-                 "shared caches and memory, a slower core, data moving between cores)",
+    "loss_work": "the threads' own work taking longer than the same work on one thread "
+                 "(any cause: contention for caches or memory, data moving between cores, a "
+                 "slower core or thread)",
     "loss_outside": "time outside the parallel regions not shared out (list rebuilds, the "
                     "steps run from Python after each rebuild, the serial part of each step)",
 }
