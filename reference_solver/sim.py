@@ -691,7 +691,9 @@ class Simulation:
         self._par_cycles += int(cyc[stepper.C_TOTAL])
         self._par_wall += wall
         self._par_busy += self._bal.sum(axis=0) - busy0
-        self._par_region += cyc[stepper.C_PAIR_REGION:stepper.C_FINISH_REGION + 1]
+        pair = int(cyc[stepper.C_PAIR_REGION])
+        self._par_region += (pair, int(cyc[stepper.C_PAIR] + cyc[stepper.C_WALLS]
+                                       + cyc[stepper.C_INTEGRATE]) - pair)
         self.step_count += done
         self._bal_steps += done
         return done, why

@@ -40,12 +40,13 @@ from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
 from .sync import release, wait
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call;
-#: then, apart from the phases, the two parallel regions' own times (the pair region, the
-#: finishing region: start to last chunk, as the phases above count them), for the loss
-#: budget of a parallel run (``Simulation.parallel_profile``)
+#: then, apart from the phases, the pair region's own time (start to last chunk), for the
+#: loss budget of a parallel run (``Simulation.parallel_profile``).  The finishing region's
+#: is the rest of the pair, walls and integration counters: they share out exactly the
+#: two regions (:func:`split_cycles`)
 C_NEIGH, C_PAIR, C_WALLS, C_INTEGRATE, C_TOTAL = 0, 1, 2, 3, 4
-C_PAIR_REGION, C_FINISH_REGION = 5, 6
-NCYC = 7
+C_PAIR_REGION = 5
+NCYC = 6
 
 #: why :func:`drive` returned
 DONE, REBUILD_DUE, EVENT = 0, 1, 2
@@ -115,7 +116,6 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                       bounds_finish, fcyc)
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
-        cyc[C_FINISH_REGION] += c3 - c2
         add_balance(bal, scratch[3], fcyc)
         if _event(err, err_next, outlet, nexit):
             cyc[C_TOTAL] += _cycles() - start
@@ -232,7 +232,6 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
     next step's rebuild check."""
     c3 = _cycles()
     split_cycles(c3 - sync[T_PAIR], fcyc, cyc)
-    cyc[C_FINISH_REGION] += c3 - sync[T_PAIR]
     add_balance(bal, pcyc, fcyc)
     if _event(err, err_next, outlet, nexit):
         sync[WHY] = EVENT
