@@ -140,13 +140,9 @@ def test_report_and_command_line_show_the_spread(study):
     assert "loop_spread" in (out / "report.md").read_text()
 
 
-def test_loss_budget_splits_the_lost_time_exactly():
-    """add_loss_budget's arithmetic on made-up medians whose answer is known: per step,
-    2 threads x 0.6 ms = 1.2 ms against 1.0 ms on one thread; of the 0.2 ms lost,
-    2 x 0.55 - 1.00 = 0.10 ms waited, 1.00 - 0.95 = 0.05 ms of extra work, and the rest,
-    2 x (0.60 - 0.55) - (1.00 - 0.95) = 0.05 ms, outside the regions."""
-    from wrapper.scaling import LOSSES, add_loss_budget, loss_note, median_table
-
+def budget_rows():
+    """Made-up repeats whose loss budget is known (test_loss_budget_splits_the_lost_time_exactly):
+    one reference owner point on 1 thread, three on 2, LIGGGHTS on 1 and 2 ranks."""
     def row(engine, workers, repeat, loop, busy, region):
         return dict(engine=engine, strategy="mpi" if engine == "liggghts" else "owner",
                     workers=workers, repeat=repeat, status="ok", steps=1000, loop_s=loop,
@@ -156,11 +152,21 @@ def test_loss_budget_splits_the_lost_time_exactly():
                     speedup=1.0, efficiency=1.0 if workers == 1 else 1.0 / 1.2,
                     karp_flatt=math.nan, amdahl_speedup=1.0, mpi_imbalance=math.nan)
 
-    rows = [row("reference", 1, 0, 1.0, 0.95, 0.96),
+    return [row("reference", 1, 0, 1.0, 0.95, 0.96),
             # the median of three repeats is the middle one (1.0 s busy, 0.55 s in regions)
             row("reference", 2, 0, 0.6, 1.0, 0.55), row("reference", 2, 1, 0.5, 0.9, 0.45),
             row("reference", 2, 2, 0.7, 1.1, 0.65),
             row("liggghts", 1, 0, 2.0, None, None), row("liggghts", 2, 0, 1.2, None, None)]
+
+
+def test_loss_budget_splits_the_lost_time_exactly():
+    """add_loss_budget's arithmetic on made-up medians whose answer is known: per step,
+    2 threads x 0.6 ms = 1.2 ms against 1.0 ms on one thread; of the 0.2 ms lost,
+    2 x 0.55 - 1.00 = 0.10 ms waited, 1.00 - 0.95 = 0.05 ms of extra work, and the rest,
+    2 x (0.60 - 0.55) - (1.00 - 0.95) = 0.05 ms, outside the regions."""
+    from wrapper.scaling import LOSSES, add_loss_budget, loss_note, median_table
+
+    rows = budget_rows()
     table = add_loss_budget(pd.DataFrame(rows))
     two = table[(table.engine == "reference") & (table.workers == 2)]
     assert two.loss_wait.tolist() == pytest.approx([0.10 / 1.2] * 3, rel=1e-12)
@@ -198,3 +204,21 @@ def test_loss_budget_of_a_real_study_adds_up(study):
     assert 0 <= two.loss_wait < 1
     assert table[table.engine == "liggghts"].loss_wait.isna().all()
     assert "Where the reference solver's efficiency went" in (out / "report.md").read_text()
+
+
+def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
+    # lgh scaling's terminal output carries the budget's sentence (run_scaling stands in
+    # for the study here: the real one is checked above through its report)
+    import argparse
+
+    from wrapper.cli import scaling as cli
+    from wrapper.scaling import add_loss_budget
+
+    table = add_loss_budget(pd.DataFrame(budget_rows()))
+    monkeypatch.setattr(cli, "run_scaling", lambda *a, **k: table)
+    args = argparse.Namespace(case=str(Path(__file__).parent / "cases" / "tiny_hopper.toml"),
+                              engine=None, np=None, threads=None, strategy=None, repeats=3,
+                              steps=100, out=None)
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in out
