@@ -15,7 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from helpers import mini_hopper
+from helpers import mini_hopper, to_toml
+from wrapper.bed import read_bed
 from wrapper.scaling import karp_flatt, run_scaling
 from wrapper.scene import scene_from_dict
 
@@ -184,6 +185,12 @@ def test_loss_budget_splits_the_lost_time_exactly():
     note = loss_note(median_table(table))
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in note
     assert "x1" not in note and "mpi" not in note
+    # a share measured below zero (here: less time outside the regions than on one thread)
+    # adds to the efficiency, and reads so
+    med = median_table(table).assign(loss_outside=lambda m: m.loss_outside.where(
+        m.loss_outside.isna(), -0.012), efficiency=lambda m: m.efficiency + 0.054)
+    assert "efficiency 89 % = 100 - 8 (waiting) - 4 (slower work) + 1 (outside the regions)" in \
+        loss_note(med)
 
 
 def test_loss_budget_of_a_real_study_adds_up(study):
@@ -218,7 +225,66 @@ def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     monkeypatch.setattr(cli, "run_scaling", lambda *a, **k: table)
     args = argparse.Namespace(case=str(Path(__file__).parent / "cases" / "tiny_hopper.toml"),
                               engine=None, np=None, threads=None, strategy=None, repeats=3,
-                              steps=100, out=None)
+                              steps=100, out=None, bed=None)
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in out
+
+
+def _study_bed(out: Path) -> Path:
+    (bed,) = (out / "bed").rglob("bed.dump")
+    return bed
+
+
+def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, monkeypatch):
+    """`--bed`: the runs start from a bed made earlier, with no LIGGGHTS run (here none is
+    even on the PATH, as on a node that has only Python); the table says which bed, and
+    the reference runs held the bed's particles."""
+    out, _ = study
+    bed = _study_bed(out)
+    monkeypatch.setenv("PATH", "/nonexistent")  # no liggghts, no mpirun
+    scene = scene_from_dict(mini_hopper(), source="mini_hopper")
+    table = run_scaling(scene, tmp_path / "s", engines={"reference": [1, 2]}, strategies=("owner",),
+                        repeats=1, steps=20, progress=False, bed=bed)
+    assert list(table.status) == ["ok", "ok"], table.error.tolist()
+    assert not (tmp_path / "s" / "bed").exists()  # nothing was settled
+    said = f"given with --bed: {bed.resolve()}"
+    assert set(pd.read_csv(tmp_path / "s" / "scaling.csv").bed) == {said}
+    assert said in (tmp_path / "s" / "report.md").read_text()
+    n_bed = sum(1 for _ in read_bed(bed).radius)
+    thermo = pd.read_csv(Path(table.run_dir.iloc[0]) / "thermo.csv")
+    assert thermo.atoms.iloc[0] == n_bed
+
+
+def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):
+    """A missing bed, and a bed whose particles lie outside the scene's domain, stop the
+    study with one line naming --bed, the file and the reason; nothing is written."""
+    from wrapper.cli import main
+
+    out, _ = study
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    missing = tmp_path / "nope.dump"
+    assert main(["scaling", str(case), "--engine", "reference", "--threads", "1",
+                 "--bed", str(missing), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert f"--bed {missing}: no such file" in err and not (tmp_path / "a").exists()
+    # the same bed moved 1 m up: outside the domain
+    text = _study_bed(out).read_text().splitlines()
+    cols = next(ln for ln in text if ln.startswith("ITEM: ATOMS")).split()[2:]
+    iz = cols.index("z")
+
+    def up(line):
+        v = line.split()
+        if len(v) != len(cols) or line.startswith("ITEM"):
+            return line
+        v[iz] = repr(float(v[iz]) + 1.0)
+        return " ".join(v)
+    far = tmp_path / "far.dump"
+    far.write_text("\n".join(up(ln) for ln in text) + "\n")
+    assert read_bed(far).x[:, 2].min() > 1.0
+    assert main(["scaling", str(case), "--engine", "reference", "--threads", "1",
+                 "--bed", str(far), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert f"--bed {far}" in err and "outside the domain" in err, err
+    assert not (tmp_path / "b").exists()

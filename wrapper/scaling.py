@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from .machine_check import machine_check, report_line
+from .errors import SceneError
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -50,13 +51,20 @@ class Point:
     workers: int
 
 
+def _last_settle(scene: Scene) -> int:
+    """The index of the scene's last settle stage (the timed runs start after it)."""
+    last = max((i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)), default=None)
+    if last is None:
+        raise SceneError(f"{scene.name}: stages: scaling needs a settle stage (the timed runs "
+                         "start from the settled bed)")
+    return last
+
+
 def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
     """Run the scene's stages up to its last settle (LIGGGHTS) and save the bed; its path."""
     data = scene.model_dump(mode="json")
     stages = list(data["stages"])
-    last = max((i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)), default=None)
-    if last is None:
-        raise ValueError(f"{scene.name}: scaling needs a settle stage to make the bed")
+    last = _last_settle(scene)
     data["stages"] = stages[:last + 1] + [{"kind": "save"}]
     data["name"] = f"{scene.name}_bed"
     bed_scene = scene_from_dict(data, source_dir=scene.source_dir)
@@ -66,10 +74,12 @@ def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
     return Path(res.meta["run_dir"]) / "bed.dump"
 
 
-def timed_scene(scene: Scene, bed: Path, steps: int) -> Scene:
-    """The scene after its settle, started from ``bed``, running ``steps`` steps in all."""
+def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> Scene:
+    """The scene after its settle, started from ``bed``, running ``steps`` steps in all
+    (a :class:`SceneError` names ``source`` and the bed's problem: missing, unreadable,
+    outside the domain, overlapping)."""
     data = scene.model_dump(mode="json")
-    last = max(i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage))
+    last = _last_settle(scene)
     rest = []
     for s in scene.stages[last + 1:]:
         if isinstance(s, OpenStage):
@@ -80,15 +90,29 @@ def timed_scene(scene: Scene, bed: Path, steps: int) -> Scene:
     data["name"] = f"{scene.name}_timed"
     # Thermo output at its usual interval; no dumps in timed runs.
     data["measure"] = {**data["measure"], "dump_interval": None, "trace_every": None}
-    return scene_from_dict(data, source_dir=scene.source_dir)
+    return scene_from_dict(data, source=source, source_dir=scene.source_dir)
 
 
 def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strategies=("owner",),
-                repeats: int = 3, steps: int = 2000, progress=None) -> pd.DataFrame:
-    """Measure every point; write scaling.csv and speedup.png into ``out``; return the table."""
+                repeats: int = 3, steps: int = 2000, progress=None,
+                bed: Path | None = None) -> pd.DataFrame:
+    """Measure every point; write scaling.csv and speedup.png into ``out``; return the table.
+
+    Every run starts from one settled bed: LIGGGHTS makes it from the scene's stages
+    up to its last settle (:func:`settled_bed`), or ``bed`` names one already made
+    (a ``bed.dump`` of an earlier study or of a save stage), which is checked
+    against the scene before anything runs; then no LIGGGHTS run is needed for a
+    reference-only study."""
     out = Path(out)
-    bed = settled_bed(scene, out / "bed", progress=progress)
-    timed = timed_scene(scene, bed, steps)
+    if bed is None:
+        made = settled_bed(scene, out / "bed", progress=progress)
+        timed = timed_scene(scene, made, steps)
+        bed_note = f"settled by LIGGGHTS: {made}"
+    else:
+        if not Path(bed).is_file():
+            raise SceneError(f"--bed {bed}: no such file")
+        timed = timed_scene(scene, Path(bed), steps, source=f"--bed {bed} for {scene.name}")
+        bed_note = f"given with --bed: {Path(bed).resolve()}"
     points = []
     for engine, workers in engines.items():
         for strat in (strategies if engine == "reference" else ("mpi",)):
@@ -132,6 +156,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     prof = pd.DataFrame(profiles)
     table = add_scaling_metrics(table, prof)
     table["machine"] = f"{platform.node()} {platform.machine()} {os.cpu_count()} cores"
+    table["bed"] = bed_note
     write_csv_atomic(table, out / "scaling.csv")
     write_csv_atomic(prof, out / "profile.csv")
     write_csv_atomic(check, out / "machine_check.csv")
@@ -190,7 +215,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
     med = median_table(table)
     machine = table["machine"].iloc[0] if len(table) else ""
     failed = table[table.status != "ok"]
-    note = (f"Machine: {machine}. Medians of the repeats, each from the same settled bed; "
+    bed = f" ({table['bed'].iloc[0]})" if len(table) and "bed" in table else ""
+    note = (f"Machine: {machine}. Medians of the repeats, each from the same settled bed{bed}; "
             "loop time excludes start-up and numba compile time (compile_s, apart). "
             f"Serial phases assumed by the Amdahl prediction: "
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
@@ -293,11 +319,16 @@ def loss_note(med: pd.DataFrame) -> str:
     rows = med[med.loss_wait.notna()]
     if rows.empty:
         return ""
+    def less(share, what):
+        # a share can be negative (a term measured faster than on one thread): "+ 1", not "- -1"
+        points = round(100 * share)
+        return f" {'-' if points >= 0 else '+'} {abs(points)} ({what})"
+
     parts = []
     for r in rows.itertuples():
-        parts.append(f"{r.strategy} x{r.workers}: efficiency {100 * r.efficiency:.0f} % = 100 "
-                     f"- {100 * r.loss_wait:.0f} (waiting) - {100 * r.loss_work:.0f} (slower "
-                     f"work) - {100 * r.loss_outside:.0f} (outside the regions)")
+        parts.append(f"{r.strategy} x{r.workers}: efficiency {100 * r.efficiency:.0f} % = 100"
+                     + less(r.loss_wait, "waiting") + less(r.loss_work, "slower work")
+                     + less(r.loss_outside, "outside the regions"))
     legend = "; ".join(f"{k.removeprefix('loss_')}: {v}" for k, v in LOSSES.items())
     return ("Where the reference solver's efficiency went, per step against its 1-thread run "
             "(scaling.csv: loss_wait, loss_work, loss_outside, from the chunks' own cycle "

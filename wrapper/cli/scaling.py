@@ -32,6 +32,10 @@ def add_arguments(p):
     p.add_argument("--repeats", type=count, default=3, help="runs per point (default 3)")
     p.add_argument("--steps", type=count, default=2000, help="timed steps per run (default 2000)")
     p.add_argument("--out", default=None, help="output directory (default runs/scaling-<scene>)")
+    p.add_argument("--bed", default=None,
+                   help="start every run from this settled bed (a bed.dump of an earlier study "
+                        "or of a save stage) instead of settling the scene with LIGGGHTS first; "
+                        "with --engine reference no LIGGGHTS is needed")
 
 
 def main(args) -> int:
@@ -41,7 +45,7 @@ def main(args) -> int:
         engines[e] = (args.np if e == "liggghts" else args.threads) or default_workers(os.cpu_count() or 1)
     out = Path(args.out or f"runs/scaling-{scene.name}")
     table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
-                        repeats=args.repeats, steps=args.steps)
+                        repeats=args.repeats, steps=args.steps, bed=args.bed)
     med = median_table(table)
     for r in med.itertuples():
         load = (f"  fullest rank {r.mpi_imbalance:.2f}x the mean"
