@@ -288,3 +288,26 @@ def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"--bed {far}" in err and "outside the domain" in err, err
     assert not (tmp_path / "b").exists()
+
+
+def test_without_liggghts_or_a_bed_the_study_says_how_to_go_on(tmp_path, monkeypatch, capsys):
+    """No LIGGGHTS on the PATH and no --bed: one line that names the missing binary and
+    --bed; a scene without a settle stage: one line saying scaling needs one.  Nothing is
+    run or written in either case."""
+    from wrapper.cli import main
+
+    monkeypatch.setenv("PATH", "/nonexistent")
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    assert main(["scaling", str(case), "--engine", "reference", "--threads", "1",
+                 "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "LIGGGHTS binary 'liggghts' not found" in err and "--bed FILE" in err, err
+    unsettled = mini_hopper()
+    unsettled["stages"] = [s for s in unsettled["stages"] if s["kind"] != "settle"]
+    case.write_text(to_toml(unsettled))
+    assert main(["scaling", str(case), "--engine", "reference", "--threads", "1",
+                 "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "scaling needs a settle stage" in err, err
+    assert not (tmp_path / "b").exists()

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from .machine_check import machine_check, report_line
-from .errors import SceneError
+from .errors import EngineNotFound, SceneError
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -105,7 +105,11 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     reference-only study."""
     out = Path(out)
     if bed is None:
-        made = settled_bed(scene, out / "bed", progress=progress)
+        try:
+            made = settled_bed(scene, out / "bed", progress=progress)
+        except EngineNotFound as err:
+            raise EngineNotFound(f"{err}; or start from a bed made earlier with --bed FILE "
+                                 "(then --engine reference runs without LIGGGHTS)") from None
         timed = timed_scene(scene, made, steps)
         bed_note = f"settled by LIGGGHTS: {made}"
     else:
