@@ -66,19 +66,21 @@ run)
     {
         date -u
         uname -a
-        lscpu
+        lscpu || head -n 30 /proc/cpuinfo || true
         "$py" -c "import sys, numba, numpy, pandas; print(sys.version); print('numba', numba.__version__, 'numpy', numpy.__version__, 'pandas', pandas.__version__)"
         # the layer the solver gets (reference_solver asks numba for OpenMP at import)
         "$py" -c "import numba, reference_solver; from numba.np.ufunc.parallel import _launch_threads; _launch_threads(); print('threading layer', numba.threading_layer())" || true
-    } > "$out/machine.txt" 2>&1
+    } > "$out/machine.txt" 2>&1 || true
     cat "$out/machine.txt"
     work=$(mktemp -d)  # fresh studies (lgh keeps finished runs of an out directory and skips them)
     for strategy in owner pair; do
+        # a failed point makes lgh exit 1 after writing the study: keep what it wrote
         "$py" -c "import sys; from wrapper.cli import main; sys.exit(main(sys.argv[1:]))" \
             scaling cases/hopper_small.toml --engine reference --strategy "$strategy" \
-            --threads "$threads" --steps "$steps" --bed "$bed" --out "$work/$strategy"
+            --threads "$threads" --steps "$steps" --bed "$bed" --out "$work/$strategy" \
+            || echo "device_scaling: lgh scaling ($strategy) exited $?" >&2
         for f in scaling.csv speedup.png report.md; do
-            cp "$work/$strategy/$f" "$out/$strategy-$f"
+            cp "$work/$strategy/$f" "$out/$strategy-$f" || true
         done
     done
     ls -l "$out"
