@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .machine_check import machine_check, report_line
 from .errors import EngineNotFound, SceneError
+from .machine_check import machine_check, report_line
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -323,6 +323,7 @@ def loss_note(med: pd.DataFrame) -> str:
     rows = med[med.loss_wait.notna()]
     if rows.empty:
         return ""
+
     def less(share, what):
         # a share can be negative (a term measured faster than on one thread): "+ 1", not "- -1"
         points = round(100 * share)
