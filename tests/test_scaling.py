@@ -251,9 +251,8 @@ def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, mo
     said = f"given with --bed: {bed.resolve()}"
     assert set(pd.read_csv(tmp_path / "s" / "scaling.csv").bed) == {said}
     assert said in (tmp_path / "s" / "report.md").read_text()
-    n_bed = sum(1 for _ in read_bed(bed).radius)
     thermo = pd.read_csv(Path(table.run_dir.iloc[0]) / "thermo.csv")
-    assert thermo.atoms.iloc[0] == n_bed
+    assert thermo.atoms.iloc[0] == read_bed(bed).n
 
 
 def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):
@@ -292,8 +291,8 @@ def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):
 
 def test_without_liggghts_or_a_bed_the_study_says_how_to_go_on(tmp_path, monkeypatch, capsys):
     """No LIGGGHTS on the PATH and no --bed: one line that names the missing binary and
-    --bed; a scene without a settle stage: one line saying scaling needs one.  Nothing is
-    run or written in either case."""
+    --bed (the settle that could not start is recorded as failed, as every failed run is); a
+    scene without a settle stage: one line saying scaling needs one, and nothing written."""
     from wrapper.cli import main
 
     monkeypatch.setenv("PATH", "/nonexistent")
