@@ -5,9 +5,9 @@
 #
 #   here (the project's VM, once):  bash benchmarks/device_scaling.sh prepare
 #       makes .device/ (ignored by git): the settled hopper_small bed (one LIGGGHTS
-#       settle, ~1 min) and the wheels of what the device's Python lacks (pydantic
+#       settle, under a minute) and the wheels of what the device's Python lacks (pydantic
 #       and its parts, meshio), for CPython 3.12 on x86-64, from PyPI.
-#   there (one call of the device tool, ~6-8 min of its 15):
+#   there (one call of the device tool; estimated 6-8 min of its 15, not yet measured):
 #       run(command="bash benchmarks/device_scaling.sh run", carry=[".device"], timeout_s=570)
 #       installs the wheels into /tmp/site and runs `lgh scaling` from that bed with
 #       --engine reference --threads 1,2,4,8,16 (THREADS=... to change), the owner
@@ -39,8 +39,8 @@ print("bed:", made)
 EOF
     fi
     # the versions this project is tested with here (pip list of .venv); --no-deps: each
-    # one named, the rest is on the device (numpy, rich, typing-extensions among them,
-    # but pydantic 2.14 wants a newer typing-extensions than some images hold)
+    # one named (numpy and rich are on the device; typing-extensions travels anyway,
+    # as pydantic 2.14 wants a recent one)
     "$py" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
         --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 \
         --platform manylinux2014_x86_64 -d .device/wheels \
