@@ -23,7 +23,8 @@ speed drifts by 10-60 % from one minute to the next (benchmarks/RESULTS.md).
 Two separate runs a minute apart compare two machines; here every version
 meets the same drift, call by call.  Printed per version and thread count:
 the median and the minimum of the calls (us per step), the 2-thread
-efficiency against the same version's 1 thread, and whether the two versions
+efficiency against the same version's 1 thread, the median (and quartiles)
+of the work tree's call over the base's call of the same round, and whether the two versions
 reached the same positions to the bit (they should, unless the change is
 meant to alter results), and the median of each phase timer.  Compile time is excluded (a first short run
 compiles, or loads numba's cache).
@@ -141,6 +142,15 @@ def main(argv=None) -> int:
                 cell += f", efficiency {statistics.median(times[v, 1]) / t / med * 100:.1f} %"
             cells.append(cell)
         print(f"  {v:9s}  " + "; ".join(cells))
+    # the ratio of each call to the other version's call of the same round: both met
+    # the same minute of the machine, so this is steadier than the ratio of medians
+    for t in threads:
+        r = np.array(times["work tree", t]) / np.array(times["base", t])
+        rp = (np.array([p["pair"] for p in phases["work tree", t]])
+              / np.array([p["pair"] for p in phases["base", t]]))
+        print(f"  {t} thread(s): work tree / base, call by call: step {np.median(r):.4f} "
+              f"(quartiles {np.percentile(r, 25):.3f}-{np.percentile(r, 75):.3f}), "
+              f"pair phase {np.median(rp):.4f}")
     print("  phases, medians (us per step):")
     for key, rows in phases.items():
         print(f"    {key[0]:9s} {key[1]} thread(s): " + ", ".join(

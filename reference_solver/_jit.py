@@ -179,6 +179,19 @@ njit = numba.njit(**JIT)
 njit_inline = numba.njit(inline="never", **JIT)
 #: helper inlined into its caller at numba IR level (needed for SIMD loops)
 njit_always_inline = numba.njit(inline="always", **JIT)
+#: serial helper of the step loop, compiled without reference counting.  numba keeps a
+#: count of references on every array's memory block, and a compiled function that
+#: receives arrays adds one to the count of each at its start and takes it off at its end:
+#: an atomic read-modify-write of the array's memory block, shared by every thread.
+#: pair._flush_slots did so for 14 arrays at each batch of 64 contacts, the chunk and
+#: wall functions for dozens at every step.  Functions made with this decorator borrow
+#: their arguments instead (they are only ever called with arrays their caller keeps
+#: alive), so they must not create, return or keep an array: numba refuses to compile
+#: one that allocates (``a.max()`` needs it, hence ``stepper._largest``).  What they call
+#: is compiled the same way.  Measured (session 17, hopper_small, owner, in-process,
+#: paired 100-step calls, the same bits): the pair phase 3 % and the step 2 % shorter,
+#: on 1 thread as on 2.
+njit_borrow = numba.njit(_nrt=False, **JIT)
 #: kernel parallelised with prange
 njit_parallel = numba.njit(parallel=True, **JIT)
 

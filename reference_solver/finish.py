@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._jit import cycles, njit, njit_parallel, prange
+from ._jit import cycles, njit, njit_borrow, njit_parallel, prange
 from .integrate import final_then_initial_range
 from .pair import boundary_sum, reduce_range
 from .walls import mesh_wall_range, primitive_wall_range
@@ -68,7 +68,7 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
                      mesh, integ, bounds, fcyc)
 
 
-@njit
+@njit_borrow
 def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
                  table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                  bounds, fcyc):

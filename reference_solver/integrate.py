@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit, njit_parallel, prange
+from ._jit import njit, njit_borrow, njit_parallel, prange
 from .errors import LEFT_DOMAIN, MOVED_TOO_FAR, NONFINITE
 
 INERTIA = 0.4  #: moment of inertia factor of a solid sphere (fix_nve_sphere.cpp)
@@ -163,7 +163,7 @@ def kinetic_energy(v, mass, dead):
     return 0.5 * t
 
 
-@njit
+@njit_borrow
 def final_then_initial_range(c, i0, i1, x, x_old, v, omega, f, torque, dtfm, dtirot, dead, lo,
                              hi, outlet, exit_flag, nexit, err_final, dt, x_build, skin, maxdisp,
                              err_initial):

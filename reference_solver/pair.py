@@ -64,7 +64,7 @@ import numpy as np
 
 from numba.cpython.unsafe.numbers import trailing_zeros
 
-from ._jit import cycles, njit, njit_always_inline, njit_parallel, prange
+from ._jit import cycles, njit, njit_always_inline, njit_borrow, njit_parallel, prange
 from .contact import hertz_core_select
 from .errors import OVERLAP_PAIR
 from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
@@ -257,7 +257,7 @@ def _constants(pc):
     return pc[C_KN], pc[C_SN], pc[C_ST], pc[C_GAMMA], pc[C_MU], pc[C_RMU]
 
 
-@njit
+@njit_borrow
 def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
     """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction).
 
@@ -277,7 +277,7 @@ def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
     return nover
 
 
-@njit
+@njit_borrow
 def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
@@ -403,7 +403,7 @@ def _store_row(res, row, fx, fy, fz, tx, ty, tz):
     res[row, 5] = tz
 
 
-@njit
+@njit_borrow
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
                  hist, table, roll, pc, mono, dt, update, f, torque, res, row_of, row, lo,
                  overlap_fraction, err):
@@ -457,7 +457,7 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
     return row
 
 
-@njit
+@njit_borrow
 def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
                 hist, table, roll, pc, mono, dt, update, b, overlap_fraction, err):
     B = _B
@@ -598,7 +598,7 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                     overlap_fraction, err, scratch, res, row_of, first)
 
 
-@njit
+@njit_borrow
 def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                 table, roll, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
                 err, scratch, res, row_of, first):
@@ -706,7 +706,7 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
                    err, scratch)
 
 
-@njit
+@njit_borrow
 def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Chunk c of :func:`pair_forces_half` (also run by ``stepper.one_region``);

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import cycles as _cycles
-from ._jit import njit, njit_parallel, prange
+from ._jit import njit, njit_borrow, njit_parallel, prange
 from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
 from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
 from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
@@ -52,7 +52,7 @@ NCYC = 6
 DONE, REBUILD_DUE, EVENT = 0, 1, 2
 
 
-@njit
+@njit_borrow
 def _any_nonzero(a):
     for c in range(a.shape[0]):
         if a[c, 0] != 0.0:
@@ -124,7 +124,18 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     return nmax, DONE
 
 
-@njit
+@njit_borrow
+def _largest(a):
+    """``a.max()`` of a non-empty 1-d array, without numpy's implementation
+    (which needs reference counting, see ``_jit.njit_borrow``)."""
+    m = a[0]
+    for i in range(1, a.size):
+        if a[i] > m:
+            m = a[i]
+    return m
+
+
+@njit_borrow
 def _event(err, err_next, outlet, nexit):
     """An error flag is set, or a particle went through the outlet."""
     if _any_nonzero(err) or _any_nonzero(err_next):
@@ -180,7 +191,7 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
     cyc[C_TOTAL] += _cycles() - start
 
 
-@njit
+@njit_borrow
 def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
                  mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, pc, mono,
                  gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
@@ -224,7 +235,7 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
             wait(sync, gen)
 
 
-@njit
+@njit_borrow
 def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc, pcyc, cyc,
                  bal):
     """The serial part of a step of :func:`one_region`, run by the last thread to
@@ -244,7 +255,7 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
         sync[STOP] = 1
         return
     c0 = _cycles()
-    due = maxdisp.max() > halfsq
+    due = _largest(maxdisp) > halfsq
     c1 = _cycles()
     cyc[C_NEIGH] += c1 - c0
     if due:
@@ -254,7 +265,7 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
     sync[T_STEP] = c1
 
 
-@njit
+@njit_borrow
 def add_balance(bal, pcyc, fcyc):
     """Add one step's per-chunk cycles to ``bal`` (nchunk, 2): row c when chunk c
     ended, counted from the start of the region, in the pair region (column 0,
@@ -264,7 +275,7 @@ def add_balance(bal, pcyc, fcyc):
         bal[c, 1] += fcyc[c, F_END]
 
 
-@njit
+@njit_borrow
 def split_cycles(region, fcyc, cyc):
     """Add the ``region`` cycles of one :func:`finish.finish_forces` call to the pair,
     walls and integration counters of ``cyc``, in the shares of its chunks' parts.

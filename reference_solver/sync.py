@@ -36,7 +36,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from ._jit import cycles, njit
+from ._jit import cycles, njit_borrow
 
 #: slots of ``sync``: arrivals and generation of the barrier, arrivals and state of
 #: :func:`enter`, then results and time stamps (written by the last arriver only)
@@ -120,7 +120,7 @@ def yield_core(typingctx):
     return types.void(), codegen
 
 
-@njit
+@njit_borrow
 def _spin_until_changed(sync, slot, old):
     t0 = cycles()
     while atomic_load(sync, slot) == old:
@@ -130,7 +130,7 @@ def _spin_until_changed(sync, slot, old):
             t0 = cycles()
 
 
-@njit
+@njit_borrow
 def enter(sync, n, limit):
     """True once all ``n`` iterations have entered; False (for every one) if some
     iteration did not arrive within ``limit`` cycles of this one (``sync[STATE]``
@@ -147,7 +147,7 @@ def enter(sync, n, limit):
         cpu_relax()
 
 
-@njit
+@njit_borrow
 def arrive(sync, n):
     """Arrive at the barrier of ``n`` threads: ``(last, generation)``.  The last to
     arrive must call :func:`release` (after the step's serial part), the others
@@ -156,14 +156,14 @@ def arrive(sync, n):
     return atomic_add(sync, COUNT, 1) == n - 1, gen
 
 
-@njit
+@njit_borrow
 def release(sync):
     """Let the threads waiting at the barrier go (the last arriver calls it)."""
     atomic_store(sync, COUNT, 0)
     atomic_add(sync, GEN, 1)
 
 
-@njit
+@njit_borrow
 def wait(sync, gen):
     """Wait until the last arriver has released generation ``gen``."""
     _spin_until_changed(sync, GEN, gen)

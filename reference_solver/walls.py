@@ -59,7 +59,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit, njit_always_inline, njit_parallel, prange
+from ._jit import njit, njit_borrow, njit_always_inline, njit_parallel, prange
 from .contact import hertz_core_select, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
@@ -182,7 +182,7 @@ def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, 
                             pos += 1
 
 
-@njit
+@njit_borrow
 def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code,
                          hist, touch, kind, axis, param, wtype, table, roll, dt, update, f,
                          torque, overlap_fraction, err, wscr):
@@ -552,7 +552,7 @@ def make_wall_scratch(nchunk):
             per_chunk_zeros(nchunk, (WBATCH, 2), np.int64))
 
 
-@njit
+@njit_borrow
 def wall_batch(S, dt, update, roll):
     """The wall law (contact.hertz_history_wall, with the CDT rolling torque when
     ``roll`` is not None) for all WBATCH columns of ``S``, in one branch-free loop
@@ -633,7 +633,7 @@ def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, om
     return nb + 1
 
 
-@njit
+@njit_borrow
 def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fraction, err):
     """Evaluate a chunk's batch of ``nb`` mesh contacts; add forces and torques to the
     particles in batch order, store the new histories, check the overlaps."""
@@ -659,7 +659,7 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fr
             err[c, 2] = dn / ri
 
 
-@njit
+@njit_borrow
 def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code, hist,
                     touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll,
                     dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
