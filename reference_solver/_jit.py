@@ -190,8 +190,14 @@ njit_always_inline = numba.njit(inline="always", **JIT)
 #: one that allocates (``a.max()`` needs it, hence ``stepper._largest``).  What they call
 #: is compiled the same way.  Measured (session 17, hopper_small, owner, in-process,
 #: paired 100-step calls, the same bits): the pair phase 3 % and the step 2 % shorter,
-#: on 1 thread as on 2.
-njit_borrow = numba.njit(_nrt=False, **JIT)
+#: on 1 thread as on 2.  ``_nrt`` is numba's own (underscored) option: a numba without it
+#: gets plain :data:`njit` here, the same results ~2 % slower, instead of a failed compile.
+try:
+    from numba.core.cpu import CPUTargetOptions as _Options
+    HAS_BORROW = hasattr(_Options, "_nrt")
+except ImportError:  # pragma: no cover - numba internals moved
+    HAS_BORROW = False
+njit_borrow = numba.njit(_nrt=False, **JIT) if HAS_BORROW else njit
 #: kernel parallelised with prange
 njit_parallel = numba.njit(parallel=True, **JIT)
 

@@ -435,6 +435,51 @@ def test_one_region_equals_two_regions(strategy, monkeypatch):
     assert len(logs[0]) == 7 and logs[0] == logs[1] == logs[2]  # 7 events, at the same steps
 
 
+def _holds_array(t):
+    """Whether numba type ``t`` is, or holds, an array."""
+    if isinstance(t, numba.types.Array):
+        return True
+    if isinstance(t, numba.types.BaseTuple):
+        return any(_holds_array(e) for e in t.types)
+    return isinstance(t, numba.types.Optional) and _holds_array(t.type)
+
+
+@pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
+def test_step_loop_helpers_borrow_and_hand_back_no_array():
+    # The step loop's serial helpers are compiled without reference counting
+    # (reference_solver._jit.njit_borrow).  That is safe only while none of them
+    # returns an array: its caller would later release a reference it was never
+    # given, and free memory still in use.  Compile them all (both strategies, one
+    # and two parallel regions a step, planes, a mesh, rolling friction) and check
+    # the return type of every compiled signature; and that the hot ones do borrow
+    # (the test fails if a decorator goes back to plain njit).
+    from reference_solver import _jit, finish, integrate, pair, stepper, sync, walls
+
+    for strategy in ("owner", "pair"):
+        for one_region in (True, False):
+            sim = load_bed(strategy=strategy, threads=2)
+            sim.one_region = one_region
+            sim.run(60)
+    borrowing = {}
+    for module in (pair, walls, finish, integrate, stepper, sync):
+        for name, obj in vars(module).items():
+            if (isinstance(obj, numba.core.registry.CPUDispatcher)
+                    and obj.targetoptions.get("_nrt") is False):
+                borrowing[name] = obj
+    hot = {"_flush_slots", "_flush_half", "owner_chunk", "half_chunk", "finish_chunk",
+           "final_then_initial_range", "compute_batch_rolling", "_chunk_steps",
+           "mesh_wall_range", "primitive_wall_range"}
+    if _jit.HAS_BORROW:
+        assert hot <= set(borrowing)
+        assert all(borrowing[name].nopython_signatures for name in hot)  # compiled above
+    t = numba.types
+    assert _holds_array(t.float64[:]) and _holds_array(t.Tuple((t.int64, t.float64[:, :])))
+    assert not _holds_array(t.int64) and not _holds_array(t.UniTuple(t.boolean, 2))
+    for name, disp in borrowing.items():
+        for sig in disp.nopython_signatures:
+            assert not _holds_array(sig.return_type), f"{name} returns {sig.return_type}"
+
+
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_one_region_abandoned_when_its_threads_do_not_all_start(monkeypatch):
     # A spinning barrier waits forever if two chunks run one after the other on one
