@@ -8,7 +8,7 @@ Why: on a shared virtual machine the cores behind the vCPUs also run other
 tenants' work, and a speedup measured there mixes the solver's own scaling
 with how much of each core it got.  This runs, in one process and on numba's
 own OpenMP threads (the threads a reference run uses), a loop that touches no
-memory (eight independent multiply-add chains, ~0.4 ms), over and over: on each
+memory (eight independent multiply-add chains, ~1 ms), over and over: on each
 thread alone (the others waiting), then on all threads at once.  Per second it
 prints each thread's speed against the fastest 5 % of all its timings (1.00 = full
 speed): "alone" shows the core, "together" whether the threads slow each other.

@@ -90,7 +90,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     start = _cycles()
     for s in range(nmax):
         c0 = _cycles()
-        if maxdisp.max() > halfsq:
+        if _largest(maxdisp) > halfsq:
             cyc[C_NEIGH] += _cycles() - c0
             cyc[C_TOTAL] += _cycles() - start
             return s, REBUILD_DUE
@@ -127,7 +127,8 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
 @njit_borrow
 def _largest(a):
     """``a.max()`` of a non-empty 1-d array, without numpy's implementation
-    (which needs reference counting, see ``_jit.njit_borrow``)."""
+    (which needs reference counting, see ``_jit.njit_borrow``); the rebuild check of
+    both compiled step loops (:func:`drive` and :func:`one_region`)."""
     m = a[0]
     for i in range(1, a.size):
         if a[i] > m:
