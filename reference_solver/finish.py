@@ -47,7 +47,7 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
                   fcyc):
     """Finish the forces of a step after the pair kernel, chunk by chunk (``bounds``).
 
-    ``owner_fin`` = ``(res, row_of, rev_start, rev_idx, first)`` for the owner
+    ``owner_fin`` = ``(res, slot_of, rev_start, boundary, first)`` for the owner
     strategy (``buf`` None), None for the pair strategy with its per-thread
     ``buf`` (nchunk, n, 6).  ``prim`` / ``mesh``: a flag (walls of that kind to
     evaluate) and the arguments of :func:`walls.primitive_wall_range` /
@@ -69,6 +69,21 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
 
 
 @njit_borrow
+def _first_at_least(a, v):
+    """The first position in the sorted ``a`` whose value is ``v`` or more (``a.size``
+    when none is): numpy's ``searchsorted``, without its reference counting."""
+    lo = 0
+    hi = a.size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit_borrow
 def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
                  table, roll, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                  bounds, fcyc):
@@ -81,7 +96,7 @@ def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius
     (do_integ, dtfm, dtirot, dead, lo, hi, outlet, exit_flag, nexit, x_build, skin, maxdisp,
      err_next) = integ
     if owner_fin is not None:
-        res, row_of, rev_start, rev_idx, first = owner_fin
+        res, _, rev_start, boundary, first = owner_fin
     gx = gravity[0]
     gy = gravity[1]
     gz = gravity[2]
@@ -89,11 +104,11 @@ def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius
     i1 = bounds[c + 1]
     t0 = cycles()
     if owner_fin is not None:
-        for i in range(i0, i1):
-            r0 = first[i]
-            if r0 >= 0:
-                boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f,
-                             torque)
+        # the boundary particles of [i0, i1) only (none with one chunk): a loop over
+        # all of them testing first[i] took ~2 us a step on the hopper, one thread
+        for b in range(_first_at_least(boundary, i0), _first_at_least(boundary, i1)):
+            i = boundary[b]
+            boundary_sum(i, first[i], res, rev_start, mass, gx, gy, gz, f, torque)
     if buf is not None:
         reduce_range(i0, i1, buf, mass, gx, gy, gz, f, torque)
     t1 = cycles()

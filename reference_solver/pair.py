@@ -405,15 +405,15 @@ def _store_row(res, row, fx, fy, fz, tx, ty, tz):
 
 @njit_borrow
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, pc, mono, dt, update, f, torque, res, row_of, row, lo,
+                 hist, table, roll, pc, mono, dt, update, f, torque, res, slot_of, lo,
                  overlap_fraction, err):
     """Evaluate a batch of the owner strategy, in list order: ``p = owner[k]``
     gets the contact's force F and its torque, ``q = nb_idx[k]`` -F and its
     torque, added to ``f``/``torque`` at once for a particle of this chunk.
     One of the two holds the entry and is in the chunk; the other may be in an
-    earlier chunk (index below ``lo``): its share goes into the next free row
-    of ``res`` (force, torque), the row number into ``row_of[k]``, for
-    :func:`boundary_sum`.  Returns the next free row."""
+    earlier chunk (index below ``lo``): its share (force, torque) goes into row
+    ``slot_of[k]`` of ``res``, the entry's place in that particle's reverse list
+    (:func:`reverse_list`), for :func:`boundary_sum`."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
             table, roll, pc, mono)
@@ -433,10 +433,8 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
             torque[p, 1] += S[R_TPY * B + m]
             torque[p, 2] += S[R_TPZ * B + m]
         else:
-            _store_row(res, row, fx, fy, fz, S[R_TPX * B + m], S[R_TPY * B + m],
+            _store_row(res, slot_of[k], fx, fy, fz, S[R_TPX * B + m], S[R_TPY * B + m],
                        S[R_TPZ * B + m])
-            row_of[k] = row
-            row += 1
         if q >= lo:
             f[q, 0] -= fx
             f[q, 1] -= fy
@@ -445,16 +443,13 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
             torque[q, 1] += S[R_TQY * B + m]
             torque[q, 2] += S[R_TQZ * B + m]
         else:
-            _store_row(res, row, -fx, -fy, -fz, S[R_TQX * B + m], S[R_TQY * B + m],
+            _store_row(res, slot_of[k], -fx, -fy, -fz, S[R_TQX * B + m], S[R_TQY * B + m],
                        S[R_TQZ * B + m])
-            row_of[k] = row
-            row += 1
         hist[k, 0] = S[R_N0 * B + m]
         hist[k, 1] = S[R_N1 * B + m]
         hist[k, 2] = S[R_N2 * B + m]
     if nover:
         _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
-    return row
 
 
 @njit_borrow
@@ -550,7 +545,7 @@ def boundary_particles(nb_start, rev_start, rev_idx, bounds, first):
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc, mono,
                       dt, update, gravity, f, torque, bounds,
-                      overlap_fraction, err, scratch, res, row_of, first):
+                      overlap_fraction, err, scratch, res, slot_of, first):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
 
     Every particle sums its contacts in the order of the list entries (entry
@@ -564,13 +559,14 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     entry order), so the only additions missing at the end of a chunk are those
     of entries of *later* chunks, to the chunk's *boundary* particles (those
     with ``first[i] >= 0``, see :func:`boundary_particles`).  Those shares are
-    stored in rows of ``res`` (E+1, 6) (force, torque), the row number in
-    ``row_of[k]``, and added after every chunk is done, in entry order, by
-    :func:`boundary_sum` (in ``finish.finish_forces``, the next parallel
-    region), which also adds their gravity; it clears every ``row_of[k]`` it
-    reads, so an entry that does not touch now reads row 0 (zeros) and
-    ``row_of`` is all zero between calls (it must be zero when the list is
-    made).  So the
+    stored in ``res`` (E, 6) (force, torque), entry k's in row ``slot_of[k]``:
+    its place in the reverse list of the particle it names
+    (:func:`reverse_list`), so that a boundary particle's shares lie side by side
+    in entry order.  :func:`boundary_sum` (in ``finish.finish_forces``, the next
+    parallel region) adds them after every chunk is done, then the particle's
+    gravity, and clears the rows it read: an entry that does not touch now
+    reads zeros, and ``res`` is all zero between calls (it must be zero when
+    the list is made).  So the
     additions and their order are the same for any chunking: the forces are
     bit-identical for any thread count (with one thread there are no rows,
     and the additions are those of the pair strategy), and no particle is
@@ -595,13 +591,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         owner_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
                     hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
-                    overlap_fraction, err, scratch, res, row_of, first)
+                    overlap_fraction, err, scratch, res, slot_of, first)
 
 
 @njit_borrow
 def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
                 table, roll, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
-                err, scratch, res, row_of, first):
+                err, scratch, res, slot_of, first):
     """Chunk c of :func:`pair_forces_owner` (also run by ``stepper.one_region``);
     ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
     S_all, kk_all, fr_all, pcyc = scratch
@@ -616,8 +612,6 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
     klo = nb_start[lo]
     khi = nb_start[hi]
     nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
-    # rows of this chunk: one per list entry of the chunk at most, after row 0
-    row = klo + 1
     for i in range(lo, hi):
         f[i, 0] = 0.0
         f[i, 1] = 0.0
@@ -631,14 +625,14 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
         nb = _append_touching(x, radius, owner, nb_idx, touch, k0, min(k0 + SCAN_BLOCK, khi),
                               kk, fresh, nb)
         if nb >= BATCH:
-            row = _flush_slots(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass,
-                               ptype, owner, nb_idx, hist, table, roll, pc, mono, dt, update,
-                               f, torque, res, row_of, row, lo, overlap_fraction, err)
+            _flush_slots(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
+                         owner, nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res,
+                         slot_of, lo, overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                     nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, row_of,
-                     row, lo, overlap_fraction, err)
+                     nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, slot_of,
+                     lo, overlap_fraction, err)
     # gravity after the pair forces (boundary particles: in boundary_sum, after
     # their shares from later chunks)
     for i in range(lo, hi):
@@ -652,15 +646,18 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
 
 
 @njit_always_inline
-def boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f, torque):
+def boundary_sum(i, r0, res, rev_start, mass, gx, gy, gz, f, torque):
     """Finish boundary particle i of :func:`pair_forces_owner` once every chunk is
-    done: add the shares of the later chunks' entries naming it (from
-    ``rev_idx[r0:]``, in entry order), then its gravity.
+    done: add the shares of the later chunks' entries naming it (rows ``r0`` to
+    ``rev_start[i + 1]`` of ``res``: its reverse list from the first such entry,
+    in entry order), then its gravity.
 
-    An entry that is not touching now reads row 0 (zeros).  Clearing the row
-    number once read keeps ``row_of`` all zero between calls, so no distance
-    test is needed here.  In which parallel chunk this runs does not change
-    the bits."""
+    An entry that is not touching now left its row zero: clearing each row once
+    read keeps ``res`` all zero between calls, so no distance test is needed
+    here.  In which parallel chunk this runs does not change the bits.  (Until
+    session 18 the shares went to the chunk's next free row and entry k's row
+    number to ``row_of[k]``: two scattered reads and a write an entry, where
+    the rows of one particle now lie side by side.)"""
     fx = f[i, 0]
     fy = f[i, 1]
     fz = f[i, 2]
@@ -668,15 +665,14 @@ def boundary_sum(i, r0, res, row_of, rev_start, rev_idx, mass, gx, gy, gz, f, to
     ty = torque[i, 1]
     tz = torque[i, 2]
     for r in range(r0, rev_start[i + 1]):
-        k = rev_idx[r]
-        rw = row_of[k]
-        row_of[k] = 0
-        fx += res[rw, 0]
-        fy += res[rw, 1]
-        fz += res[rw, 2]
-        tx += res[rw, 3]
-        ty += res[rw, 4]
-        tz += res[rw, 5]
+        fx += res[r, 0]
+        fy += res[r, 1]
+        fz += res[r, 2]
+        tx += res[r, 3]
+        ty += res[r, 4]
+        tz += res[r, 5]
+        for d in range(6):
+            res[r, d] = 0.0
     m = mass[i]
     f[i, 0] = fx + m * gx
     f[i, 1] = fy + m * gy
@@ -771,7 +767,10 @@ def reduce_range(i0, i1, buf, mass, gx, gy, gz, f, torque):
 def reverse_list(start, idx, owner, n):
     """For a half list held by the pairs' higher index (neighbor.py), the CSR
     ``(rev_start, rev_idx)`` of the entries naming each particle from other
-    lists: ``rev_idx`` holds entry indices k, in increasing order."""
+    lists (``rev_idx`` holds entry indices k, in increasing order), and
+    ``slot_of`` (E,): entry k's position in that reverse list (the row of
+    ``res`` where :func:`pair_forces_owner` stores the share of a later chunk's
+    entry)."""
     counts = np.zeros(n + 1, np.int64)
     for i in range(n):
         for k in range(start[i], start[i + 1]):
@@ -779,10 +778,12 @@ def reverse_list(start, idx, owner, n):
     for i in range(n):
         counts[i + 1] += counts[i]
     rev = np.empty(idx.size, np.int64)
+    slot_of = np.empty(idx.size, np.int64)
     fill = counts[:n].copy()
     for i in range(n):
         for k in range(start[i], start[i + 1]):
             j = owner[k] + idx[k] - i
             rev[fill[j]] = k
+            slot_of[k] = fill[j]
             fill[j] += 1
-    return counts, rev
+    return counts, rev, slot_of

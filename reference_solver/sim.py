@@ -787,7 +787,7 @@ class Simulation:
         """The strategy's, walls' and integration arguments of :func:`finish.finish_forces`
         (and :func:`stepper.drive`); ``integrate``: fuse this step's final and the next
         step's initial integration into it."""
-        owner_fin = ((self._res, self._row_of, self._rev_start, self._rev_idx, self._first)
+        owner_fin = ((self._res, self._slot_of, self._rev_start, self._boundary, self._first)
                      if self.strategy == "owner" else None)
         buf = None if self.strategy == "owner" else self._buf
         prim = (bool(self._pkind.size and self._wp_code.size), self._wp_start, self._wp_code,
@@ -861,7 +861,7 @@ class Simulation:
                               self.table, self._roll, self._pconst, self._mono, self.dt, update,
                               self.gravity, self._f, self._torque, self._bounds_pair,
                               self.overlap_fraction, self._err, self._pair_scratch, self._res,
-                              self._row_of, self._first)
+                              self._slot_of, self._first)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
@@ -953,9 +953,10 @@ class Simulation:
         self._mono = None
         self._rev_start = np.zeros(1, np.int64)
         self._rev_idx = np.zeros(0, np.int64)
-        self._res = np.zeros((1, 6))
-        self._row_of = np.zeros(0, np.int64)
+        self._res = np.zeros((0, 6))
+        self._slot_of = np.zeros(0, np.int64)
         self._first = np.zeros(0, np.int64)
+        self._boundary = np.zeros(0, np.int64)
         self._hist = np.zeros((0, 3))
         self._touch = np.zeros(0, np.uint8)
         self._wp_start = np.zeros(1, np.int64)
@@ -1027,12 +1028,10 @@ class Simulation:
         self._pconst = self._one_type_constants()
         self._mono = mono_values(self._radius, self._mass)
         if self.strategy == "owner":
-            self._rev_start, self._rev_idx = reverse_list(start, idx, owner, n)
-            # every evaluation writes the rows it reads; row 0 stays zero and stands
-            # for "no contact"
-            self._res = np.empty((idx.size + 1, 6))
-            self._res[0] = 0.0
-            self._row_of = np.zeros(idx.size, np.int64)
+            self._rev_start, self._rev_idx, self._slot_of = reverse_list(start, idx, owner, n)
+            # the later chunks' shares, one row an entry (pair.boundary_sum): zero
+            # except between a pair kernel and its boundary sums
+            self._res = np.zeros((idx.size, 6))
             self._first = np.empty(n, np.int64)
 
         # primitive wall candidates
@@ -1117,15 +1116,17 @@ class Simulation:
     def _set_splits(self):
         """The pair and finishing splits, from the list build's work weights and the
         learnt rates (:meth:`_learn_rates`); the owner strategy's boundary particles
-        follow its pair split."""
+        follow its pair split (``_first``; ``_boundary``: their indices, ascending)."""
         # the pair strategy's bits depend on its pair split (which buffer a pair's force
         # goes to), so that split is never fed back: it stays a function of the lists
         self._bounds_pair = self._split(self._pair_work, 0 if self.strategy == "owner" else None)
         work = self._wall_work
         n = work.size
+        self._boundary = np.zeros(0, np.int64)
         if self.strategy == "owner" and n:
             boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
                                self._first)
+            self._boundary = np.flatnonzero(self._first >= 0)
             later = self._rev_start[1:] - self._first
             work = work + FIN_SHARE * np.where(self._first >= 0, later, 0)
         elif self.strategy == "pair":

@@ -72,7 +72,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     step needs a list rebuild first: nothing of it was done), or
     :data:`EVENT` (the next step ran its forces and fused integration, and an
     error flag or an outlet crossing needs the caller: it finishes that step).
-    ``owner_data`` = ``(res, row_of, rev_start, rev_idx, first)`` for the owner
+    ``owner_data`` = ``(res, slot_of, rev_start, boundary, first)`` for the owner
     strategy, with ``buf`` None; None with the pair strategy's ``buf``.
     ``prim`` / ``mesh`` / ``integ``: the arguments of
     :func:`finish.finish_forces` (``integ``'s flag true), which runs the
@@ -104,10 +104,10 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
                                  hist, touch, table, roll, pc, mono, dt, update, buf, bounds_pair,
                                  overlap_fraction, err, scratch)
         else:
-            res, row_of, _, _, first = owner_data
+            res, slot_of, _, _, first = owner_data
             pair_forces_owner(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
                               hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque,
-                              bounds_pair, overlap_fraction, err, scratch, res, row_of, first)
+                              bounds_pair, overlap_fraction, err, scratch, res, slot_of, first)
         c2 = _cycles()
         cyc[C_PAIR] += c2 - c1
         cyc[C_PAIR_REGION] += c2 - c1
@@ -211,10 +211,10 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
                            nb_idx, hist, touch, table, roll, pc, mono, dt, update, buf,
                            bounds_pair, overlap_fraction, err, scratch)
         else:
-            res, row_of, _, _, first = owner_data
+            res, slot_of, _, _, first = owner_data
             owner_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
                         hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque,
-                        bounds_pair, overlap_fraction, err, scratch, res, row_of, first)
+                        bounds_pair, overlap_fraction, err, scratch, res, slot_of, first)
         last, gen = arrive(sync, nchunk)
         if last:
             now = _cycles()
