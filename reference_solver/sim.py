@@ -1030,8 +1030,10 @@ class Simulation:
         if self.strategy == "owner":
             self._rev_start, self._rev_idx, self._slot_of = reverse_list(start, idx, owner, n)
             # the later chunks' shares, one row an entry (pair.boundary_sum): zero
-            # except between a pair kernel and its boundary sums
-            self._res = np.zeros((idx.size, 6))
+            # except between a pair kernel and its boundary sums, so a big enough one is
+            # kept (a fresh 0.9 MB of zeros took ~0.17 ms of a 2.6 ms hopper rebuild)
+            if self._res.shape[0] < idx.size:
+                self._res = np.zeros((idx.size + idx.size // 4, 6))
             self._first = np.empty(n, np.int64)
 
         # primitive wall candidates

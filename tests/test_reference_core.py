@@ -244,14 +244,14 @@ def test_pair_strategy_agrees_with_owner_to_rounding(chunks_per_thread):
 def skew_finish_split(sim):
     """Make every list build cut ``sim``'s finishing region (finish.py: boundary sums or
     buffer reduction, walls, integration) far from its balanced split: chunk c ends at
-    (c+1)^3 / nchunk^3 of the particles."""
+    (c+1)^4 / nchunk^4 of the particles."""
     rebuild = sim._rebuild
 
     def skewed():
         rebuild()
         b = sim._bounds_finish
         k = b.size - 1
-        b[:] = np.round(b[-1] * (np.arange(k + 1) / k) ** 3).astype(np.int64)
+        b[:] = np.round(b[-1] * (np.arange(k + 1) / k) ** 4).astype(np.int64)
     sim._rebuild = skewed
 
 
@@ -301,11 +301,14 @@ def test_parallel_profile_one_chunk_is_busy_for_its_whole_region():
 
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_parallel_profile_sees_a_skewed_split_as_waiting():
-    # the loss budget's waiting term: a finishing split that gives chunk 0 one eighth of
-    # the particles (skew_finish_split) leaves that thread idle for ~(7/8 - 1/8) of the
-    # region, 0.43 of the two threads' time there (measured: 0.42, twice); the split from
-    # the lists waits less (measured 0.20 on this 1000-bead bed: its finishing regions
-    # are ~16 us a chunk, and the lists' weights do not foresee them to 1 us)
+    # the loss budget's waiting term: a finishing split that gives chunk 0 one sixteenth
+    # of the particles (skew_finish_split) leaves that thread idle for ~(15/16 - 1/16) of
+    # the region, 0.47 of the two threads' time there at equal cost a particle (measured:
+    # 0.44-0.45 in six runs, session 18); the split from the lists waits less (measured
+    # 0.09-0.15 on this 1000-bead bed: its finishing regions are ~16 us a chunk, and the
+    # lists' weights do not foresee them to 1 us).  0.3 leaves 0.14 below the skewed
+    # figure for this VM's noise: with one eighth (0.36 typical since session 18's cheaper
+    # boundary sums) a full test run once read 0.24
     balanced = load_bed(threads=2)
     skewed = load_bed(threads=2)
     for sim in (balanced, skewed):
@@ -444,6 +447,20 @@ def _holds_array(t):
     return isinstance(t, numba.types.Optional) and _holds_array(t.type)
 
 
+def _compiled_signatures(disp):
+    """The signatures of ``disp`` compiled in this process and those numba's cache holds
+    for its current source.  A kernel loaded from the cache does not compile its callees
+    in this process, so with a warm cache a helper's dispatcher lists none of its own."""
+    sigs = list(disp.nopython_signatures)
+    cache_file = getattr(disp._cache, "_cache_file", None)
+    if cache_file is not None:
+        for key in cache_file._load_index():
+            cres = disp._cache.load_overload(key[0], disp.targetctx)
+            if cres is not None:
+                sigs.append(cres.signature)
+    return sigs
+
+
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_step_loop_helpers_borrow_and_hand_back_no_array():
     # The step loop's serial helpers are compiled without reference counting
@@ -451,8 +468,9 @@ def test_step_loop_helpers_borrow_and_hand_back_no_array():
     # returns an array: its caller would later release a reference it was never
     # given, and free memory still in use.  Compile them all (both strategies, one
     # and two parallel regions a step, planes, a mesh, rolling friction) and check
-    # the return type of every compiled signature; and that the hot ones do borrow
-    # (the test fails if a decorator goes back to plain njit).
+    # the return type of every compiled signature, in this process or in numba's cache
+    # (loaded from it, the kernels compile none of their callees here); and that the hot
+    # ones do borrow (the test fails if a decorator goes back to plain njit).
     from reference_solver import _jit, finish, integrate, pair, stepper, sync, walls
 
     for strategy in ("owner", "pair"):
@@ -471,12 +489,12 @@ def test_step_loop_helpers_borrow_and_hand_back_no_array():
            "mesh_wall_range", "primitive_wall_range"}
     if _jit.HAS_BORROW:
         assert hot <= set(borrowing)
-        assert all(borrowing[name].nopython_signatures for name in hot)  # compiled above
+        assert all(_compiled_signatures(borrowing[name]) for name in hot)  # compiled above
     t = numba.types
     assert _holds_array(t.float64[:]) and _holds_array(t.Tuple((t.int64, t.float64[:, :])))
     assert not _holds_array(t.int64) and not _holds_array(t.UniTuple(t.boolean, 2))
     for name, disp in borrowing.items():
-        for sig in disp.nopython_signatures:
+        for sig in _compiled_signatures(disp):
             assert not _holds_array(sig.return_type), f"{name} returns {sig.return_type}"
 
 
