@@ -1108,7 +1108,8 @@ class Simulation:
         # triangle candidate 3, a primitive 1); measured on the hopper (cycles per
         # chunk, finish.py's fcyc): a triangle candidate 56-58 cycles, a particle's
         # integration 37, a share a boundary particle collects from a later chunk
-        # 15-22, the pair strategy's reduction 17 a particle
+        # 15-22 (before session 18 put a particle's shares side by side; the splits'
+        # learning takes up the difference), the pair strategy's reduction 17 a particle
         self._wall_work = FIN_INTEGRATE + np.diff(self._wp_start) + 3.0 * np.diff(self._wt_start)
         self._set_splits()
         self._x_build = self._x.copy()
@@ -1128,9 +1129,10 @@ class Simulation:
         if self.strategy == "owner" and n:
             boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
                                self._first)
-            self._boundary = np.flatnonzero(self._first >= 0)
+            on_boundary = self._first >= 0
+            self._boundary = np.flatnonzero(on_boundary)
             later = self._rev_start[1:] - self._first
-            work = work + FIN_SHARE * np.where(self._first >= 0, later, 0)
+            work = work + FIN_SHARE * np.where(on_boundary, later, 0)
         elif self.strategy == "pair":
             work = work + FIN_REDUCE
         self._bounds_finish = self._split(work, 1)

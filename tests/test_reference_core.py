@@ -489,7 +489,8 @@ def test_step_loop_helpers_borrow_and_hand_back_no_array():
            "mesh_wall_range", "primitive_wall_range"}
     if _jit.HAS_BORROW:
         assert hot <= set(borrowing)
-        assert all(_compiled_signatures(borrowing[name]) for name in hot)  # compiled above
+        # compiled above (or loaded with their callers from numba's cache)
+        assert all(_compiled_signatures(borrowing[name]) for name in hot)
     t = numba.types
     assert _holds_array(t.float64[:]) and _holds_array(t.Tuple((t.int64, t.float64[:, :])))
     assert not _holds_array(t.int64) and not _holds_array(t.UniTuple(t.boolean, 2))
