@@ -4,36 +4,45 @@
 # jinja2, but no LIGGGHTS, no network.  Two steps, one on each machine:
 #
 #   here (the project's VM, once):  bash benchmarks/device_scaling.sh prepare
-#       makes .device/ (ignored by git): the settled hopper_small bed (one LIGGGHTS
-#       settle, under a minute) and the wheels of what the device's Python lacks (pydantic
-#       and its parts, meshio), for CPython 3.12 on x86-64, from PyPI.
-#   there (one call of the device tool; estimated 6-8 min of its 15, not yet measured):
+#       makes .device/ (ignored by git): the settled bed of the scene (CASE=hopper_medium
+#       by default: 24000 beads, one LIGGGHTS fill and settle, ~4-6 min on 2 ranks here;
+#       CASE=hopper_small: 3000 beads, under a minute) and the wheels of what the device's
+#       Python lacks (pydantic and its parts, meshio), for CPython 3.12 on x86-64, from PyPI.
+#       A bed already made by `lgh scaling` can be copied to .device/<case>_bed.dump.
+#   there (one call of the device tool; estimated 6-9 min of its 15 with numba compiling cold
+#   for each strategy; here, THREADS=1,2 with a warm cache, both strategies took 58 s):
 #       run(command="bash benchmarks/device_scaling.sh run", carry=[".device"], timeout_s=570)
 #       installs the wheels into /tmp/site and runs `lgh scaling` from that bed with
-#       --engine reference --threads 1,2,4,8,16 (THREADS=... to change), the owner
+#       --engine reference --threads 1,2,4,8,16 (THREADS=... to change; STEPS=1000 timed
+#       steps a run by default), the same CASE as prepared, the owner
 #       strategy, then the pair strategy, each its own study, so that a run cut off by
-#       the time limit keeps the first.  What comes back under $OUT: machine.txt (lscpu,
-#       numba's threading layer), and per strategy scaling.csv, speedup.png, report.md.
+#       the time limit keeps the first.  Why hopper_medium: split 16 ways, hopper_small's
+#       3000 beads leave ~190 a thread, most of them next to another thread's (on 2 threads
+#       its cut already costs it 10-15 %, benchmarks/RESULTS.md, session 19).  What comes
+#       back under $OUT: machine.txt (lscpu, numba's threading layer), and per strategy
+#       scaling.csv, speedup.png, report.md.
 #
 # Put the figures in benchmarks/RESULTS.md with the machine's name (machine.txt):
 # ratios against the device's own 1-thread runs only; LIGGGHTS did not run there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=${1:-}
-bed=.device/hopper_small_bed.dump
+scene=${CASE:-hopper_medium}
+bed=.device/${scene}_bed.dump
 
 case "$mode" in
 prepare)
     py=${PYTHON:-.venv/bin/python}
     mkdir -p .device/wheels
     if [ ! -s "$bed" ]; then
-        "$py" - <<'EOF'
+        "$py" - "$scene" "$bed" <<'EOF'
 import shutil
+import sys
 from pathlib import Path
 from wrapper.scaling import settled_bed
 from wrapper.scene import load_scene
-made = settled_bed(load_scene("cases/hopper_small.toml"), Path(".device/settle"))
-shutil.copy(made, ".device/hopper_small_bed.dump")
+made = settled_bed(load_scene(f"cases/{sys.argv[1]}.toml"), Path(".device/settle"))
+shutil.copy(made, sys.argv[2])
 shutil.rmtree(".device/settle")
 print("bed:", made)
 EOF
@@ -53,7 +62,7 @@ run)
     py=${PYTHON:-python3}
     out=${OUT:-runs/device}
     threads=${THREADS:-1,2,4,8,16}
-    steps=${STEPS:-2000}
+    steps=${STEPS:-1000}
     mkdir -p "$out"
     [ -s "$bed" ] || { echo "device_scaling: $bed is missing: run 'bash benchmarks/device_scaling.sh prepare' here first and carry .device" >&2; exit 2; }
     if ! "$py" -c "import pydantic, meshio" 2>/dev/null; then
@@ -76,7 +85,7 @@ run)
     for strategy in owner pair; do
         # a failed point makes lgh exit 1 after writing the study: keep what it wrote
         "$py" -c "import sys; from wrapper.cli import main; sys.exit(main(sys.argv[1:]))" \
-            scaling cases/hopper_small.toml --engine reference --strategy "$strategy" \
+            scaling "cases/$scene.toml" --engine reference --strategy "$strategy" \
             --threads "$threads" --steps "$steps" --bed "$bed" --out "$work/$strategy" \
             || echo "device_scaling: lgh scaling ($strategy) exited $?" >&2
         for f in scaling.csv speedup.png report.md; do
