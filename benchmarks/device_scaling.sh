@@ -5,7 +5,7 @@
 #
 #   here (the project's VM, once):  bash benchmarks/device_scaling.sh prepare
 #       makes .device/ (ignored by git): the settled bed of the scene (CASE=hopper_medium
-#       by default: 24000 beads, one LIGGGHTS fill and settle, ~4-6 min on 2 ranks here;
+#       by default: 24000 beads, one LIGGGHTS fill and settle, ~2 min on 1 rank here;
 #       CASE=hopper_small: 3000 beads, under a minute) and the wheels of what the device's
 #       Python lacks (pydantic and its parts, meshio), for CPython 3.12 on x86-64, from PyPI.
 #       A bed already made by `lgh scaling` can be copied to .device/<case>_bed.dump.
