@@ -114,7 +114,11 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
                 if line.startswith("LGH_MAXRSS_KB")), None)
     run_dirs = [Path(line) for line in proc.stdout.splitlines() if line.startswith(str(out))]
     meta = json.loads((run_dirs[-1] / "run.json").read_text()) if run_dirs else {}
-    return {"status": meta.get("status", "failed"), "error": meta.get("error") or proc.stderr.strip()[-300:],
+    status = meta.get("status", "failed")
+    # the engine's stderr stands in for a missing error line only where the run failed:
+    # a finished run's stderr holds warnings (LIGGGHTS' deprecated thermo_temp), no error
+    error = meta.get("error") or ("" if status == "ok" else proc.stderr.strip()[-300:])
+    return {"status": status, "error": error,
             "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
             "steps": meta.get("steps"), "peak_rss_mb": rss / 1024 if rss else None,
             "run_dir": str(run_dirs[-1]) if run_dirs else None}
@@ -122,15 +126,17 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
 
 def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
               engines=("liggghts", "reference"), strategies=("owner", "pair"),
-              pstep_budget: float = 2e7, models=("sliding",)) -> pd.DataFrame:
+              pstep_budget: float = 2e7, models=("sliding",), steps: int | None = None) -> pd.DataFrame:
+    """Time every point (engine, strategy, workers) on each bed, ``repeats`` rounds;
+    ``steps`` timed steps a run, or ``pstep_budget`` particle-steps over the bed size."""
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
     checks = [machine_check(workers, "before")]
     rows = []
     for n in sizes:
-        steps = max(20, int(pstep_budget / n))
+        nsteps = steps or max(20, int(pstep_budget / n))
         for model in models:
-            case = bench_case(n, out / f"bed_{n}", steps, model)
+            case = bench_case(n, out / f"bed_{n}", nsteps, model)
             contacts = json.loads((case.parent / "contacts.json").read_text())["contacts"]
             # repeats outermost (round robin over the points): a slow spell of a shared
             # machine then slows every point of a round, not all repeats of one point

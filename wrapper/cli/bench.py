@@ -15,6 +15,8 @@ def add_arguments(p):
     p.add_argument("--workers", type=counts, default=None,
                    help=f"worker counts, LIGGGHTS ranks and solver threads (default 1,{os.cpu_count()})")
     p.add_argument("--repeats", type=count, default=3)
+    p.add_argument("--steps", type=count, default=None,
+                   help="timed steps a run (default: 2e7 particle-steps over the bed size, at least 20)")
     p.add_argument("--engine", action="append", choices=["liggghts", "reference"])
     p.add_argument("--models", default="sliding",
                    help=f"contact models of the same bed, comma list of {', '.join(MODELS)} (default sliding); "
@@ -30,7 +32,7 @@ def main(args) -> int:
         raise LghError(f"--models: unknown model {bad[0]!r}: use {', '.join(MODELS)}")
     table = run_bench(Path(args.out), sizes=args.sizes, workers=args.workers, repeats=args.repeats,
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
-                      strategies=strategies(args.strategies, "--strategies"))
+                      strategies=strategies(args.strategies, "--strategies"), steps=args.steps)
     md = f"Machine: {machine_line()}\n\n"
     if report_line(table.attrs.get("machine_check")):
         md += report_line(table.attrs.get("machine_check")) + "\n\n"

@@ -1,0 +1,63 @@
+"""`lgh bench` end to end, as a user runs it, with both real engines on a 500-sphere bed.
+
+One repeat, one worker, 200 timed steps: what is checked is the benchmark's bookkeeping
+(a row per point, finished runs with no error text, rates from the runs' own loop times,
+the markdown table's ratio column, the plot), not the speed of a 500-sphere bed.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from helpers import lgh_command
+
+pytestmark = pytest.mark.liggghts
+
+STEPS = 200
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    proc = subprocess.run([*lgh_command(), "bench", "--sizes", "500", "--workers", "1",
+                           "--repeats", "1", "--steps", str(STEPS), "--strategies", "owner",
+                           "--out", str(out)], capture_output=True, text=True, timeout=900)
+    return out, proc
+
+
+def test_bench_runs_both_engines_and_writes_its_files(bench):
+    out, proc = bench
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    table = pd.read_csv(out / "bench.csv", keep_default_na=False)
+    assert sorted(zip(table.engine, table.strategy)) == [("liggghts", "mpi"), ("reference", "owner")]
+    assert set(table.status) == {"ok"}
+    assert set(table.steps) == {STEPS}
+    # LIGGGHTS prints a deprecation WARNING on every run of this deck (thermo_temp): a
+    # finished run's stderr is not its error
+    assert set(table.error) == {""}, table.error.tolist()
+    for path in ("bench.md", "bench.png", "machine_check.csv"):
+        assert (out / path).stat().st_size > 0, path
+
+
+def test_bench_rates_come_from_the_runs_own_loop_times(bench):
+    out, _ = bench
+    table = pd.read_csv(out / "bench.csv")
+    for _, r in table.iterrows():
+        meta = json.loads((Path(r.run_dir) / "run.json").read_text())
+        assert meta["steps"] == STEPS and meta["loop_s"] == pytest.approx(r.loop_s, rel=1e-12)
+        # exact bookkeeping: only float rounding separates the two computations
+        assert r.particle_steps_per_s == pytest.approx(500 * STEPS / r.loop_s, rel=1e-12)
+        assert r.contact_steps_per_s == pytest.approx(r.contacts * STEPS / r.loop_s, rel=1e-12)
+        assert r.loop_s < r.wall_s  # start-up and compile are outside the timed loop
+    md = (out / "bench.md").read_text()
+    rows = [line for line in md.splitlines() if line.startswith("| 500 |")]
+    assert len(rows) == 2
+    ratio = {line.split("|")[3].strip(): line.split("|")[8].strip() for line in rows}
+    assert ratio["liggghts"] == "1.00"
+    measured = table.set_index("engine").particle_steps_per_s
+    assert float(ratio["reference"]) == pytest.approx(measured["reference"] / measured["liggghts"],
+                                                      abs=0.006)  # the table rounds to 2 decimals
