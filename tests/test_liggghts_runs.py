@@ -201,3 +201,4 @@ def test_doctor():
     assert "no OpenMP granular styles" in proc.stdout
     if (os.cpu_count() or 1) > 1:
         assert re.search(r"cores free now +\d+ workers \d+ %", proc.stdout), proc.stdout
+    assert re.search(r"steal since boot \d+\.\d\d %", proc.stdout), proc.stdout

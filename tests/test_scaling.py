@@ -91,6 +91,9 @@ def test_report_embeds_the_plot_and_names_the_machine(study):
     assert table.machine.iloc[0] in html
     md = (out / "report.md").read_text()
     assert md.count("\n| liggghts |") == 2 and md.count("\n| reference |") == 2
+    # every run's steal time, a share of the machine's CPU time, and the report's sentence on it
+    assert table.steal_pct.between(0.0, 100.0).all(), table.steal_pct.tolist()
+    assert "Steal time (/proc/stat" in md and "steal_pct" in md
 
 
 def test_default_worker_counts_follow_the_machine():
@@ -221,7 +224,7 @@ def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     from wrapper.cli import scaling as cli
     from wrapper.scaling import add_loss_budget
 
-    table = add_loss_budget(pd.DataFrame(budget_rows()))
+    table = add_loss_budget(pd.DataFrame(budget_rows())).assign(steal_pct=[0, 0, 0, 2.5, 0, 0])
     monkeypatch.setattr(cli, "run_scaling", lambda *a, **k: table)
     args = argparse.Namespace(case=str(Path(__file__).parent / "cases" / "tiny_hopper.toml"),
                               engine=None, np=None, threads=None, strategy=None, repeats=3,
@@ -229,6 +232,8 @@ def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in out
+    # and the steal time's (the third 2-thread repeat ran while the hypervisor took 2.5 %)
+    assert "at most 2.5 % (reference owner x2 repeat 2); 1 of 6 runs above 1 %" in out
 
 
 def _study_bed(out: Path) -> Path:

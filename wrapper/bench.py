@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
-from .machine_check import machine_check
+from .machine_check import cpu_ticks, machine_check, steal_pct
 from .result import write_csv_atomic
 from .scaling import spread
 
@@ -109,7 +109,9 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     lgh = Path(sys.executable).parent / "lgh"
     cmd = [str(lgh), "run", str(case), "--engine", engine, "--out", str(out), "--force"]
     cmd += ["--np", str(workers)] if engine == "liggghts" else ["--threads", str(workers), "--strategy", strategy]
+    ticks = cpu_ticks()
     proc = subprocess.run([sys.executable, "-c", MEM_WRAPPER, *cmd], capture_output=True, text=True)
+    stolen = steal_pct(ticks, cpu_ticks())
     rss = next((int(line.split()[1]) for line in proc.stdout.splitlines()
                 if line.startswith("LGH_MAXRSS_KB")), None)
     run_dirs = [Path(line) for line in proc.stdout.splitlines() if line.startswith(str(out))]
@@ -120,7 +122,7 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     error = meta.get("error") or ("" if status == "ok" else proc.stderr.strip()[-300:])
     return {"status": status, "error": error,
             "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
-            "steps": meta.get("steps"), "peak_rss_mb": rss / 1024 if rss else None,
+            "steps": meta.get("steps"), "steal_pct": stolen, "peak_rss_mb": rss / 1024 if rss else None,
             "run_dir": str(run_dirs[-1]) if run_dirs else None}
 
 

@@ -21,6 +21,7 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pandas as pd
 
@@ -93,3 +94,64 @@ def report_line(check: pd.DataFrame | None) -> str:
     return ("Machine check (machine_check.csv: n copies of a fixed loop at once, each timed "
             "against one copy alone; no engine can scale better than this): "
             + summary(check) + ".")
+
+
+# -- steal time: the hypervisor running other guests on this VM's cores ---------------------
+# The loop above measures the cores at two moments; a run between them can still lose its
+# cores.  On a VM the kernel counts the time its virtual CPUs wanted to run but the
+# hypervisor ran someone else ("steal", /proc/stat's 8th column): each point's share of it
+# is recorded (steal_pct), so that a slow repeat can be told apart from a slow engine.
+# A slowdown with no steal came from elsewhere (caches and memory shared with other guests
+# are not counted anywhere a guest can read).
+
+#: a run's steal share above this (per cent) is named in the reports: two 10 ms clock ticks
+#: in a 4 s run on 2 cores is 0.25 %, so 1 % is well above the counter's own resolution
+STEAL_NOTE = 1.0
+
+
+def cpu_ticks(stat: Path = Path("/proc/stat")) -> tuple[int, int] | None:
+    """``(total, steal)`` CPU time of the whole machine so far in clock ticks, from the
+    first line of /proc/stat (user nice system idle iowait irq softirq steal; guest time
+    is already inside user), or None where there is no such file (not Linux)."""
+    try:
+        first = stat.read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if len(first) < 9 or first[0] != "cpu":
+        return None
+    ticks = [int(x) for x in first[1:9]]
+    return sum(ticks), ticks[7]
+
+
+def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float:
+    """Per cent of the machine's CPU time between two :func:`cpu_ticks` readings that was
+    stolen; NaN where either reading is missing or no tick passed."""
+    if before is None or after is None or after[0] <= before[0]:
+        return float("nan")
+    return 100.0 * (after[1] - before[1]) / (after[0] - before[0])
+
+
+def steal_note(table: pd.DataFrame, limit: float = STEAL_NOTE) -> str:
+    """A sentence on the steal time of a study's runs (a ``steal_pct`` column, one row a
+    run): its median and maximum, and the runs above ``limit``; '' where not measured."""
+    if "steal_pct" not in table:
+        return ""
+    v = table["steal_pct"].astype(float)
+    if v.notna().sum() == 0:
+        return ""
+    head = "Steal time (/proc/stat: this VM's cores running other guests instead) during the runs"
+    runs = int(v.notna().sum())
+    if v.max() == 0:
+        return (f"{head}: none in any of the {runs} runs, so no run lost its cores to the "
+                "hypervisor (what caches and memory shared with other guests cost is counted "
+                "nowhere a guest can read; column steal_pct).")
+    worst = table.loc[v.idxmax()]
+    size = f"{int(worst['particles'])} particles, " if "particles" in table else ""
+    line = (f"{head}: median {v.median():.1f} %, at most {v.max():.1f} % ({size}{worst['engine']} "
+            f"{worst['strategy']} x{int(worst['workers'])} repeat {int(worst['repeat'])})")
+    above = int((v > limit).sum())
+    if above:
+        return line + (f"; {above} of {runs} runs above {limit:g} %: those ran on cores the "
+                       "hypervisor shared out (column steal_pct).")
+    return line + (f"; none above {limit:g} %: steal explains no more than that of any run's "
+                   "time (column steal_pct).")

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import EngineNotFound, SceneError
-from .machine_check import machine_check, report_line
+from .machine_check import cpu_ticks, machine_check, report_line, steal_note, steal_pct
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -131,12 +131,14 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
         for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
+            ticks = cpu_ticks()
             res = run_scene(timed, p.engine, out=pdir, progress=progress, **kw)
+            stolen = steal_pct(ticks, cpu_ticks())
             m = res.meta
             row = dict(engine=p.engine, strategy=p.strategy, workers=p.workers, repeat=r,
                        status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
                        loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
-                       steps=m.get("steps"), run_dir=m.get("run_dir"))
+                       steps=m.get("steps"), steal_pct=stolen, run_dir=m.get("run_dir"))
             apr = m.get("atoms_per_rank")
             # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
             row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
@@ -191,7 +193,7 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     the spread of their loop times (:func:`spread`)."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
-            "amdahl_speedup", "mpi_imbalance"] + [c for c in LOSSES if c in ok]
+            "amdahl_speedup", "mpi_imbalance"] + [c for c in ("steal_pct", *LOSSES) if c in ok]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
@@ -228,6 +230,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
         note += "\n\n" + report_line(check)
     if spread_note(med):
         note += "\n\n" + spread_note(med)
+    if steal_note(table):
+        note += "\n\n" + steal_note(table)
     if loss_note(med):
         note += "\n\n" + loss_note(med)
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"

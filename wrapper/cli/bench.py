@@ -3,7 +3,7 @@ from pathlib import Path
 
 from ..bench import MODELS, machine_line, markdown_table, run_bench
 from ..errors import LghError
-from ..machine_check import report_line
+from ..machine_check import report_line, steal_note
 from .args import count, counts, strategies
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
@@ -36,6 +36,8 @@ def main(args) -> int:
     md = f"Machine: {machine_line()}\n\n"
     if report_line(table.attrs.get("machine_check")):
         md += report_line(table.attrs.get("machine_check")) + "\n\n"
+    if steal_note(table):
+        md += steal_note(table) + "\n\n"
     md += markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
     from ..plots_scaling import bench_plot

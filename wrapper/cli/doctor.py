@@ -5,7 +5,7 @@ import subprocess
 
 from ..errors import EngineNotFound
 from ..launch import find_liggghts, liggghts_version
-from ..machine_check import machine_check, summary
+from ..machine_check import cpu_ticks, machine_check, steal_pct, summary
 
 HELP = "report what this machine can run: LIGGGHTS, MPI, OpenMP styles, numba threading"
 
@@ -67,6 +67,10 @@ def main(args) -> int:
     if cores > 1:
         print(f"cores free now   {summary(machine_check([cores]))} (n copies of a fixed "
               "loop at once against one alone: the ceiling of any speedup measured now)")
+    ticks = cpu_ticks()
+    if ticks is not None:
+        print(f"steal since boot {steal_pct((0, 0), ticks):.2f} % (the hypervisor running other "
+              "guests on these cores; lgh scaling and lgh bench record it per run)")
     chrome = shutil.which("chromium") or shutil.which("chromium-browser")
     print(f"chromium         {chrome or 'missing (only the report screenshot test needs it: make engine)'}")
     print("status           " + ("ok" if ok else "incomplete"))

@@ -1,7 +1,7 @@
 import os
 from pathlib import Path
 
-from ..machine_check import report_line
+from ..machine_check import report_line, steal_note
 from ..scaling import loss_note, median_table, run_scaling, spread_note
 from ..scene import load_scene
 from .args import count, counts
@@ -58,6 +58,8 @@ def main(args) -> int:
         print(report_line(table.attrs.get("machine_check")))
     if spread_note(med):
         print(spread_note(med))
+    if steal_note(table):
+        print(steal_note(table))
     if loss_note(med):
         print(loss_note(med))
     failed = table[table.status != "ok"]
