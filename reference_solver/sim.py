@@ -261,6 +261,9 @@ class Simulation:
         self._par_wall = 0.0
         self._par_busy = np.zeros(2, np.int64)
         self._par_region = np.zeros(2, np.int64)
+        # the owner strategy's boundary particles over the bed, summed over the splits (the
+        # profile's boundary_share: how much of the bed a thread's split cuts through)
+        self._bnd_sum, self._bnd_splits = 0.0, 0
         self._learns = nchunk > 1 and self._chunksize == 0  # a static split of several chunks
         self._chunk_work = np.zeros((2, nchunk))
         self._rate = np.ones((2, nchunk))
@@ -724,7 +727,10 @@ class Simulation:
     def parallel_profile(self):
         """Where a parallel run's time went, summed over its compiled steps, or None
         before any: ``{"compiled_steps", "chunks", "calls_s", "tsc_hz", "busy_s",
-        "region_s"}`` (``calls_s``: the wall time of the compiled calls).
+        "region_s", "boundary_share"}`` (``calls_s``: the wall time of the compiled calls;
+        ``boundary_share``, owner strategy only, else None: the share of the particles
+        named by a neighbour-list entry of a later chunk, i.e. on the boundary a split
+        cuts through the bed, averaged over the splits; 0 on one chunk).
 
         For each of the step's two parallel regions (``"pair"``, ``"finish"``),
         ``region_s`` is the region's own time (its start to its last chunk's end)
@@ -744,7 +750,9 @@ class Simulation:
         return {"compiled_steps": int(self._par_steps), "chunks": int(self._nchunk),
                 "calls_s": float(self._par_wall), "tsc_hz": float(hz),
                 "busy_s": {k: float(v) / hz for k, v in zip(names, self._par_busy)},
-                "region_s": {k: float(v) / hz for k, v in zip(names, self._par_region)}}
+                "region_s": {k: float(v) / hz for k, v in zip(names, self._par_region)},
+                "boundary_share": (self._bnd_sum / self._bnd_splits if self._bnd_splits
+                                   else None)}
 
     @staticmethod
     def _add_cycles(cyc, wall, timers):
@@ -1131,6 +1139,8 @@ class Simulation:
                                self._first)
             on_boundary = self._first >= 0
             self._boundary = np.flatnonzero(on_boundary)
+            self._bnd_sum += self._boundary.size / n
+            self._bnd_splits += 1
             later = self._rev_start[1:] - self._first
             work = work + FIN_SHARE * np.where(on_boundary, later, 0)
         elif self.strategy == "pair":

@@ -7,6 +7,7 @@ the markdown table's ratio column, the plot), not the speed of a 500-sphere bed.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 from pathlib import Path
 
@@ -42,6 +43,9 @@ def test_bench_runs_both_engines_and_writes_its_files(bench):
     # each run's steal time (wrapper.machine_check) is a share of the machine's CPU time
     assert table.steal_pct.between(0.0, 100.0).all(), table.steal_pct.tolist()
     assert "Steal time (/proc/stat" in (out / "bench.md").read_text()
+    # one worker: the owner strategy has no boundary between threads; LIGGGHTS has no such figure
+    share = pd.read_csv(out / "bench.csv").set_index("engine").boundary_share
+    assert share["reference"] == 0.0 and math.isnan(share["liggghts"])
     for path in ("bench.md", "bench.png", "machine_check.csv"):
         assert (out / path).stat().st_size > 0, path
 

@@ -299,6 +299,33 @@ def test_parallel_profile_one_chunk_is_busy_for_its_whole_region():
     assert sum(par["region_s"].values()) <= par["calls_s"]
 
 
+def test_boundary_share_counts_the_particles_a_later_chunk_names():
+    # parallel_profile's boundary_share: the particles of a chunk that an entry of a later
+    # chunk's lists also names (their sums finish after that chunk's pairs), here counted
+    # straight from the lists and the pair split of the first build; exact (a count); on
+    # one thread there is no later chunk and no boundary
+    one = load_bed(threads=1)
+    one.run(150)
+    assert one.parallel_profile()["boundary_share"] == 0.0
+    pair = load_bed(strategy="pair", threads=1)
+    pair.run(150)
+    assert pair.parallel_profile()["boundary_share"] is None  # the pair strategy has none
+    if not TWO_THREADS:
+        pytest.skip("needs 2 numba threads for a second chunk")
+    sim = load_bed(threads=2)
+    sim._learn_rates = lambda: None
+    sim.run(0)  # the first list build and its split
+    b, start = sim._bounds_pair, sim._nb_start
+    later = slice(start[b[1]], start[b[2]])
+    named = np.concatenate([sim._nb_owner[later], sim._nb_idx[later]])
+    expected = np.unique(named[named < b[1]]).size / sim.n
+    assert 0 < expected < 0.5  # a cut through a 3D bed, not the whole of it
+    assert sim._bnd_splits == 1 and sim._bnd_sum == expected
+    sim.run(150)
+    share = sim.parallel_profile()["boundary_share"]
+    assert sim._bnd_splits > 1 and 0 < share < 0.5
+
+
 @pytest.mark.skipif(not TWO_THREADS, reason="needs 2 numba threads")
 def test_parallel_profile_sees_a_skewed_split_as_waiting():
     # the loss budget's waiting term: a finishing split that gives chunk 0 one sixteenth

@@ -213,7 +213,16 @@ def test_loss_budget_of_a_real_study_adds_up(study):
     assert total == pytest.approx(1.0, rel=1e-9)
     assert 0 <= two.loss_wait < 1
     assert table[table.engine == "liggghts"].loss_wait.isna().all()
-    assert "Where the reference solver's efficiency went" in (out / "report.md").read_text()
+    md = (out / "report.md").read_text()
+    assert "Where the reference solver's efficiency went" in md
+    # the owner strategy's boundary share, run.json's, and named beside its budget: none on
+    # one thread; on two, some of this 100-bead bed and less than all of it
+    assert ref.loc[1].boundary_share == 0.0
+    assert 0 < two.boundary_share < 1
+    run = json.loads((Path(two.run_dir) / "run.json").read_text())
+    assert two.boundary_share == run["parallel"]["boundary_share"]
+    assert table[table.engine == "liggghts"].boundary_share.isna().all()
+    assert f"{100 * two.boundary_share:.0f} % of the particles on the boundary" in md
 
 
 def test_command_line_prints_the_loss_budget(monkeypatch, capsys):

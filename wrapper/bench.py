@@ -122,7 +122,10 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     error = meta.get("error") or ("" if status == "ok" else proc.stderr.strip()[-300:])
     return {"status": status, "error": error,
             "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
-            "steps": meta.get("steps"), "steal_pct": stolen, "peak_rss_mb": rss / 1024 if rss else None,
+            "steps": meta.get("steps"), "steal_pct": stolen,
+            # owner strategy: the share of the bed on the threads' boundary (sim.parallel_profile)
+            "boundary_share": (meta.get("parallel") or {}).get("boundary_share"),
+            "peak_rss_mb": rss / 1024 if rss else None,
             "run_dir": str(run_dirs[-1]) if run_dirs else None}
 
 

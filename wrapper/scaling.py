@@ -149,6 +149,9 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             row["chunks"] = par.get("chunks", np.nan)
             row["busy_s"] = sum(par["busy_s"].values()) if par else np.nan
             row["region_s"] = sum(par["region_s"].values()) if par else np.nan
+            # owner strategy: the share of the bed on the splits' boundary (sim.parallel_profile)
+            share = par.get("boundary_share")
+            row["boundary_share"] = np.nan if share is None else share
             n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
             row["particle_steps_per_s"] = (row["steps"] or 0) * n / row["loop_s"] if row["loop_s"] else np.nan
             rows.append(row)
@@ -193,7 +196,7 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     the spread of their loop times (:func:`spread`)."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
-            "amdahl_speedup", "mpi_imbalance"] + [c for c in ("steal_pct", *LOSSES) if c in ok]
+            "amdahl_speedup", "mpi_imbalance"] + [c for c in ("steal_pct", "boundary_share", *LOSSES) if c in ok]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
@@ -335,10 +338,17 @@ def loss_note(med: pd.DataFrame) -> str:
 
     parts = []
     for r in rows.itertuples():
+        share = getattr(r, "boundary_share", np.nan)
+        cut = (f", {100 * share:.0f} % of the particles on the boundary of a thread's share"
+               if share == share else "")
         parts.append(f"{r.strategy} x{r.workers}: efficiency {100 * r.efficiency:.0f} % = 100"
                      + less(r.loss_wait, "waiting") + less(r.loss_work, "slower work")
-                     + less(r.loss_outside, "outside the regions"))
+                     + less(r.loss_outside, "outside the regions") + cut)
     legend = "; ".join(f"{k.removeprefix('loss_')}: {v}" for k, v in LOSSES.items())
+    legend += ("; boundary (owner strategy, scaling.csv: boundary_share): particles that a later "
+               "thread's pairs also name: their sums are finished in the step's second part, "
+               "and both cores touch their data; the share grows as a bed is cut into more, "
+               "smaller pieces")
     return ("Where the reference solver's efficiency went, per step against its 1-thread run "
             "(scaling.csv: loss_wait, loss_work, loss_outside, from the chunks' own cycle "
             "counts): " + "; ".join(parts) + ". (" + legend + ".)")
