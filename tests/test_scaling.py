@@ -94,6 +94,7 @@ def test_report_embeds_the_plot_and_names_the_machine(study):
     # every run's steal time, a share of the machine's CPU time, and the report's sentence on it
     assert table.steal_pct.between(0.0, 100.0).all(), table.steal_pct.tolist()
     assert "Steal time (/proc/stat" in md and "steal_pct" in md
+    assert "Fastest first, in particle-steps per second" in md
 
 
 def test_default_worker_counts_follow_the_machine():
@@ -137,6 +138,21 @@ def test_spread_of_the_repeats_is_printed_and_named_when_wide():
     note = spread_note(med)
     assert "reference owner x2 (35 %)" in note and "x1" not in note
     assert spread_note(med[med.workers == 1]) == ""
+
+
+def test_fastest_note_ranks_each_worker_count_by_its_median_rate():
+    from wrapper.scaling import fastest_note
+
+    med = pd.DataFrame([dict(engine=e, strategy=st, workers=w, particle_steps_per_s=r)
+                        for e, st, w, r in [("liggghts", "mpi", 1, 3.0e6), ("reference", "owner", 1, 6.4e6),
+                                            ("reference", "pair", 1, 6.3e6), ("liggghts", "mpi", 2, 5.4e6),
+                                            ("reference", "owner", 2, 10.3e6), ("reference", "pair", 2, 11.2e6),
+                                            ("reference", "owner", 4, 19.0e6)]])
+    note = fastest_note(med)
+    assert ("1 worker: reference owner 6.40 M > reference pair 6.30 M > liggghts mpi 3.00 M; "
+            "2 workers: reference pair 11.20 M > reference owner 10.30 M > liggghts mpi 5.40 M.") in note
+    assert "4 workers" not in note  # one point alone ranks nothing
+    assert fastest_note(med[med.workers == 4]) == ""
 
 
 def test_report_and_command_line_show_the_spread(study):

@@ -216,6 +216,23 @@ def spread_note(med: pd.DataFrame, limit: float = SPREAD_NOTE) -> str:
             "well); the medians carry that, and scaling.csv holds every repeat.")
 
 
+def fastest_note(med: pd.DataFrame) -> str:
+    """A sentence ranking the points at each worker count by their median throughput, the
+    fastest first (which engine and strategy to run a long job with), or '' for one point."""
+    parts = []
+    for w, g in med.groupby("workers"):
+        g = g[g.particle_steps_per_s.notna()].sort_values("particle_steps_per_s", ascending=False)
+        if len(g) < 2:
+            continue
+        ranked = [f"{r.engine} {r.strategy} {r.particle_steps_per_s / 1e6:.2f} M" for r in g.itertuples()]
+        parts.append(f"{w} worker{'s' if w > 1 else ''}: " + " > ".join(ranked))
+    if not parts:
+        return ""
+    return ("Fastest first, in particle-steps per second (medians of this study, this machine): "
+            + "; ".join(parts) + " (points closer than their repeats' spread may swap places "
+            "in a rerun).")
+
+
 def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
                          check: pd.DataFrame | None = None) -> Path:
     """report.md and a self-contained report.html (speedup.png embedded) of a scaling study."""
@@ -235,6 +252,8 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
         note += "\n\n" + spread_note(med)
     if steal_note(table):
         note += "\n\n" + steal_note(table)
+    if fastest_note(med):
+        note += "\n\n" + fastest_note(med)
     if loss_note(med):
         note += "\n\n" + loss_note(med)
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"

@@ -2,7 +2,7 @@ import os
 from pathlib import Path
 
 from ..machine_check import report_line, steal_note
-from ..scaling import loss_note, median_table, run_scaling, spread_note
+from ..scaling import fastest_note, loss_note, median_table, run_scaling, spread_note
 from ..scene import load_scene
 from .args import count, counts
 
@@ -60,6 +60,8 @@ def main(args) -> int:
         print(spread_note(med))
     if steal_note(table):
         print(steal_note(table))
+    if fastest_note(med):
+        print(fastest_note(med))
     if loss_note(med):
         print(loss_note(med))
     failed = table[table.status != "ok"]
