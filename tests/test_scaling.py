@@ -150,7 +150,7 @@ def test_fastest_note_ranks_each_worker_count_by_its_median_rate():
                                             ("reference", "owner", 4, 19.0e6)]])
     note = fastest_note(med)
     assert ("1 worker: reference owner 6.40 M > reference pair 6.30 M > liggghts mpi 3.00 M; "
-            "2 workers: reference pair 11.20 M > reference owner 10.30 M > liggghts mpi 5.40 M.") in note
+            "2 workers: reference pair 11.20 M > reference owner 10.30 M > liggghts mpi 5.40 M (") in note
     assert "4 workers" not in note  # one point alone ranks nothing
     assert fastest_note(med[med.workers == 4]) == ""
 
