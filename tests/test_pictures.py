@@ -348,7 +348,7 @@ def test_report_markdown_becomes_escaped_html(tmp_path):
     assert "<script>" not in out and "&lt;script&gt;" in out and "&lt;b&gt;2&lt;/b&gt;" in out
     assert "<p>first line same paragraph <code>code</code></p>" in out
     assert "<ul><li>item one</li><li>item two</li></ul>" in out
-    assert "<table><tr><th>a</th><th>b</th></tr><tr><td>1</td>" in out and "---" not in out
+    assert '<div class="wide"><table><tr><th>a</th><th>b</th></tr><tr><td>1</td>' in out and "---" not in out
     assert out.count("data:image/png;base64,") == 1 and "(missing image missing.png)" in out
 
 

@@ -9,7 +9,9 @@ from pathlib import Path
 import pandas as pd
 
 STYLE = ("body{font-family:sans-serif;max-width:60em;margin:2em auto}table{border-collapse:collapse}"
-         "td,th{border:1px solid #aaa;padding:2px 6px}pre{white-space:pre-wrap}")
+         "td,th{border:1px solid #aaa;padding:2px 6px}pre{white-space:pre-wrap}"
+         # a table wider than the text (a scaling study's 18 columns) scrolls in its own box
+         ".wide{overflow-x:auto}")
 
 
 def img_tag(path, alt: str) -> str:
@@ -71,7 +73,7 @@ def markdown_to_html(md: str, base: Path) -> str:
             head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
             body = "".join("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>"
                            for r in cells[1:] if not set("".join(r)) <= set("-: "))
-            out.append(f"<table><tr>{head}</tr>{body}</table>")
+            out.append(f'<div class="wide"><table><tr>{head}</tr>{body}</table></div>')
             rows.clear()
 
     for line in md.splitlines():
