@@ -257,6 +257,7 @@ def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in out
+    assert "boundary (owner strategy" not in out  # these made-up rows have no boundary share
     # and the steal time's (the third 2-thread repeat ran while the hypervisor took 2.5 %)
     assert "at most 2.5 % (reference owner x2 repeat 2); 1 of 6 runs above 1 %" in out
 

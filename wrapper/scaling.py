@@ -364,10 +364,11 @@ def loss_note(med: pd.DataFrame) -> str:
                      + less(r.loss_wait, "waiting") + less(r.loss_work, "slower work")
                      + less(r.loss_outside, "outside the regions") + cut)
     legend = "; ".join(f"{k.removeprefix('loss_')}: {v}" for k, v in LOSSES.items())
-    legend += ("; boundary (owner strategy, scaling.csv: boundary_share): particles that a later "
-               "thread's pairs also name: their sums are finished in the step's second part, "
-               "and both cores touch their data; the share grows as a bed is cut into more, "
-               "smaller pieces")
+    if "boundary_share" in rows and rows.boundary_share.notna().any():
+        legend += ("; boundary (owner strategy, scaling.csv: boundary_share): particles that a "
+                   "later thread's pairs also name: their sums are finished in the step's second "
+                   "part, and both cores touch their data; the share grows as a bed is cut into "
+                   "more, smaller pieces")
     return ("Where the reference solver's efficiency went, per step against its 1-thread run "
             "(scaling.csv: loss_wait, loss_work, loss_outside, from the chunks' own cycle "
             "counts): " + "; ".join(parts) + ". (" + legend + ".)")
