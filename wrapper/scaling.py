@@ -233,6 +233,15 @@ def fastest_note(med: pd.DataFrame) -> str:
             "in a rerun).")
 
 
+def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | None) -> list[str]:
+    """The sentences a study's report and ``lgh scaling`` both print, in order: the machine
+    check, the repeats' spread, the steal time, the ranking, the loss budget (empty ones
+    left out)."""
+    notes = [report_line(check), spread_note(med), steal_note(table), fastest_note(med),
+             loss_note(med)]
+    return [n for n in notes if n]
+
+
 def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
                          check: pd.DataFrame | None = None) -> Path:
     """report.md and a self-contained report.html (speedup.png embedded) of a scaling study."""
@@ -246,16 +255,7 @@ def write_scaling_report(scene: Scene, table: pd.DataFrame, out: Path,
             "loop time excludes start-up and numba compile time (compile_s, apart). "
             f"Serial phases assumed by the Amdahl prediction: "
             + "; ".join(f"{e}: {', '.join(sorted(p))}" for e, p in SERIAL_PHASES.items()) + ".")
-    if report_line(check):
-        note += "\n\n" + report_line(check)
-    if spread_note(med):
-        note += "\n\n" + spread_note(med)
-    if steal_note(table):
-        note += "\n\n" + steal_note(table)
-    if fastest_note(med):
-        note += "\n\n" + fastest_note(med)
-    if loss_note(med):
-        note += "\n\n" + loss_note(med)
+    note = "\n\n".join([note, *study_notes(table, med, check)])
     fails = "".join(f"\n- FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}"
                     for r in failed.itertuples())
     md = (f"# {scene.name}: speedup\n\n{note}\n\n" + markdown_table(med)

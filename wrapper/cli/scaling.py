@@ -1,8 +1,7 @@
 import os
 from pathlib import Path
 
-from ..machine_check import report_line, steal_note
-from ..scaling import fastest_note, loss_note, median_table, run_scaling, spread_note
+from ..scaling import median_table, run_scaling, study_notes
 from ..scene import load_scene
 from .args import count, counts
 
@@ -54,16 +53,8 @@ def main(args) -> int:
               f"(spread {100 * r.loop_spread:3.0f} %)  {r.particle_steps_per_s / 1e6:7.2f} M p-steps/s  "
               f"speedup {r.speedup:5.2f}  efficiency {100 * r.efficiency:5.1f} %  Karp-Flatt {r.karp_flatt:.3f}"
               + load)
-    if report_line(table.attrs.get("machine_check")):
-        print(report_line(table.attrs.get("machine_check")))
-    if spread_note(med):
-        print(spread_note(med))
-    if steal_note(table):
-        print(steal_note(table))
-    if fastest_note(med):
-        print(fastest_note(med))
-    if loss_note(med):
-        print(loss_note(med))
+    for note in study_notes(table, med, table.attrs.get("machine_check")):
+        print(note)
     failed = table[table.status != "ok"]
     for _, r in failed.iterrows():
         print(f"FAILED {r.engine} {r.strategy} x{r.workers} repeat {r.repeat}: {r.error}")
