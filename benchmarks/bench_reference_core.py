@@ -55,13 +55,7 @@ def make_sim(x, r, box, strategy="owner", threads=1, v=None):
                      threads=threads, overlap_fraction=0.3, **MATERIAL)
     sim.add_particles(x, np.zeros((n, 3)) if v is None else v, np.zeros((n, 3)), r,
                       np.full(n, 2500.0), np.zeros(n, np.int64))
-    for axis in range(2):
-        for pos in (lo[axis], hi[axis]):
-            p = np.zeros(3)
-            p[axis] = pos
-            nrm = np.zeros(3)
-            nrm[axis] = 1.0
-            sim.add_plane(p, nrm, 1)
+    sim.add_box_sides(lo, hi, 1)
     sim.add_plane([0, 0, lo[2]], [0, 0, 1], 1)
     return sim
 
@@ -98,13 +92,7 @@ def settled_bed(n, seed=2024):
                          overlap_fraction=0.5, **MATERIAL)
         sim.add_particles(x, np.zeros((n, 3)), np.zeros((n, 3)), r, np.full(n, 2500.0),
                           np.zeros(n, np.int64))
-        for axis in range(2):
-            for pos in (lo[axis], hi[axis]):
-                p = np.zeros(3)
-                p[axis] = pos
-                nrm = np.zeros(3)
-                nrm[axis] = 1.0
-                sim.add_plane(p, nrm, 1)
+        sim.add_box_sides(lo, hi, 1)
         sim.add_plane([0, 0, lo[2]], [0, 0, 1], 1)
         sim.table[:, :, 3] *= damp
         for k in range(0, steps, 2000):

@@ -391,6 +391,19 @@ class Simulation:
         idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0], wtype)
         return self._new_wall({"kind": "plane", "index": idx, "active": True})
 
+    def add_box_sides(self, lo, hi, wtype):
+        """Add the four side walls of a box open along z: the planes ``x = lo[0]``,
+        ``x = hi[0]``, ``y = lo[1]``, ``y = hi[1]`` (:meth:`add_plane`); returns their ids."""
+        lo = _vec3("lo", lo)
+        hi = _vec3("hi", hi)
+        ids = []
+        for axis in range(2):
+            normal = np.zeros(3)
+            normal[axis] = 1.0
+            for pos in (lo, hi):
+                ids.append(self.add_plane(pos, normal, wtype))
+        return ids
+
     def add_cylinder(self, axis, center, radius, wtype):
         """Add a LIGGGHTS primitive ``xcylinder``/``ycylinder``/``zcylinder``; returns its wall id.
 

@@ -64,13 +64,7 @@ def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_threa
                      rolling_friction=roll, strategy=strategy, threads=threads,
                      overlap_fraction=0.2, chunks_per_thread=chunks_per_thread)
     sim.add_particles(x, v, w, r, np.full(n, 2500.0), types)
-    for axis in range(2):
-        for pos in (lo[axis], hi[axis]):
-            p = np.zeros(3)
-            p[axis] = pos
-            nrm = np.zeros(3)
-            nrm[axis] = 1.0
-            sim.add_plane(p, nrm, 2)
+    sim.add_box_sides(lo, hi, 2)
     a, b = lo[:2] - 0.001, hi[:2] + 0.001  # a mesh floor
     floor = np.array([[[a[0], a[1], 0.0], [b[0], a[1], 0.0], [b[0], b[1], 0.0]],
                       [[a[0], a[1], 0.0], [b[0], b[1], 0.0], [a[0], b[1], 0.0]]])

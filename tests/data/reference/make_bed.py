@@ -42,13 +42,7 @@ def make_bed(n=1000, seed=12345, side=0.02, steps=30000, dt=5e-6):
                      threads=1, overlap_fraction=0.2)
     sim.add_particles(x, np.zeros((n, 3)), np.zeros((n, 3)), radius, np.full(n, 2500.0),
                       np.zeros(n, np.int64))
-    for axis in range(2):
-        for pos in (lo[axis], hi[axis]):
-            p = np.zeros(3)
-            p[axis] = pos
-            nrm = np.zeros(3)
-            nrm[axis] = 1.0
-            sim.add_plane(p, nrm, 1)
+    sim.add_box_sides(lo, hi, 1)
     sim.add_plane([0, 0, 0], [0, 0, 1], 1)
     done = 0
     while done < steps:
