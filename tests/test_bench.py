@@ -68,3 +68,8 @@ def test_bench_rates_come_from_the_runs_own_loop_times(bench):
     measured = table.set_index("engine").particle_steps_per_s
     assert float(ratio["reference"]) == pytest.approx(measured["reference"] / measured["liggghts"],
                                                       abs=0.006)  # the table rounds to 2 decimals
+    # round by round (wrapper.scaling.round_ratio): with one repeat, the round's own ratio
+    rounds = {line.split("|")[3].strip(): line.split("|")[10].strip() for line in rows}
+    assert rounds["liggghts"] == "base / –"
+    paired = measured["reference"] / measured["liggghts"]
+    assert rounds["reference"] == f"{paired:.2f} ({paired:.2f}-{paired:.2f}) / –"

@@ -341,3 +341,49 @@ def test_without_liggghts_or_a_bed_the_study_says_how_to_go_on(tmp_path, monkeyp
     err = capsys.readouterr().err
     assert "scaling needs a settle stage" in err, err
     assert not (tmp_path / "b").exists()
+
+
+def test_round_efficiency_pairs_each_run_with_its_own_round():
+    # each run against the 1-worker run of its own round (wrapper.scaling.round_ratio):
+    # rounds at machine speeds 1, 0.5 and 0.8, every round 2 threads at exactly 90 %;
+    # round 0's 1-thread run failed.  The efficiency of the medians then compares the
+    # 1-thread median of the slow rounds 1 and 2 with the 2-thread median of all three
+    # (far off), the round-by-round one uses rounds 1 and 2 only: 90 % to rounding.
+    from wrapper.scaling import ROUND_NOTE, add_scaling_metrics, median_table, round_note
+
+    rows = []
+    for r, speed in enumerate((1.0, 0.5, 0.8)):
+        for w in (1, 2):
+            t1 = 10.0 / speed
+            rows.append(dict(engine="reference", strategy="owner", workers=w, repeat=r,
+                             status="failed" if (r, w) == (0, 1) else "ok",
+                             loop_s=t1 if w == 1 else t1 / (2 * 0.9), compile_s=0.0, steps=100,
+                             particle_steps_per_s=1.0, mpi_imbalance=float("nan")))
+    table = add_scaling_metrics(pd.DataFrame(rows), pd.DataFrame())
+    two = table[table.workers == 2].set_index("repeat")
+    assert math.isnan(two.round_efficiency[0])  # its round's 1-thread run failed
+    assert two.round_efficiency[1] == pytest.approx(0.9, rel=1e-12)
+    assert two.round_efficiency[2] == pytest.approx(0.9, rel=1e-12)
+    assert (table[table.workers == 1].round_efficiency.dropna() == 1.0).all()
+    med = median_table(table)
+    m2 = med[med.workers == 2].iloc[0]
+    # medians: 1 thread (20 + 12.5) / 2 = 16.25 s, 2 threads 6.94 s -> 117 %
+    assert m2.efficiency == pytest.approx(16.25 / (2 * 12.5 / 1.8), rel=1e-12)
+    assert abs(m2.efficiency - m2.round_efficiency) > ROUND_NOTE
+    note = round_note(med)
+    assert "reference owner x2 90 % (90-90 %)" in note
+    assert "(117 % from the medians, 90 % round by round)" in note
+    # within the limit: no such clause
+    assert "differ by more" not in round_note(med.assign(efficiency=0.91))
+
+
+def test_round_efficiency_of_a_real_study(study):
+    out, table = study
+    ok = table[table.status == "ok"]
+    for (engine, strat), g in ok.groupby(["engine", "strategy"]):
+        t1 = g[g.workers == 1].set_index("repeat").loop_s
+        for r in g.itertuples():
+            assert r.round_efficiency == pytest.approx(t1[r.repeat] / (r.workers * r.loop_s),
+                                                       rel=1e-12)
+    assert "round_efficiency" in pd.read_csv(out / "scaling.csv")
+    assert "Efficiency round by round" in (out / "report.md").read_text()

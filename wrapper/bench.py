@@ -20,7 +20,7 @@ import pandas as pd
 from .bedgen import count_contacts, lattice_bed, write_bed
 from .machine_check import cpu_ticks, machine_check, steal_pct
 from .result import write_csv_atomic
-from .scaling import spread
+from .scaling import round_ratio, spread
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
@@ -193,19 +193,46 @@ def _spread_cell(value: float) -> str:
     return f" ({100 * value:.0f} %)" if value == value else ""
 
 
+def _rounds_cell(r) -> str:
+    """``1.86 (1.80-1.95) / 97 % (92-99 %)``: the ratio to LIGGGHTS' 1 rank and the
+    efficiency round by round (median, range); ``base`` for LIGGGHTS' 1-rank row itself,
+    '–' for what does not apply or did not run."""
+    if r.engine == "liggghts" and r.workers == 1:
+        ratio = "base"
+    elif np.isfinite(r.round_ratio):
+        ratio = f"{r.round_ratio:.2f} ({r.round_ratio_min:.2f}-{r.round_ratio_max:.2f})"
+    else:
+        ratio = "–"
+    eff = (f"{100 * r.round_eff:.0f} % ({100 * r.round_eff_min:.0f}-{100 * r.round_eff_max:.0f} %)"
+           if r.workers > 1 and np.isfinite(r.round_eff) else "–")
+    return f"{ratio} / {eff}"
+
+
 def markdown_table(table: pd.DataFrame) -> str:
-    ok = table[table.status == "ok"].copy()
-    if "model" not in ok:
-        ok["model"] = "sliding"
+    table = table.copy()
+    if "model" not in table:
+        table["model"] = "sliding"
+    # each run against its own round's LIGGGHTS 1-rank run and 1-worker run (the rounds
+    # are a bed's points one after the other: a drift of the machine between rounds cancels)
+    rate = table.particle_steps_per_s
+    table["round_ratio"] = round_ratio(table, ["particles", "model"],
+                                       {"engine": "liggghts", "strategy": "mpi", "workers": 1}, rate)
+    table["round_eff"] = round_ratio(table, ["particles", "model", "engine", "strategy"],
+                                     {"workers": 1}, rate) / table.workers
+    ok = table[table.status == "ok"]
     med = ok.groupby(["particles", "model", "engine", "strategy", "workers"], sort=False).agg(
         particle_steps_per_s=("particle_steps_per_s", "median"),
         contact_steps_per_s=("contact_steps_per_s", "median"),
         peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
-        loop_spread=("loop_s", spread), compile_s=("compile_s", "median")).reset_index()
+        loop_spread=("loop_s", spread), compile_s=("compile_s", "median"),
+        round_ratio=("round_ratio", "median"), round_ratio_min=("round_ratio", "min"),
+        round_ratio_max=("round_ratio", "max"), round_eff=("round_eff", "median"),
+        round_eff_min=("round_eff", "min"), round_eff_max=("round_eff", "max")).reset_index()
     lines = ["| particles | model | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
-             "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | gain over full model | "
+             "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | round by round: ratio / "
+             "efficiency (median, range) | gain over full model | "
              "peak RSS (MB) | runs (spread) | compile (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     def rate_of(r, **fixed):
         """Median rate of the row that matches ``r`` except in ``fixed`` (NaN if none ran)."""
         key = {k: r[k] for k in ("particles", "model", "engine", "strategy", "workers")}
@@ -221,6 +248,7 @@ def markdown_table(table: pd.DataFrame) -> str:
                if r.workers > 1 else np.nan)
         lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
                      f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | "
-                     f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_num(gain, '.2f')} | "
+                     f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_rounds_cell(r)} | "
+                     f"{_num(gain, '.2f')} | "
                      f"{r.peak_rss_mb:.0f} | {r.runs}{_spread_cell(r.loop_spread)} | {r.compile_s:.1f} |")
     return "\n".join(lines)

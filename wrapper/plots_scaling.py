@@ -48,9 +48,19 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6.5, loc="upper left")
     ax = axs[1]
-    for (engine, strat), g in ok.groupby(["engine", "strategy"]):
+    top = 115.0
+    for k, ((engine, strat), g) in enumerate(ok.groupby(["engine", "strategy"])):
+        c = COLORS.get((engine, strat))
         med = g.groupby("workers")["efficiency"].median()
-        ax.plot(med.index, med.values * 100, "o-", color=COLORS.get((engine, strat)), label=f"{engine} {strat}")
+        ax.plot(med.index, med.values * 100, "o-", color=c, label=f"{engine} {strat}")
+        if "round_efficiency" in g:
+            # each run against its own round's 1-worker run (wrapper.scaling.round_ratio)
+            # (shifted a little per engine and strategy, so that the points of one worker
+            # count stay apart)
+            many = g[g.workers > 1]
+            ax.plot(many["workers"] * (1 + 0.02 * (k - 1)), many["round_efficiency"] * 100, ".",
+                    color=c, alpha=0.6)
+            top = max(top, float(np.nanmax(many["round_efficiency"], initial=0)) * 100 + 5)
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.plot([8], [2.92 / 8 * 100], "s", color="grey", label="report (36.5 % at 8)")
     if check is not None and len(check):
@@ -58,8 +68,9 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
             ax.plot(g["workers"], g["efficiency"] * 100, marker, color="black", ms=6, ls="none",
                     label=f"machine check {label} the runs (ceiling)")
     ax.set_xlabel("workers")
-    ax.set_ylabel("parallel efficiency (%)")
-    ax.set_ylim(0, 115)
+    ax.set_ylabel("parallel efficiency (%): median loop times;\n"
+                  "dots: each run against its round's 1-worker run", fontsize=8)
+    ax.set_ylim(0, min(top, 150))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax = axs[2]

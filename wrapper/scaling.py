@@ -9,8 +9,10 @@ Method (the report's, made repeatable):
    a slow spell of a shared machine slows a round, not one point;
 3. loop time excludes start-up and, for the reference solver, numba compile
    time (reported apart); speedup, efficiency and the Karp-Flatt serial
-   fraction come from the medians; the Amdahl prediction uses the measured
-   single-worker profile (which phases run in parallel, which do not);
+   fraction come from the medians, and the efficiency also round by round
+   (:func:`round_ratio`: each run against its round's 1-worker run); the
+   Amdahl prediction uses the measured single-worker profile (which phases
+   run in parallel, which do not);
 4. before and after the runs, :mod:`wrapper.machine_check` measures how many
    cores the machine delivers at each worker count (the curve's ceiling);
 5. for the reference solver, the chunks' own cycle stamps split each
@@ -191,16 +193,43 @@ def spread(values) -> float:
     return float((v.max() - v.min()) / v.median())
 
 
+def round_ratio(table: pd.DataFrame, by: list[str], base: dict, rate: pd.Series) -> pd.Series:
+    """Each row's ``rate`` over that of its *own round's* base run: the ok row with the
+    same ``by`` columns and ``repeat``, and the values of ``base`` in its columns (e.g.
+    ``{"workers": 1}``); NaN where either run failed or did not run.
+
+    A study runs its points round robin, so a point and its base run minutes apart at
+    most; a drift of the machine's speed between rounds, which moves the medians of
+    different points differently, cancels in the ratio.  (On this project's VM the
+    efficiency of the medians read 107.8 % for LIGGGHTS' 2 ranks on hopper_medium in
+    one study and 99.7 % round by round, its rounds 92-108 %.)"""
+    keys = [*by, "repeat"]
+    ok = (table.status == "ok").to_numpy()
+    sel = ok.copy()
+    for col, val in base.items():
+        sel &= (table[col] == val).to_numpy()
+    ref = pd.Series(rate.to_numpy()[sel],
+                    index=pd.MultiIndex.from_frame(table.loc[sel, keys]))
+    ref = ref[~ref.index.duplicated()]
+    look = pd.MultiIndex.from_frame(table[keys])
+    out = rate.to_numpy() / ref.reindex(look).to_numpy()
+    return pd.Series(np.where(ok, out, np.nan), index=table.index)
+
+
 def median_table(table: pd.DataFrame) -> pd.DataFrame:
     """One row per (engine, strategy, workers): medians of the ok repeats, how many, and
     the spread of their loop times (:func:`spread`)."""
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
-            "amdahl_speedup", "mpi_imbalance"] + [c for c in ("steal_pct", "boundary_share", *LOSSES) if c in ok]
+            "amdahl_speedup", "mpi_imbalance"] + [
+        c for c in ("round_efficiency", "steal_pct", "boundary_share", *LOSSES) if c in ok]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
     med.insert(2, "loop_spread", g["loop_s"].agg(spread))
+    if "round_efficiency" in ok:
+        med["round_eff_min"] = g["round_efficiency"].min()
+        med["round_eff_max"] = g["round_efficiency"].max()
     return med.reset_index()
 
 
@@ -214,6 +243,39 @@ def spread_note(med: pd.DataFrame, limit: float = SPREAD_NOTE) -> str:
     return (f"Repeats spread by more than {100 * limit:.0f} % (max - min over the median loop "
             f"time): {names}. The runs' speed varied (a shared machine, or loops too short to time "
             "well); the medians carry that, and scaling.csv holds every repeat.")
+
+
+#: where the efficiency of the medians and the median of the rounds' efficiencies differ by
+#: more than this, the report says so: the reports print whole per cents, and in the calmer
+#: studies on this project's VM the two agreed within 1 point (4-11 in the noisy ones)
+ROUND_NOTE = 0.03
+
+
+def round_note(med: pd.DataFrame, limit: float = ROUND_NOTE) -> str:
+    """A sentence giving each multi-worker point's efficiency round by round (median and
+    range of :func:`round_ratio` against the same round's 1-worker run), naming the
+    points where it differs from the efficiency of the medians by more than ``limit``."""
+    if "round_efficiency" not in med:
+        return ""
+    rows = med[(med.workers > 1) & med.round_efficiency.notna()]
+    if rows.empty:
+        return ""
+    pct = lambda v: f"{100 * v:.0f} %"  # noqa: E731
+    parts = [f"{r.engine} {r.strategy} x{r.workers} {pct(r.round_efficiency)} "
+             f"({100 * r.round_eff_min:.0f}-{pct(r.round_eff_max)})" for r in rows.itertuples()]
+    text = ("Efficiency round by round (each run against the 1-worker run of its own round, "
+            "minutes apart at most, so that a drift of the machine's speed between rounds "
+            "cancels; median and range over the rounds; scaling.csv: round_efficiency): "
+            + ", ".join(parts) + ".")
+    off = rows[(rows.round_efficiency - rows.efficiency).abs() > limit]
+    if len(off):
+        names = ", ".join(f"{r.engine} {r.strategy} x{r.workers} ({pct(r.efficiency)} from the "
+                          f"medians, {pct(r.round_efficiency)} round by round)" for r in off.itertuples())
+        text += (f" The two differ by more than {100 * limit:.0f} points for {names}: the "
+                 "machine's speed changed between the rounds, which the round-by-round figure "
+                 "cancels and the medians do not (a change within a round shows in neither "
+                 "but in the range).")
+    return text
 
 
 def fastest_note(med: pd.DataFrame) -> str:
@@ -235,10 +297,10 @@ def fastest_note(med: pd.DataFrame) -> str:
 
 def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | None) -> list[str]:
     """The sentences a study's report and ``lgh scaling`` both print, in order: the machine
-    check, the repeats' spread, the steal time, the ranking, the loss budget (empty ones
-    left out)."""
-    notes = [report_line(check), spread_note(med), steal_note(table), fastest_note(med),
-             loss_note(med)]
+    check, the repeats' spread, the efficiency round by round, the steal time, the ranking,
+    the loss budget (empty ones left out)."""
+    notes = [report_line(check), spread_note(med), round_note(med), steal_note(table),
+             fastest_note(med), loss_note(med)]
     return [n for n in notes if n]
 
 
@@ -375,7 +437,8 @@ def loss_note(med: pd.DataFrame) -> str:
 
 
 def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame:
-    """Speedup, efficiency, Karp-Flatt and Amdahl prediction per row (from medians)."""
+    """Speedup, efficiency, Karp-Flatt and Amdahl prediction per row (from medians), and
+    each row's efficiency against its own round's 1-worker run (``round_efficiency``)."""
     table = table.copy()
     for col in ("speedup", "efficiency", "karp_flatt", "amdahl_speedup", "parallel_fraction"):
         table[col] = np.nan
@@ -393,4 +456,6 @@ def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame
             table.loc[sel, "karp_flatt"] = karp_flatt(s, w)
             table.loc[sel, "parallel_fraction"] = pf
             table.loc[sel, "amdahl_speedup"] = float(amdahl(pf, w)) if pf == pf else np.nan
+    table["round_efficiency"] = round_ratio(table, ["engine", "strategy"], {"workers": 1},
+                                            1.0 / table["loop_s"]) / table["workers"]
     return add_loss_budget(table)
