@@ -386,4 +386,26 @@ def test_round_efficiency_of_a_real_study(study):
             assert r.round_efficiency == pytest.approx(t1[r.repeat] / (r.workers * r.loop_s),
                                                        rel=1e-12)
     assert "round_efficiency" in pd.read_csv(out / "scaling.csv")
-    assert "Efficiency round by round" in (out / "report.md").read_text()
+    md = (out / "report.md").read_text()
+    assert "Round by round (each run against a run of its own round" in md
+    assert "throughput against LIGGGHTS on 1 rank owner x1" in md
+
+
+def test_round_ratio_to_liggghts_pairs_each_reference_run_with_its_round():
+    # the 2x target's figure round by round: LIGGGHTS' 1-rank run of each round against the
+    # reference run of the same round; rounds at machine speeds 1 and 0.5, the reference
+    # always exactly 2.2x; in round 1 LIGGGHTS' run failed (that round has no ratio)
+    from wrapper.scaling import add_scaling_metrics, median_table, round_note
+
+    rows = []
+    for r, speed in enumerate((1.0, 0.5, 0.8)):
+        for engine, strat, rate in (("liggghts", "mpi", 1e6), ("reference", "owner", 2.2e6)):
+            rows.append(dict(engine=engine, strategy=strat, workers=1, repeat=r,
+                             status="failed" if (r, engine) == (1, "liggghts") else "ok",
+                             loop_s=1e6 / (rate * speed), compile_s=0.0, steps=100,
+                             particle_steps_per_s=rate * speed, mpi_imbalance=float("nan")))
+    table = add_scaling_metrics(pd.DataFrame(rows), pd.DataFrame())
+    ref = table[table.engine == "reference"].set_index("repeat").round_vs_liggghts
+    assert math.isnan(ref[1])
+    assert ref[0] == pytest.approx(2.2, rel=1e-12) and ref[2] == pytest.approx(2.2, rel=1e-12)
+    assert "against LIGGGHTS on 1 rank owner x1 2.20x (2.20-2.20x)" in round_note(median_table(table))

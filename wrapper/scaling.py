@@ -222,14 +222,17 @@ def median_table(table: pd.DataFrame) -> pd.DataFrame:
     ok = table[table.status == "ok"]
     cols = ["loop_s", "compile_s", "particle_steps_per_s", "speedup", "efficiency", "karp_flatt",
             "amdahl_speedup", "mpi_imbalance"] + [
-        c for c in ("round_efficiency", "steal_pct", "boundary_share", *LOSSES) if c in ok]
+        c for c in ("round_efficiency", "round_vs_liggghts", "steal_pct", "boundary_share",
+                    *LOSSES) if c in ok]
     g = ok.groupby(["engine", "strategy", "workers"])
     med = g[cols].median()
     med.insert(0, "repeats_ok", g.size())
     med.insert(2, "loop_spread", g["loop_s"].agg(spread))
-    if "round_efficiency" in ok:
-        med["round_eff_min"] = g["round_efficiency"].min()
-        med["round_eff_max"] = g["round_efficiency"].max()
+    for col, short in (("round_efficiency", "round_eff"), ("round_vs_liggghts", "round_vs_liggghts")):
+        if col in ok:
+            at = med.columns.get_loc(col) + 1
+            med.insert(at, f"{short}_min", g[col].min())
+            med.insert(at + 1, f"{short}_max", g[col].max())
     return med.reset_index()
 
 
@@ -252,26 +255,37 @@ ROUND_NOTE = 0.03
 
 
 def round_note(med: pd.DataFrame, limit: float = ROUND_NOTE) -> str:
-    """A sentence giving each multi-worker point's efficiency round by round (median and
-    range of :func:`round_ratio` against the same round's 1-worker run), naming the
-    points where it differs from the efficiency of the medians by more than ``limit``."""
+    """A sentence giving, round by round (median and range of :func:`round_ratio`), each
+    multi-worker point's efficiency against the same round's 1-worker run and each
+    reference point's throughput against the same round's LIGGGHTS 1-rank run, naming
+    the points whose efficiency differs from that of the medians by more than ``limit``."""
     if "round_efficiency" not in med:
         return ""
     rows = med[(med.workers > 1) & med.round_efficiency.notna()]
-    if rows.empty:
-        return ""
     pct = lambda v: f"{100 * v:.0f} %"  # noqa: E731
     parts = [f"{r.engine} {r.strategy} x{r.workers} {pct(r.round_efficiency)} "
              f"({100 * r.round_eff_min:.0f}-{pct(r.round_eff_max)})" for r in rows.itertuples()]
-    text = ("Efficiency round by round (each run against the 1-worker run of its own round, "
-            "minutes apart at most, so that a drift of the machine's speed between rounds "
-            "cancels; median and range over the rounds; scaling.csv: round_efficiency): "
-            + ", ".join(parts) + ".")
+    vs = (med[(med.engine == "reference") & med.round_vs_liggghts.notna()]
+          if "round_vs_liggghts" in med else med.iloc[0:0])
+    against = [f"{r.strategy} x{r.workers} {r.round_vs_liggghts:.2f}x ({r.round_vs_liggghts_min:.2f}-"
+               f"{r.round_vs_liggghts_max:.2f}x)" for r in vs.itertuples()]
+    if not parts and not against:
+        return ""
+    text = ("Round by round (each run against a run of its own round, minutes apart at most, "
+            "so that a drift of the machine's speed between rounds cancels; median and range "
+            "over the rounds; scaling.csv: round_efficiency, round_vs_liggghts):")
+    if parts:
+        text += " efficiency against the 1-worker run " + ", ".join(parts) + ";"
+    if against:
+        text += (" the reference solver's throughput against LIGGGHTS on 1 rank "
+                 + ", ".join(against) + ";")
+    text = text[:-1] + "."
     off = rows[(rows.round_efficiency - rows.efficiency).abs() > limit]
     if len(off):
         names = ", ".join(f"{r.engine} {r.strategy} x{r.workers} ({pct(r.efficiency)} from the "
                           f"medians, {pct(r.round_efficiency)} round by round)" for r in off.itertuples())
-        text += (f" The two differ by more than {100 * limit:.0f} points for {names}: the "
+        text += (f" The efficiency of the medians and the round-by-round one differ by more "
+                 f"than {100 * limit:.0f} points for {names}: the "
                  "machine's speed changed between the rounds, which the round-by-round figure "
                  "cancels and the medians do not (a change within a round shows in neither "
                  "but in the range).")
@@ -458,4 +472,8 @@ def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame
             table.loc[sel, "amdahl_speedup"] = float(amdahl(pf, w)) if pf == pf else np.nan
     table["round_efficiency"] = round_ratio(table, ["engine", "strategy"], {"workers": 1},
                                             1.0 / table["loop_s"]) / table["workers"]
+    # throughput against LIGGGHTS' 1-rank run of the same round (the same bed and steps)
+    table["round_vs_liggghts"] = round_ratio(
+        table, [], {"engine": "liggghts", "strategy": "mpi", "workers": 1},
+        table["particle_steps_per_s"])
     return add_loss_budget(table)
