@@ -56,7 +56,11 @@ def test_bench_table_ratios_efficiency_and_unmeasured_cells():
     cells = [[c.strip() for c in line.split("|")[1:-1]] for line in lines[2:]]
     assert [c[7] for c in cells] == ["1.00", "1.80", "3.00"]  # medians 5, 9, 15 M over 5 M
     assert [c[8] for c in cells] == ["–", "–", "83 %"]  # 15 / 9 / 2 workers; the failed run is out
-    assert {c[9] for c in cells} == {"–"}  # no 'full' model row to compare with
+    # round by round: each run against its own round's LIGGGHTS 1-rank and 1-worker runs
+    # (owner x1: 8/4, 9/5, 10/6; x2: 15/4, 15/5, 1/6, and 15/8/2, 15/9/2, 1/10/2)
+    assert [c[9] for c in cells] == ["base / –", "1.80 (1.67-2.00) / –",
+                                     "3.00 (0.17-3.75) / 83 % (5-94 %)"]
+    assert {c[10] for c in cells} == {"–"}  # no 'full' model row to compare with
     # the repeats' spread, (max - min) / median loop time, of the ok runs only
-    assert [c[11] for c in cells] == ["3 (0 %)", "3 (18 %)", "3 (20 %)"]
+    assert [c[12] for c in cells] == ["3 (0 %)", "3 (18 %)", "3 (20 %)"]
     assert "nan" not in "\n".join(lines)
