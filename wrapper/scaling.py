@@ -210,7 +210,7 @@ def round_ratio(table: pd.DataFrame, by: list[str], base: dict, rate: pd.Series)
         sel &= (table[col] == val).to_numpy()
     ref = pd.Series(rate.to_numpy()[sel],
                     index=pd.MultiIndex.from_frame(table.loc[sel, keys]))
-    ref = ref[~ref.index.duplicated()]
+    ref = ref[~ref.index.duplicated()]  # ``by`` too coarse for one base run a round: the first
     look = pd.MultiIndex.from_frame(table[keys])
     out = rate.to_numpy() / ref.reindex(look).to_numpy()
     return pd.Series(np.where(ok, out, np.nan), index=table.index)
@@ -269,17 +269,15 @@ def round_note(med: pd.DataFrame, limit: float = ROUND_NOTE) -> str:
           if "round_vs_liggghts" in med else med.iloc[0:0])
     against = [f"{r.strategy} x{r.workers} {r.round_vs_liggghts:.2f}x ({r.round_vs_liggghts_min:.2f}-"
                f"{r.round_vs_liggghts_max:.2f}x)" for r in vs.itertuples()]
-    if not parts and not against:
+    clauses = ([f"efficiency against the 1-worker run {', '.join(parts)}"] if parts else []) + \
+        ([f"the reference solver's throughput against LIGGGHTS on 1 rank {', '.join(against)}"]
+         if against else [])
+    if not clauses:
         return ""
     text = ("Round by round (each run against a run of its own round, minutes apart at most, "
             "so that a drift of the machine's speed between rounds cancels; median and range "
-            "over the rounds; scaling.csv: round_efficiency, round_vs_liggghts):")
-    if parts:
-        text += " efficiency against the 1-worker run " + ", ".join(parts) + ";"
-    if against:
-        text += (" the reference solver's throughput against LIGGGHTS on 1 rank "
-                 + ", ".join(against) + ";")
-    text = text[:-1] + "."
+            "over the rounds; scaling.csv: round_efficiency, round_vs_liggghts): "
+            + "; ".join(clauses) + ".")
     off = rows[(rows.round_efficiency - rows.efficiency).abs() > limit]
     if len(off):
         names = ", ".join(f"{r.engine} {r.strategy} x{r.workers} ({pct(r.efficiency)} from the "
@@ -452,7 +450,9 @@ def loss_note(med: pd.DataFrame) -> str:
 
 def add_scaling_metrics(table: pd.DataFrame, prof: pd.DataFrame) -> pd.DataFrame:
     """Speedup, efficiency, Karp-Flatt and Amdahl prediction per row (from medians), and
-    each row's efficiency against its own round's 1-worker run (``round_efficiency``)."""
+    round by round (:func:`round_ratio`) each row's efficiency against its round's 1-worker
+    run (``round_efficiency``) and its throughput against its round's LIGGGHTS 1-rank run
+    (``round_vs_liggghts``)."""
     table = table.copy()
     for col in ("speedup", "efficiency", "karp_flatt", "amdahl_speedup", "parallel_fraction"):
         table[col] = np.nan
