@@ -137,10 +137,10 @@ def steal_note(table: pd.DataFrame, limit: float = STEAL_NOTE) -> str:
     if "steal_pct" not in table:
         return ""
     v = table["steal_pct"].astype(float)
-    if v.notna().sum() == 0:
+    runs = int(v.notna().sum())
+    if runs == 0:
         return ""
     head = "Steal time (/proc/stat: this VM's cores running other guests instead) during the runs"
-    runs = int(v.notna().sum())
     if v.max() == 0:
         return (f"{head}: none in any of the {runs} runs, so no run lost its cores to the "
                 "hypervisor (what caches and memory shared with other guests cost is counted "
