@@ -112,6 +112,21 @@ def choose_wait_policy(load1, ncpu, busy_now=busy_cores_now):
                   f"{now:.1f} of {ncpu} cores busy at import)")
 
 
+def idle_workers_spin(environ=os.environ) -> bool:
+    """Whether libgomp's idle workers go on spinning after a parallel region ends.
+
+    With ``OMP_WAIT_POLICY=ACTIVE`` libgomp spins for minutes before it sleeps, so
+    once a run has started numba's thread pool, one core per idle worker stays busy
+    for the rest of the process.  A
+    process that goes on to time other runs (``lgh scaling``: the next points,
+    LIGGGHTS' ranks, the machine check) times them beside that spinning: on this
+    project's 2-vCPU VM (session 23) LIGGGHTS on 2 ranks then read 31 % efficient
+    instead of 95 %, and the machine check after the runs 50 % instead of 98 %.
+    libgomp's default spins for a moment, then sleeps (tests/test_scaling.py
+    measures both)."""
+    return environ.get("OMP_WAIT_POLICY", "").strip().upper() == "ACTIVE"
+
+
 OMP_WAIT_POLICY_CHOICE = os.environ.get("OMP_WAIT_POLICY", "")
 if "OMP_WAIT_POLICY" not in os.environ:
     try:

@@ -293,8 +293,10 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
     if threads > 1 and _jit.OMP_WAIT_POLICY_CHOICE.startswith("PASSIVE"):
         meta["warnings"].append(
             f"OpenMP workers sleep at every barrier ({_jit.OMP_WAIT_POLICY_CHOICE}): right for "
-            "shared cores, but on free cores it made 2 threads 2.3x slower here; set "
-            "OMP_WAIT_POLICY=ACTIVE to time the solver's own scaling")
+            "shared cores, but on free cores it made 2 threads 2.3x slower here; rerun when "
+            "the cores are free (the policy is chosen when the solver is imported), or set "
+            "OMP_WAIT_POLICY=ACTIVE for a run of its own (lgh run, lgh bench: not lgh scaling, "
+            "whose later runs would share the cores with the idle workers' spinning)")
     cores = os.cpu_count() or 1
     if threads > cores:
         meta["warnings"].append(

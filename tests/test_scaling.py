@@ -10,6 +10,9 @@ from __future__ import annotations
 import base64
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -409,3 +412,57 @@ def test_round_ratio_to_liggghts_pairs_each_reference_run_with_its_round():
     assert math.isnan(ref[1])
     assert ref[0] == pytest.approx(2.2, rel=1e-12) and ref[2] == pytest.approx(2.2, rel=1e-12)
     assert "against LIGGGHTS on 1 rank owner x1 2.20x (2.20-2.20x)" in round_note(median_table(table))
+
+
+SPIN_PROBE = r"""
+import os, sys, time
+sys.path.insert(0, sys.argv[1])
+from test_reference_core import load_bed
+
+sim = load_bed(strategy="owner", threads=2)
+sim.run(100)  # starts numba's OpenMP pool
+time.sleep(0.5)  # what libgomp's default spins after a region is long over by now
+t0, w0 = os.times(), time.monotonic()
+time.sleep(1.0)
+t1, w1 = os.times(), time.monotonic()
+print((t1.user - t0.user + t1.system - t0.system) / (w1 - w0))
+"""
+
+
+@pytest.mark.parametrize("policy", ["ACTIVE", None])
+def test_spinning_idle_workers_are_why_a_study_refuses_active(policy):
+    """The premise of :func:`refuse_spinning_workers`, measured: after a 2-thread run,
+    an idle process with OMP_WAIT_POLICY=ACTIVE keeps a core busy (its spinning worker:
+    ~1 core-second a second), and with libgomp's default it does not (~0).  The bound,
+    half a core, lies halfway between; if a libgomp stops spinning under ACTIVE this
+    fails, and the refusal can go."""
+    from reference_solver._jit import idle_workers_spin
+
+    env = dict(os.environ)
+    env.pop("OMP_WAIT_POLICY", None)
+    env.pop("GOMP_SPINCOUNT", None)
+    if policy:
+        env["OMP_WAIT_POLICY"] = policy
+    p = subprocess.run([sys.executable, "-c", SPIN_PROBE, str(Path(__file__).parent)],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    busy = float(p.stdout.split()[-1])
+    assert (busy > 0.5) == (policy == "ACTIVE"), busy
+    assert idle_workers_spin(env) == (policy == "ACTIVE")
+
+
+def test_a_study_with_active_wait_policy_is_refused_before_anything_runs(tmp_path, monkeypatch,
+                                                                       capsys):
+    from reference_solver._jit import idle_workers_spin
+    from wrapper.cli import main
+
+    assert idle_workers_spin({"OMP_WAIT_POLICY": " active "})
+    assert not idle_workers_spin({"OMP_WAIT_POLICY": "PASSIVE"}) and not idle_workers_spin({})
+    monkeypatch.setenv("OMP_WAIT_POLICY", "active")
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    assert main(["scaling", str(case), "--engine", "reference", "--threads", "1,2",
+                 "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "OMP_WAIT_POLICY=active" in err and "unset OMP_WAIT_POLICY" in err, err
+    assert "nothing was run" in err and not (tmp_path / "a").exists()

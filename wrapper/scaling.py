@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .errors import EngineNotFound, SceneError
+from .errors import EngineNotFound, LghError, SceneError
 from .machine_check import cpu_ticks, machine_check, report_line, steal_note, steal_pct
 from .result import write_csv_atomic
 from .runs import run_scene
@@ -95,6 +95,25 @@ def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> 
     return scene_from_dict(data, source=source, source_dir=scene.source_dir)
 
 
+def refuse_spinning_workers() -> None:
+    """Stop, before anything runs, a study whose reference runs would leave spinning workers.
+
+    The reference points run in this process, one after another with the LIGGGHTS
+    points and the machine check; with ``OMP_WAIT_POLICY=ACTIVE`` numba's idle
+    OpenMP workers spin on their cores after the first reference run for the rest
+    of the study, and every later run is timed beside them
+    (:func:`reference_solver._jit.idle_workers_spin`)."""
+    from reference_solver._jit import idle_workers_spin
+
+    if idle_workers_spin():
+        raise LghError(
+            f"OMP_WAIT_POLICY={os.environ['OMP_WAIT_POLICY']}: after the first reference run, "
+            "numba's idle OpenMP workers would spin on their cores for the rest of this study, "
+            "beside every later run and the machine check (measured: LIGGGHTS on 2 ranks 31 % "
+            "efficient instead of 95 %); unset OMP_WAIT_POLICY (libgomp's default spins a moment "
+            "at a barrier, then sleeps) and rerun; nothing was run")
+
+
 def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strategies=("owner",),
                 repeats: int = 3, steps: int = 2000, progress=None,
                 bed: Path | None = None) -> pd.DataFrame:
@@ -106,6 +125,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     against the scene before anything runs; then no LIGGGHTS run is needed for a
     reference-only study."""
     out = Path(out)
+    if "reference" in engines:
+        refuse_spinning_workers()
     if bed is None:
         try:
             made = settled_bed(scene, out / "bed", progress=progress)
