@@ -404,6 +404,43 @@ def chunk_work(work, bounds):
 
 
 @njit
+def learn_rates(rate, work, spent, use, lo, hi):
+    """Update the chunks' learnt relative rates in place (``Simulation._learn_rates``).
+
+    ``rate`` (regions, nchunk) the rates (mean 1), ``work`` (regions, nchunk) the
+    predicted work each chunk got, ``spent`` (nchunk, regions) the cycles it took;
+    for each region whose chunks all had work and took time: the new estimate
+    (cycles per unit of work, over its mean) weighs half, and the result is
+    scaled to mean 1 and kept within [``lo``, ``hi``].  Nothing changes unless
+    ``use`` (enough steps measured); it is still called then, so that it compiles
+    in the warm-up, not in a timed loop.  Compiled: the same dozen numpy calls on
+    arrays of two took ~100 us a list build on the hopper (25 us warm)."""
+    if not use:
+        return
+    nreg, nchunk = rate.shape
+    new = np.empty(nchunk)
+    for r in range(nreg):
+        ok = True
+        for c in range(nchunk):
+            if work[r, c] <= 0.0 or spent[c, r] <= 0:
+                ok = False
+        if not ok:
+            continue
+        mean = 0.0
+        for c in range(nchunk):
+            new[c] = spent[c, r] / work[r, c]
+            mean += new[c]
+        mean /= nchunk
+        mixed = 0.0
+        for c in range(nchunk):
+            new[c] = 0.5 * rate[r, c] + 0.5 * (new[c] / mean)
+            mixed += new[c]
+        mixed /= nchunk
+        for c in range(nchunk):
+            rate[r, c] = min(max(new[c] / mixed, lo), hi)
+
+
+@njit
 def balanced_bounds(work, nchunk, ends=None):
     """Split ``range(len(work))`` into ``nchunk`` contiguous chunks of about equal ``work``.
 

@@ -48,8 +48,8 @@ from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, chunk_work,
-                       count_touching, slab_rows, sort_by_cell, transfer_pair_history,
-                       transfer_wall_history)
+                       count_touching, learn_rates, slab_rows, sort_by_cell,
+                       transfer_pair_history, transfer_wall_history)
 from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
                    pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
@@ -1191,17 +1191,10 @@ class Simulation:
         Nothing is learnt with one chunk or with ``chunks_per_thread > 1``
         (chunks handed out dynamically, not one per thread).
         """
-        bal = self._bal
-        if self._learns and self._bal_steps >= RATE_MIN_STEPS:
-            for region in (0, 1):
-                work = self._chunk_work[region]
-                spent = bal[:, region].astype(float)
-                if work.min() > 0 and spent.min() > 0:
-                    rate = spent / work
-                    rate /= rate.mean()
-                    mixed = 0.5 * self._rate[region] + 0.5 * rate
-                    self._rate[region] = np.clip(mixed / mixed.mean(), RATE_MIN, RATE_MAX)
-        bal[:] = 0
+        if self._learns:
+            learn_rates(self._rate, self._chunk_work, self._bal,
+                        self._bal_steps >= RATE_MIN_STEPS, RATE_MIN, RATE_MAX)
+        self._bal[:] = 0
         self._bal_steps = 0
 
     def _split(self, work, region):
