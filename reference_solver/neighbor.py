@@ -404,6 +404,28 @@ def chunk_work(work, bounds):
 
 
 @njit
+def rated_bounds(work, rate, got):
+    """Bounds of ``rate.size`` chunks of ``work``, chunk c's share of the total in
+    inverse proportion to ``rate[c]`` (``Simulation._split``); the work each chunk
+    got goes into ``got`` (nchunk,).  Compiled with :func:`balanced_bounds` and
+    :func:`chunk_work` in one call, as is ``pair.boundary_work``: their numpy glue
+    ran cold after each compiled call, and the two splits of a list build took
+    97-102 us on hopper_small's 2-thread runs, 61 us so (session 23)."""
+    nchunk = rate.size
+    total = 0.0
+    for c in range(nchunk):
+        total += 1.0 / rate[c]
+    ends = np.empty(nchunk - 1)
+    acc = 0.0
+    for c in range(nchunk - 1):
+        acc += (1.0 / rate[c]) / total
+        ends[c] = acc
+    bounds = balanced_bounds(work, nchunk, ends)
+    got[:] = chunk_work(work, bounds)
+    return bounds
+
+
+@njit
 def learn_rates(rate, work, spent, use, lo, hi):
     """Update the chunks' learnt relative rates in place (``Simulation._learn_rates``).
 

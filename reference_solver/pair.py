@@ -541,6 +541,29 @@ def boundary_particles(nb_start, rev_start, rev_idx, bounds, first):
                 first[i] = r0
 
 
+@njit
+def boundary_work(work, first, rev_start, weight):
+    """The finishing split's work weights with the boundary sums added, and the
+    boundary particles: ``(work + weight * shares, indices)``, where particle i
+    with ``first[i] >= 0`` (:func:`boundary_particles`) collects
+    ``rev_start[i + 1] - first[i]`` shares from later chunks; the indices
+    ascending."""
+    n = work.size
+    out = work.copy()
+    nb = 0
+    for i in range(n):
+        if first[i] >= 0:
+            out[i] = work[i] + weight * (rev_start[i + 1] - first[i])
+            nb += 1
+    boundary = np.empty(nb, np.int64)
+    k = 0
+    for i in range(n):
+        if first[i] >= 0:
+            boundary[k] = i
+            k += 1
+    return out, boundary
+
+
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
                       nb_start, nb_idx, hist, touch, table, roll, pc, mono,

@@ -47,11 +47,11 @@ from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_RMU, pair_table, sphere_mass
-from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, chunk_work,
-                       count_touching, learn_rates, slab_rows, sort_by_cell,
+from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
+                       learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
-from .pair import (boundary_particles, make_scratch, mono_values, pair_forces_half,
-                   pair_forces_owner, per_chunk_zeros, reverse_list)
+from .pair import (boundary_particles, boundary_work, make_scratch, mono_values,
+                   pair_forces_half, pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
                     count_primitive_candidates, triangle_candidates,
                     fill_primitive_candidates, make_wall_scratch,
@@ -1150,12 +1150,9 @@ class Simulation:
         if self.strategy == "owner" and n:
             boundary_particles(self._nb_start, self._rev_start, self._rev_idx, self._bounds_pair,
                                self._first)
-            on_boundary = self._first >= 0
-            self._boundary = np.flatnonzero(on_boundary)
+            work, self._boundary = boundary_work(work, self._first, self._rev_start, FIN_SHARE)
             self._bnd_sum += self._boundary.size / n
             self._bnd_splits += 1
-            later = self._rev_start[1:] - self._first
-            work = work + FIN_SHARE * np.where(on_boundary, later, 0)
         elif self.strategy == "pair":
             work = work + FIN_REDUCE
         self._bounds_finish = self._split(work, 1)
@@ -1205,10 +1202,7 @@ class Simulation:
         nchunk = self._nchunk
         if region is None or not self._learns:
             return balanced_bounds(work, nchunk)
-        share = 1.0 / self._rate[region]
-        bounds = balanced_bounds(work, nchunk, np.cumsum(share / share.sum())[:-1])
-        self._chunk_work[region] = chunk_work(work, bounds)
-        return bounds
+        return rated_bounds(work, self._rate[region], self._chunk_work[region])
 
     def _one_type_constants(self):
         """The pair kernels' constants when all particles have one type, else None."""
