@@ -118,3 +118,29 @@ def test_each_list_holds_its_lower_partners_in_increasing_order(slab, expect):
         results.append((start, idx, owner))
     for a, b in zip(*results):
         assert np.array_equal(a, b)
+
+
+def test_reverse_lists_name_each_particles_entries_in_order():
+    """pair.reverse_list: particle j's reverse list holds exactly the entries naming j
+    from other lists, in increasing entry order (the order the owner strategy sums its
+    shares in: part of the bits), and ``slot_of`` points back to each entry's place."""
+    from reference_solver.pair import reverse_list
+
+    rng = np.random.default_rng(7)
+    n, skin = 1200, 0.2
+    x = rng.uniform([0, 0, 0], [22.0, 16.0, 4.0], (n, 3))
+    radius = rng.uniform(0.4, 0.6, n)
+    lo, inv, ncell = cell_grid(x, 2 * radius.max() + skin, 8 * n)
+    slab = slab_rows(ncell)
+    perm, cell_start = sort_by_cell(x, np.ones(n, np.uint8), lo, inv, ncell, slab)
+    xs, rs = x[perm], radius[perm]
+    start, idx, owner = build_neighbor_list(xs, rs, perm + 1, lo, inv, ncell, slab, cell_start,
+                                            skin, balanced_bounds(np.ones(n), 1))
+    holder = np.repeat(np.arange(n), np.diff(start))
+    named = owner + idx - holder
+    rev_start, rev, slot_of = reverse_list(start, idx, owner, n)
+    assert rev_start[0] == 0 and rev_start[-1] == idx.size
+    for j in range(n):
+        assert np.array_equal(rev[rev_start[j]:rev_start[j + 1]], np.flatnonzero(named == j)), j
+    assert np.array_equal(rev[slot_of], np.arange(idx.size))
+    assert sum(np.diff(rev_start) > 1) > n // 2  # most particles are named more than once
