@@ -117,9 +117,9 @@ def idle_workers_spin(environ=os.environ) -> bool:
 
     With ``OMP_WAIT_POLICY=ACTIVE`` libgomp spins for minutes before it sleeps, so
     once a run has started numba's thread pool, one core per idle worker stays busy
-    for the rest of the process.  A
-    process that goes on to time other runs (``lgh scaling``: the next points,
-    LIGGGHTS' ranks, the machine check) times them beside that spinning: on this
+    for the rest of the process.  A process that goes on to time other runs (``lgh
+    scaling``: the next points, LIGGGHTS' ranks, the machine check) times them
+    beside that spinning: on this
     project's 2-vCPU VM (session 23) LIGGGHTS on 2 ranks then read 31 % efficient
     instead of 95 %, and the machine check after the runs 50 % instead of 98 %.
     libgomp's default spins for a moment, then sleeps (tests/test_scaling.py
