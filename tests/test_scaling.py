@@ -244,6 +244,28 @@ def test_loss_budget_of_a_real_study_adds_up(study):
     assert f"{100 * two.boundary_share:.0f} % of the particles on the boundary" in md
 
 
+def test_machine_round_note_keeps_the_rounds_the_machine_gave_its_cores():
+    # made-up rounds: the machine check read 99 %, 82 %, 97 % at 2 workers; the 2-thread
+    # run's efficiency in them 96 %, 75 %, 94 %: the note gives the check's range and the
+    # median of the two rounds at 95 % or more (95 %), leaving out the 82 % round
+    from wrapper.scaling import machine_round_note
+
+    rows = []
+    for r, (check, eff) in enumerate(((0.99, 0.96), (0.82, 0.75), (0.97, 0.94))):
+        rows.append(dict(engine="reference", strategy="owner", workers=1, repeat=r, status="ok",
+                         machine_eff=1.0, round_efficiency=1.0))
+        rows.append(dict(engine="reference", strategy="owner", workers=2, repeat=r, status="ok",
+                         machine_eff=check, round_efficiency=eff))
+    table = pd.DataFrame(rows)
+    note = machine_round_note(table)
+    assert "2 workers 82-99 % (median 97 %)" in note
+    assert "reference owner x2 95 % (94-96 %, 2 of 3 rounds)" in note
+    # no round at 95 %: said so; one round only: no note (the check before the runs says it)
+    low = table.assign(machine_eff=lambda t: t.machine_eff.where(t.workers == 1, 0.9))
+    assert "reference owner x2: no such round" in machine_round_note(low)
+    assert machine_round_note(table[table.repeat == 0]) == ""
+
+
 def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     # lgh scaling's terminal output carries the budget's sentence (run_scaling stands in
     # for the study here: the real one is checked above through its report)
@@ -279,9 +301,18 @@ def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, mo
     monkeypatch.setenv("PATH", "/nonexistent")  # no liggghts, no mpirun
     scene = scene_from_dict(mini_hopper(), source="mini_hopper")
     table = run_scaling(scene, tmp_path / "s", engines={"reference": [1, 2]}, strategies=("owner",),
-                        repeats=1, steps=20, progress=False, bed=bed)
-    assert list(table.status) == ["ok", "ok"], table.error.tolist()
+                        repeats=2, steps=20, progress=False, bed=bed)
+    assert list(table.status) == ["ok"] * 4, table.error.tolist()
     assert not (tmp_path / "s" / "bed").exists()  # nothing was settled
+    # a machine check before the runs, before the second round, after the runs; each run
+    # carries its round's figure at its worker count (1 for one worker, by definition)
+    check = pd.read_csv(tmp_path / "s" / "machine_check.csv")
+    assert list(check.label) == ["before", "before", "round 1", "round 1", "after", "after"]
+    for r, label in ((0, "before"), (1, "round 1")):
+        two = table[(table.repeat == r) & (table.workers == 2)].machine_eff.iloc[0]
+        assert two == check[(check.label == label) & (check.workers == 2)].efficiency.iloc[0]
+        assert table[(table.repeat == r) & (table.workers == 1)].machine_eff.iloc[0] == 1.0
+    assert "Machine check before each round" in (tmp_path / "s" / "report.md").read_text()
     said = f"given with --bed: {bed.resolve()}"
     assert set(pd.read_csv(tmp_path / "s" / "scaling.csv").bed) == {said}
     assert said in (tmp_path / "s" / "report.md").read_text()

@@ -64,9 +64,14 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.plot([8], [2.92 / 8 * 100], "s", color="grey", label="report (36.5 % at 8)")
     if check is not None and len(check):
-        for (label, g), marker in zip(check.groupby("label", sort=False), ("v", "^", "x")):
+        rounds = check.label.astype(str).str.startswith("round ")
+        for (label, g), marker in zip(check[~rounds].groupby("label", sort=False), ("v", "^", "x")):
             ax.plot(g["workers"], g["efficiency"] * 100, marker, color="black", ms=6, ls="none",
                     label=f"machine check {label} the runs (ceiling)")
+        if (rounds & (check.workers > 1)).any():
+            g = check[rounds & (check.workers > 1)]  # one worker: 100 % by definition
+            ax.plot(g["workers"] * 0.97, g["efficiency"] * 100, "_", color="black", ms=8,
+                    ls="none", label="machine check before each later round")
     ax.set_xlabel("workers")
     ax.set_ylabel("parallel efficiency (%): median loop times;\n"
                   "dots: each run against its round's 1-worker run", fontsize=8)

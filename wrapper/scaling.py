@@ -13,8 +13,10 @@ Method (the report's, made repeatable):
    (:func:`round_ratio`: each run against its round's 1-worker run); the
    Amdahl prediction uses the measured single-worker profile (which phases
    run in parallel, which do not);
-4. before and after the runs, :mod:`wrapper.machine_check` measures how many
-   cores the machine delivers at each worker count (the curve's ceiling);
+4. before and after the runs, and before every round after the first,
+   :mod:`wrapper.machine_check` measures how many cores the machine delivers at
+   each worker count (the curve's ceiling; each run's round's figure is its
+   ``machine_eff``);
 5. for the reference solver, the chunks' own cycle stamps split each
    multi-thread point's lost time into waiting, slower work and time outside
    the parallel regions (:func:`add_loss_budget`).
@@ -151,6 +153,11 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     # repeats outermost (round robin over the points): a slow spell of a shared machine
     # then slows every point of one round instead of all repeats of one point
     for r in range(repeats):
+        if r and max(counts) > 1:
+            # the machine's ceiling in this round (machine_round_note): on this project's
+            # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
+            checks.append(machine_check(counts, f"round {r}"))
+        ceiling = dict(zip(checks[-1].workers, checks[-1].efficiency))
         for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
@@ -161,7 +168,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             row = dict(engine=p.engine, strategy=p.strategy, workers=p.workers, repeat=r,
                        status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
                        loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
-                       steps=m.get("steps"), steal_pct=stolen, run_dir=m.get("run_dir"))
+                       steps=m.get("steps"), steal_pct=stolen, run_dir=m.get("run_dir"),
+                       machine_eff=ceiling.get(p.workers, np.nan))
             apr = m.get("atoms_per_rank")
             # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
             row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
@@ -328,12 +336,49 @@ def fastest_note(med: pd.DataFrame) -> str:
             "in a rerun).")
 
 
+#: a round whose machine check read at least this at a point's worker count gave that point
+#: its cores (machine_round_note): the issue's own target for 2 threads
+MACHINE_FULL = 0.95
+
+
+def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL) -> str:
+    """A sentence on the machine check of each round (``machine_eff``): its range at
+    each multi-worker count, and each multi-worker point's round-by-round efficiency
+    over the rounds whose check read at least ``full`` there (the rounds in which the
+    machine delivered the cores), or '' for a study of one round."""
+    if "machine_eff" not in table or "round_efficiency" not in table or table.repeat.nunique() < 2:
+        return ""
+    ok = table[(table.status == "ok") & (table.workers > 1) & table.machine_eff.notna()]
+    if ok.empty:
+        return ""
+    per_round = ok.groupby(["workers", "repeat"]).machine_eff.first()
+    ranges = [f"{w} workers {100 * g.min():.0f}-{100 * g.max():.0f} % (median {100 * g.median():.0f} %)"
+              for w, g in per_round.groupby(level="workers")]
+    parts = []
+    for (engine, strat, w), g in ok.groupby(["engine", "strategy", "workers"]):
+        good = g[g.machine_eff >= full].round_efficiency.dropna()
+        if good.empty:
+            parts.append(f"{engine} {strat} x{w}: no such round")
+        else:
+            parts.append(f"{engine} {strat} x{w} {100 * good.median():.0f} % "
+                         f"({100 * good.min():.0f}-{100 * good.max():.0f} %, {good.size} of "
+                         f"{g.round_efficiency.notna().sum()} rounds)")
+    return ("Machine check before each round (scaling.csv: machine_eff; the first round's is "
+            "the check before the runs): " + ", ".join(ranges) + ". Round by round, in the "
+            f"rounds whose check read at least {100 * full:.0f} % at the point's worker count: "
+            + "; ".join(parts) + ". (A round's check runs before it, minutes from its last "
+            "run: it tells a round the machine slowed in, not by how much each run lost.)")
+
+
 def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | None) -> list[str]:
     """The sentences a study's report and ``lgh scaling`` both print, in order: the machine
-    check, the repeats' spread, the efficiency round by round, the steal time, the ranking,
-    the loss budget (empty ones left out)."""
-    notes = [report_line(check), spread_note(med), round_note(med), steal_note(table),
-             fastest_note(med), loss_note(med)]
+    check before and after the runs, the repeats' spread, the efficiency round by round,
+    the machine check round by round, the steal time, the ranking, the loss budget (empty
+    ones left out)."""
+    if check is not None and len(check):
+        check = check[~check.label.astype(str).str.startswith("round ")]
+    notes = [report_line(check), spread_note(med), round_note(med), machine_round_note(table),
+             steal_note(table), fastest_note(med), loss_note(med)]
     return [n for n in notes if n]
 
 
