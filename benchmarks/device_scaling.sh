@@ -16,7 +16,9 @@
 #       --engine reference --threads 1,2,4,8,16 (THREADS=... to change; STEPS=1000 timed
 #       steps a run by default), the same CASE as prepared, the owner
 #       strategy, then the pair strategy, each its own study, so that a run cut off by
-#       the time limit keeps the first.  Why hopper_medium: split 16 ways, hopper_small's
+#       the time limit keeps the first; the machine check runs before and after each study,
+#       not before every round (--no-round-checks: ~12 s a round at five thread counts).
+#       Why hopper_medium: split 16 ways, hopper_small's
 #       3000 beads leave ~190 a thread, most of them next to another thread's (on 2 threads
 #       its cut already costs it 10-15 %, benchmarks/RESULTS.md, session 19).  What comes
 #       back under $OUT: machine.txt (lscpu, numba's threading layer), and per strategy
@@ -87,6 +89,7 @@ run)
         "$py" -c "import sys; from wrapper.cli import main; sys.exit(main(sys.argv[1:]))" \
             scaling "cases/$scene.toml" --engine reference --strategy "$strategy" \
             --threads "$threads" --steps "$steps" --bed "$bed" --out "$work/$strategy" \
+            --no-round-checks \
             || echo "device_scaling: lgh scaling ($strategy) exited $?" >&2
         for f in scaling.csv speedup.png report.md; do
             cp "$work/$strategy/$f" "$out/$strategy-$f" || true

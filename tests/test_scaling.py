@@ -244,6 +244,23 @@ def test_loss_budget_of_a_real_study_adds_up(study):
     assert f"{100 * two.boundary_share:.0f} % of the particles on the boundary" in md
 
 
+def test_round_checks_can_be_left_out_from_the_command_line(monkeypatch, capsys):
+    # --no-round-checks (benchmarks/device_scaling.sh: five thread counts make each check
+    # ~12 s) reaches run_scaling; without it the checks run (run_scaling stands in for the
+    # study, which test_a_given_bed_runs_a_reference_study_without_liggghts runs for real)
+    from wrapper.cli import main
+    from wrapper.cli import scaling as cli
+    from wrapper.scaling import add_loss_budget
+
+    seen = []
+    table = add_loss_budget(pd.DataFrame(budget_rows())).assign(steal_pct=0.0)
+    monkeypatch.setattr(cli, "run_scaling", lambda *a, **k: seen.append(k["round_checks"]) or table)
+    case = str(Path(__file__).parent / "cases" / "tiny_hopper.toml")
+    assert main(["scaling", case, "--engine", "reference", "--no-round-checks"]) == 0
+    assert main(["scaling", case, "--engine", "reference"]) == 0
+    assert seen == [False, True]
+
+
 def test_machine_round_note_keeps_the_rounds_the_machine_gave_its_cores():
     # made-up rounds: the machine check read 99 %, 82 %, 97 % at 2 workers; the 2-thread
     # run's efficiency in them 96 %, 75 %, 94 %: the note gives the check's range and the
@@ -278,7 +295,7 @@ def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     monkeypatch.setattr(cli, "run_scaling", lambda *a, **k: table)
     args = argparse.Namespace(case=str(Path(__file__).parent / "cases" / "tiny_hopper.toml"),
                               engine=None, np=None, threads=None, strategy=None, repeats=3,
-                              steps=100, out=None, bed=None)
+                              steps=100, out=None, bed=None, round_checks=True)
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     assert "owner x2: efficiency 83 % = 100 - 8 (waiting) - 4 (slower work) - 4 (outside" in out

@@ -118,8 +118,11 @@ def refuse_spinning_workers() -> None:
 
 def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strategies=("owner",),
                 repeats: int = 3, steps: int = 2000, progress=None,
-                bed: Path | None = None) -> pd.DataFrame:
+                bed: Path | None = None, round_checks: bool = True) -> pd.DataFrame:
     """Measure every point; write scaling.csv and speedup.png into ``out``; return the table.
+
+    The machine check runs before and after the runs, and with ``round_checks`` before
+    every round after the first too (each run's ``machine_eff``: its round's figure).
 
     Every run starts from one settled bed: LIGGGHTS makes it from the scene's stages
     up to its last settle (:func:`settled_bed`), or ``bed`` names one already made
@@ -153,7 +156,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     # repeats outermost (round robin over the points): a slow spell of a shared machine
     # then slows every point of one round instead of all repeats of one point
     for r in range(repeats):
-        if r and max(counts) > 1:
+        if r and round_checks and max(counts) > 1:
             # the machine's ceiling in this round (machine_round_note): on this project's
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
             checks.append(machine_check(counts, f"round {r}"))

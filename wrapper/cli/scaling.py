@@ -1,3 +1,4 @@
+import argparse
 import os
 from pathlib import Path
 
@@ -35,6 +36,9 @@ def add_arguments(p):
                    help="start every run from this settled bed (a bed.dump of an earlier study "
                         "or of a save stage) instead of settling the scene with LIGGGHTS first; "
                         "with --engine reference no LIGGGHTS is needed")
+    p.add_argument("--round-checks", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the machine check before every round after the first, too "
+                        "(default yes; ~2.5 s a worker count a round)")
 
 
 def main(args) -> int:
@@ -44,7 +48,8 @@ def main(args) -> int:
         engines[e] = (args.np if e == "liggghts" else args.threads) or default_workers(os.cpu_count() or 1)
     out = Path(args.out or f"runs/scaling-{scene.name}")
     table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
-                        repeats=args.repeats, steps=args.steps, bed=args.bed)
+                        repeats=args.repeats, steps=args.steps, bed=args.bed,
+                        round_checks=args.round_checks)
     med = median_table(table)
     for r in med.itertuples():
         load = (f"  fullest rank {r.mpi_imbalance:.2f}x the mean"
