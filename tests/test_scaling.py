@@ -281,6 +281,11 @@ def test_machine_round_note_keeps_the_rounds_the_machine_gave_its_cores():
     low = table.assign(machine_eff=lambda t: t.machine_eff.where(t.workers == 1, 0.9))
     assert "reference owner x2: no such round" in machine_round_note(low)
     assert machine_round_note(table[table.repeat == 0]) == ""
+    # --no-round-checks: the later rounds' multi-worker runs have no figure (NaN), so the
+    # check before the runs is the only one, and there is no note either
+    unchecked = table.assign(machine_eff=lambda t: t.machine_eff.where(
+        (t.repeat == 0) | (t.workers == 1)))
+    assert machine_round_note(unchecked) == ""
 
 
 def test_command_line_prints_the_loss_budget(monkeypatch, capsys):

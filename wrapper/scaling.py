@@ -156,11 +156,14 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     # repeats outermost (round robin over the points): a slow spell of a shared machine
     # then slows every point of one round instead of all repeats of one point
     for r in range(repeats):
-        if r and round_checks and max(counts) > 1:
+        if r == 0 or (round_checks and max(counts) > 1):
             # the machine's ceiling in this round (machine_round_note): on this project's
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
-            checks.append(machine_check(counts, f"round {r}"))
-        ceiling = dict(zip(checks[-1].workers, checks[-1].efficiency))
+            if r:
+                checks.append(machine_check(counts, f"round {r}"))
+            ceiling = dict(zip(checks[-1].workers, checks[-1].efficiency))
+        else:
+            ceiling = {1: 1.0}  # no check before this round: one worker's is 1 by definition
         for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
@@ -348,11 +351,12 @@ def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL) -> str:
     """A sentence on the machine check of each round (``machine_eff``): its range at
     each multi-worker count, and each multi-worker point's round-by-round efficiency
     over the rounds whose check read at least ``full`` there (the rounds in which the
-    machine delivered the cores), or '' for a study of one round."""
-    if "machine_eff" not in table or "round_efficiency" not in table or table.repeat.nunique() < 2:
+    machine delivered the cores), or '' where fewer than two rounds have a check (one
+    round, or ``round_checks`` off)."""
+    if "machine_eff" not in table or "round_efficiency" not in table:
         return ""
     ok = table[(table.status == "ok") & (table.workers > 1) & table.machine_eff.notna()]
-    if ok.empty:
+    if ok.repeat.nunique() < 2:  # one round's check (or none): the check before the runs says it
         return ""
     per_round = ok.groupby(["workers", "repeat"]).machine_eff.first()
     ranges = [f"{w} workers {100 * g.min():.0f}-{100 * g.max():.0f} % (median {100 * g.median():.0f} %)"
