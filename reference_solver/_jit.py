@@ -112,6 +112,12 @@ def choose_wait_policy(load1, ncpu, busy_now=busy_cores_now):
                   f"{now:.1f} of {ncpu} cores busy at import)")
 
 
+def wait_policy(environ=os.environ) -> str:
+    """``OMP_WAIT_POLICY`` as libgomp reads it (case and surrounding blanks ignored):
+    ``"ACTIVE"``, ``"PASSIVE"``, another value, or ``""`` where it is not set."""
+    return environ.get("OMP_WAIT_POLICY", "").strip().upper()
+
+
 def idle_workers_spin(environ=os.environ) -> bool:
     """Whether libgomp's idle workers go on spinning after a parallel region ends.
 
@@ -124,7 +130,7 @@ def idle_workers_spin(environ=os.environ) -> bool:
     instead of 95 %, and the machine check after the runs 50 % instead of 98 %.
     libgomp's default spins for a moment, then sleeps (tests/test_scaling.py
     measures both)."""
-    return environ.get("OMP_WAIT_POLICY", "").strip().upper() == "ACTIVE"
+    return wait_policy(environ) == "ACTIVE"
 
 
 OMP_WAIT_POLICY_CHOICE = os.environ.get("OMP_WAIT_POLICY", "")

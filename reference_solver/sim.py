@@ -35,13 +35,13 @@ Units are SI throughout: m, s, kg, m/s, rad/s, N, N m, J.
 from __future__ import annotations
 
 import math
-import os
 import time as _time
 
 import numba
 import numpy as np
 
 from . import errors as _err
+from ._jit import wait_policy
 from . import stepper, sync
 from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
@@ -798,7 +798,7 @@ class Simulation:
                 reason = "several chunks per thread"
             elif layer != "omp":
                 reason = f"numba's threading layer is {layer}, not omp"
-            elif os.environ.get("OMP_WAIT_POLICY", "").strip().upper() == "PASSIVE":
+            elif wait_policy() == "PASSIVE":
                 reason = "OMP_WAIT_POLICY=PASSIVE (busy cores: spinning threads would stall)"
         self.step_regions = 2 if reason else 1
         self.step_regions_reason = reason or "one region a call, threads meet at a barrier"
