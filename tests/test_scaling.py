@@ -1,6 +1,6 @@
 """`lgh scaling` end to end with the real engines on a cut-down tiny hopper.
 
-One repeat of 1 and 2 workers on both engines, 60 timed steps: what is checked
+One repeat of 1 and 2 workers on both engines, 1000 timed steps: what is checked
 is the study's bookkeeping (same bed for every point, every column the issue
 names, speedup/efficiency/Karp-Flatt consistent with the measured loop times,
 the report), not the speed of a 100-bead scene, which means nothing.
@@ -31,11 +31,13 @@ COLUMNS = ["engine", "strategy", "workers", "repeat", "wall_s", "loop_s", "parti
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
-    # the study replaces the discharge by its own timed steps
+    # the study replaces the discharge by its own timed steps: 1000, so that every run spans
+    # several of /proc/stat's clock ticks (steal_pct is NaN where none passed: with 60 steps
+    # a warm 2-thread reference run took 9 ms, and 1 of 60 such runs saw no tick, session 24)
     scene = scene_from_dict(mini_hopper(), source="mini_hopper")
     out = tmp_path_factory.mktemp("scaling")
     table = run_scaling(scene, out, engines={"liggghts": [1, 2], "reference": [1, 2]},
-                        strategies=("owner",), repeats=1, steps=60, progress=False)
+                        strategies=("owner",), repeats=1, steps=1000, progress=False)
     return out, table
 
 
@@ -43,7 +45,7 @@ def test_every_point_ran_from_the_same_bed(study):
     out, table = study
     assert list(table.status) == ["ok"] * 4, table[["engine", "workers", "error"]]
     assert set(COLUMNS) <= set(table.columns)
-    assert set(table.steps) == {60}
+    assert set(table.steps) == {1000}
     disk = pd.read_csv(out / "scaling.csv")
     assert len(disk) == 4 and set(COLUMNS) <= set(disk.columns)
 
