@@ -73,3 +73,48 @@ def test_bench_rates_come_from_the_runs_own_loop_times(bench):
     assert rounds["liggghts"] == "base / –"
     paired = measured["reference"] / measured["liggghts"]
     assert rounds["reference"] == f"{paired:.2f} ({paired:.2f}-{paired:.2f}) / –"
+
+
+def test_bench_checks_the_machine_before_every_round(tmp_path):
+    # a real reference-only bench of 2 rounds on 1 and 2 threads: the check runs before
+    # the runs, before the second round and after them; each run records its own round's
+    # figure at its worker count (1 for one worker), and bench.md gives the rounds' range
+    out = tmp_path / "bench"
+    proc = subprocess.run([*lgh_command(), "bench", "--sizes", "500", "--workers", "1,2",
+                           "--repeats", "2", "--steps", str(STEPS), "--engine", "reference",
+                           "--strategies", "owner", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    check = pd.read_csv(out / "machine_check.csv")
+    assert list(dict.fromkeys(check.label)) == ["before", "round 1", "after"]
+    eff = check[check.workers == 2].set_index("label").efficiency
+    table = pd.read_csv(out / "bench.csv")
+    assert (table[table.workers == 1].machine_eff == 1.0).all()
+    two = table[table.workers == 2].set_index("repeat").machine_eff
+    # the same float written and read back: only the CSV's decimal digits separate them
+    assert two[0] == pytest.approx(eff["before"], rel=1e-12)
+    assert two[1] == pytest.approx(eff["round 1"], rel=1e-12)
+    md = (out / "bench.md").read_text()
+    assert "Machine check before each round (bench.csv: machine_eff" in md
+    assert "500 sliding reference owner x2" in md
+    # the checks before and after keep their own sentence, without the round's
+    outer = next(line for line in md.splitlines() if line.startswith("Machine check (machine_check.csv"))
+    assert "before: 2 workers" in outer and "after: 2 workers" in outer and "round 1" not in outer
+
+
+def test_bench_round_checks_can_be_left_out_from_the_command_line(monkeypatch, tmp_path):
+    # --no-round-checks reaches run_bench (run_bench stands in for the bench here; the
+    # test above runs the checks for real)
+    from wrapper.cli import bench as cli
+    from wrapper.cli import main
+
+    seen = []
+    table = pd.DataFrame([dict(particles=500, model="sliding", contacts=1, engine="reference",
+                               strategy="owner", workers=1, repeat=0, status="ok", loop_s=1.0,
+                               particle_steps_per_s=1e6, contact_steps_per_s=1e6,
+                               peak_rss_mb=100.0, compile_s=0.0, steal_pct=0.0)])
+    monkeypatch.setattr(cli, "run_bench", lambda *a, **k: seen.append(k["round_checks"]) or table)
+    args = ["bench", "--sizes", "500", "--engine", "reference", "--out", str(tmp_path)]
+    assert main([*args, "--no-round-checks"]) == 0
+    assert main(args) == 0
+    assert seen == [False, True]

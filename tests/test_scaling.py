@@ -290,6 +290,28 @@ def test_machine_round_note_keeps_the_rounds_the_machine_gave_its_cores():
     assert machine_round_note(unchecked) == ""
 
 
+def test_machine_round_note_takes_a_bench_s_rounds_bed_by_bed():
+    # lgh bench: a round is one bed's repeat (by particles and model), so the 10k bed's
+    # round 0 and the 100k bed's round 0 are two rounds, each with its own check: made-up
+    # checks 99 % and 90 % (10k), 97 % and 96 % (100k) at 2 workers
+    from wrapper.scaling import machine_round_note
+
+    rows = []
+    for n, rounds in ((10000, ((0.99, 0.96), (0.90, 0.80))), (100000, ((0.97, 0.98), (0.96, 0.94)))):
+        for r, (check, eff) in enumerate(rounds):
+            rows.append(dict(particles=n, model="sliding", engine="reference", strategy="owner",
+                             workers=2, repeat=r, status="ok", machine_eff=check, round_efficiency=eff))
+    table = pd.DataFrame(rows)
+    note = machine_round_note(table, by=["particles", "model"], source="bench.csv")
+    assert "(bench.csv: machine_eff" in note
+    assert "2 workers 90-99 % (median 96 %)" in note
+    assert "10000 sliding reference owner x2 96 % (96-96 %, 1 of 2 rounds)" in note
+    assert "100000 sliding reference owner x2 96 % (94-98 %, 2 of 2 rounds)" in note
+    # one bed of one round: a single check, no note
+    assert machine_round_note(table[(table.particles == 10000) & (table.repeat == 0)],
+                              by=["particles", "model"]) == ""
+
+
 def test_command_line_prints_the_loss_budget(monkeypatch, capsys):
     # lgh scaling's terminal output carries the budget's sentence (run_scaling stands in
     # for the study here: the real one is checked above through its report)

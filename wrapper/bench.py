@@ -2,7 +2,8 @@
 
 Each point is a separate ``lgh run`` process (so its peak memory is its own),
 from the same lattice bed (wrapper.bedgen), repeated round robin (every point
-once, then again); the table reports medians.  Particle-steps per second = particles x steps / loop time (compile
+once, then again), with the machine check before and after the runs and before every
+round after the first; the table reports medians.  Particle-steps per second = particles x steps / loop time (compile
 and setup excluded); contact-steps per second uses the bed's contact count.
 """
 from __future__ import annotations
@@ -18,9 +19,9 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
-from .machine_check import cpu_ticks, machine_check, steal_pct
+from .machine_check import ROUND, cpu_ticks, machine_check, outer_checks, report_line, steal_note, steal_pct
 from .result import write_csv_atomic
-from .scaling import round_ratio, spread
+from .scaling import machine_round_note, round_ratio, spread
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
@@ -131,13 +132,19 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
 
 def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
               engines=("liggghts", "reference"), strategies=("owner", "pair"),
-              pstep_budget: float = 2e7, models=("sliding",), steps: int | None = None) -> pd.DataFrame:
+              pstep_budget: float = 2e7, models=("sliding",), steps: int | None = None,
+              round_checks: bool = True) -> pd.DataFrame:
     """Time every point (engine, strategy, workers) on each bed, ``repeats`` rounds;
-    ``steps`` timed steps a run, or ``pstep_budget`` particle-steps over the bed size."""
+    ``steps`` timed steps a run, or ``pstep_budget`` particle-steps over the bed size.
+
+    The machine check runs before and after the runs, and with ``round_checks`` before
+    every round after the first too (a round: every point of one bed and model once);
+    each run's ``machine_eff`` is its round's figure at its worker count (1 for one
+    worker, NaN where its round had no check)."""
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
     checks = [machine_check(workers, "before")]
-    rows = []
+    rows, done = [], 0
     for n in sizes:
         nsteps = steps or max(20, int(pstep_budget / n))
         for model in models:
@@ -149,6 +156,12 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                       for strat in (strategies if engine == "reference" else ("mpi",))
                       for w in workers]
             for r in range(repeats):
+                if done and round_checks and max(workers) > 1:
+                    # the machine's ceiling in this round (scaling.machine_round_note)
+                    checks.append(machine_check(workers, f"{ROUND}{done}"))
+                ceiling = (dict(zip(checks[-1].workers, checks[-1].efficiency))
+                           if done == 0 or (round_checks and max(workers) > 1) else {1: 1.0})
+                done += 1
                 for engine, strat, w in points:
                     tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \
                         f"{n}-{engine}-{strat}-{w}-r{r}"
@@ -156,6 +169,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                     loop = res["loop_s"] or float("nan")
                     rows.append(dict(particles=n, model=model, contacts=contacts, engine=engine,
                                      strategy=strat, workers=w, repeat=r, **res,
+                                     machine_eff=ceiling.get(w, np.nan),
                                      particle_steps_per_s=n * (res["steps"] or 0) / loop,
                                      contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
                     print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "
@@ -164,11 +178,39 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
     checks.append(machine_check(workers, "after"))
     check = pd.concat(checks, ignore_index=True)
     write_csv_atomic(check, out / "machine_check.csv")
-    table = pd.DataFrame(rows)
+    table = add_round_columns(pd.DataFrame(rows))
     table["machine"] = machine_line()
     write_csv_atomic(table, out / "bench.csv")
     table.attrs["machine_check"] = check
     return table
+
+
+#: a bench's rounds: each bed's (and contact model's) repeats
+ROUNDS_BY = ["particles", "model"]
+
+
+def add_round_columns(table: pd.DataFrame) -> pd.DataFrame:
+    """``round_ratio`` and ``round_efficiency``: each run against its own round's LIGGGHTS
+    1-rank run and 1-worker run (the rounds are a bed's points one after the other: a
+    drift of the machine between rounds cancels)."""
+    table = table.copy()
+    if "model" not in table:
+        table["model"] = "sliding"
+    rate = table.particle_steps_per_s
+    table["round_ratio"] = round_ratio(table, ROUNDS_BY,
+                                       {"engine": "liggghts", "strategy": "mpi", "workers": 1}, rate)
+    table["round_efficiency"] = round_ratio(table, [*ROUNDS_BY, "engine", "strategy"],
+                                            {"workers": 1}, rate) / table.workers
+    return table
+
+
+def bench_notes(table: pd.DataFrame) -> list[str]:
+    """The sentences bench.md and ``lgh bench`` print above the table: the machine check
+    before and after the runs, round by round, and the steal time (empty ones left out)."""
+    notes = [report_line(outer_checks(table.attrs.get("machine_check"))),
+             machine_round_note(add_round_columns(table), by=ROUNDS_BY, source="bench.csv"),
+             steal_note(table)]
+    return [n for n in notes if n]
 
 
 def machine_line() -> str:
@@ -209,16 +251,7 @@ def _rounds_cell(r) -> str:
 
 
 def markdown_table(table: pd.DataFrame) -> str:
-    table = table.copy()
-    if "model" not in table:
-        table["model"] = "sliding"
-    # each run against its own round's LIGGGHTS 1-rank run and 1-worker run (the rounds
-    # are a bed's points one after the other: a drift of the machine between rounds cancels)
-    rate = table.particle_steps_per_s
-    table["round_ratio"] = round_ratio(table, ["particles", "model"],
-                                       {"engine": "liggghts", "strategy": "mpi", "workers": 1}, rate)
-    table["round_eff"] = round_ratio(table, ["particles", "model", "engine", "strategy"],
-                                     {"workers": 1}, rate) / table.workers
+    table = add_round_columns(table)
     ok = table[table.status == "ok"]
     med = ok.groupby(["particles", "model", "engine", "strategy", "workers"], sort=False).agg(
         particle_steps_per_s=("particle_steps_per_s", "median"),
@@ -226,8 +259,8 @@ def markdown_table(table: pd.DataFrame) -> str:
         peak_rss_mb=("peak_rss_mb", "max"), runs=("repeat", "count"),
         loop_spread=("loop_s", spread), compile_s=("compile_s", "median"),
         round_ratio=("round_ratio", "median"), round_ratio_min=("round_ratio", "min"),
-        round_ratio_max=("round_ratio", "max"), round_eff=("round_eff", "median"),
-        round_eff_min=("round_eff", "min"), round_eff_max=("round_eff", "max")).reset_index()
+        round_ratio_max=("round_ratio", "max"), round_eff=("round_efficiency", "median"),
+        round_eff_min=("round_efficiency", "min"), round_eff_max=("round_efficiency", "max")).reset_index()
     lines = ["| particles | model | engine | strategy | workers | M particle-steps/s | M contact-steps/s | "
              "ratio to LIGGGHTS 1 rank | efficiency against 1 worker | round by round: ratio / "
              "efficiency (median, range) | gain over full model | "

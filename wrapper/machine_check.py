@@ -75,6 +75,24 @@ def machine_check(workers, label: str = "") -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+#: the label of a check run between a study's rounds (``lgh scaling``, ``lgh bench``):
+#: ``round 3``; the checks before and after the runs have other labels
+ROUND = "round "
+
+
+def is_round(check: pd.DataFrame) -> pd.Series:
+    """Which rows of a check table came from a check between rounds."""
+    return check.label.astype(str).str.startswith(ROUND)
+
+
+def outer_checks(check: pd.DataFrame | None) -> pd.DataFrame | None:
+    """The checks before and after the runs (the rounds' checks left out: the reports
+    give those round by round)."""
+    if check is None or not len(check):
+        return check
+    return check[~is_round(check)]
+
+
 def summary(check: pd.DataFrame) -> str:
     """One line per label: ``before: 2 workers 99 %, 4 workers 61 %`` (no prefix for an
     empty label)."""

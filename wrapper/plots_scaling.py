@@ -9,6 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .machine_check import is_round  # noqa: E402
 from .plots import PHASE_COLORS  # noqa: E402
 from .scaling import LOSSES, REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
 
@@ -64,7 +65,7 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.plot([8], [2.92 / 8 * 100], "s", color="grey", label="report (36.5 % at 8)")
     if check is not None and len(check):
-        rounds = check.label.astype(str).str.startswith("round ")
+        rounds = is_round(check)
         for (label, g), marker in zip(check[~rounds].groupby("label", sort=False), ("v", "^", "x")):
             ax.plot(g["workers"], g["efficiency"] * 100, marker, color="black", ms=6, ls="none",
                     label=f"machine check {label} the runs (ceiling)")

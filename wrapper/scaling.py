@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import EngineNotFound, LghError, SceneError
-from .machine_check import cpu_ticks, machine_check, report_line, steal_note, steal_pct
+from .machine_check import ROUND, cpu_ticks, machine_check, outer_checks, report_line, steal_note, steal_pct
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -160,7 +160,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             # the machine's ceiling in this round (machine_round_note): on this project's
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
             if r:
-                checks.append(machine_check(counts, f"round {r}"))
+                checks.append(machine_check(counts, f"{ROUND}{r}"))
             ceiling = dict(zip(checks[-1].workers, checks[-1].efficiency))
         else:
             ceiling = {1: 1.0}  # no check before this round: one worker's is 1 by definition
@@ -347,30 +347,38 @@ def fastest_note(med: pd.DataFrame) -> str:
 MACHINE_FULL = 0.95
 
 
-def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL) -> str:
+def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL, by=(),
+                       source: str = "scaling.csv") -> str:
     """A sentence on the machine check of each round (``machine_eff``): its range at
     each multi-worker count, and each multi-worker point's round-by-round efficiency
-    over the rounds whose check read at least ``full`` there (the rounds in which the
-    machine delivered the cores), or '' where fewer than two rounds have a check (one
-    round, or ``round_checks`` off)."""
+    (``round_efficiency``) over the rounds whose check read at least ``full`` there (the
+    rounds in which the machine delivered the cores), or '' where fewer than two rounds
+    have a check (one round, or the round checks left out).
+
+    A round is a ``repeat``, within each value of the ``by`` columns (``lgh bench``:
+    its rounds are each bed's repeats, ``by=["particles", "model"]``); ``source`` is the
+    file the columns are in."""
     if "machine_eff" not in table or "round_efficiency" not in table:
         return ""
+    by = list(by)
     ok = table[(table.status == "ok") & (table.workers > 1) & table.machine_eff.notna()]
-    if ok.repeat.nunique() < 2:  # one round's check (or none): the check before the runs says it
+    rounds = [*by, "repeat"]
+    if ok.groupby(rounds).ngroups < 2:  # one round's check (or none): the check before the runs says it
         return ""
-    per_round = ok.groupby(["workers", "repeat"]).machine_eff.first()
+    per_round = ok.groupby(["workers", *rounds]).machine_eff.first()
     ranges = [f"{w} workers {100 * g.min():.0f}-{100 * g.max():.0f} % (median {100 * g.median():.0f} %)"
               for w, g in per_round.groupby(level="workers")]
     parts = []
-    for (engine, strat, w), g in ok.groupby(["engine", "strategy", "workers"]):
+    for key, g in ok.groupby([*by, "engine", "strategy", "workers"], sort=False):
+        name = " ".join(str(k) for k in key[:-1]) + f" x{key[-1]}"
         good = g[g.machine_eff >= full].round_efficiency.dropna()
         if good.empty:
-            parts.append(f"{engine} {strat} x{w}: no such round")
+            parts.append(f"{name}: no such round")
         else:
-            parts.append(f"{engine} {strat} x{w} {100 * good.median():.0f} % "
+            parts.append(f"{name} {100 * good.median():.0f} % "
                          f"({100 * good.min():.0f}-{100 * good.max():.0f} %, {good.size} of "
                          f"{g.round_efficiency.notna().sum()} rounds)")
-    return ("Machine check before each round (scaling.csv: machine_eff; the first round's is "
+    return (f"Machine check before each round ({source}: machine_eff; the first round's is "
             "the check before the runs): " + ", ".join(ranges) + ". Round by round, in the "
             f"rounds whose check read at least {100 * full:.0f} % at the point's worker count: "
             + "; ".join(parts) + ". (A round's check runs before it, minutes from its last "
@@ -382,9 +390,7 @@ def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | No
     check before and after the runs, the repeats' spread, the efficiency round by round,
     the machine check round by round, the steal time, the ranking, the loss budget (empty
     ones left out)."""
-    if check is not None and len(check):
-        check = check[~check.label.astype(str).str.startswith("round ")]
-    notes = [report_line(check), spread_note(med), round_note(med), machine_round_note(table),
+    notes = [report_line(outer_checks(check)), spread_note(med), round_note(med), machine_round_note(table),
              steal_note(table), fastest_note(med), loss_note(med)]
     return [n for n in notes if n]
 

@@ -1,9 +1,9 @@
+import argparse
 import os
 from pathlib import Path
 
-from ..bench import MODELS, machine_line, markdown_table, run_bench
+from ..bench import MODELS, bench_notes, machine_line, markdown_table, run_bench
 from ..errors import LghError
-from ..machine_check import report_line, steal_note
 from .args import count, counts, strategies
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
@@ -22,6 +22,9 @@ def add_arguments(p):
                    help=f"contact models of the same bed, comma list of {', '.join(MODELS)} (default sliding); "
                         "'full,sliding,frictionless' measures what modelling only what a scene needs saves")
     p.add_argument("--strategies", default="owner,pair", help="reference force strategies (default owner,pair)")
+    p.add_argument("--round-checks", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the machine check before every round after the first, too "
+                        "(default yes; ~2.5 s a worker count a round)")
     p.add_argument("--out", default="runs/bench")
 
 
@@ -32,12 +35,9 @@ def main(args) -> int:
         raise LghError(f"--models: unknown model {bad[0]!r}: use {', '.join(MODELS)}")
     table = run_bench(Path(args.out), sizes=args.sizes, workers=args.workers, repeats=args.repeats,
                       engines=tuple(args.engine or ("liggghts", "reference")), models=models,
-                      strategies=strategies(args.strategies, "--strategies"), steps=args.steps)
-    md = f"Machine: {machine_line()}\n\n"
-    if report_line(table.attrs.get("machine_check")):
-        md += report_line(table.attrs.get("machine_check")) + "\n\n"
-    if steal_note(table):
-        md += steal_note(table) + "\n\n"
+                      strategies=strategies(args.strategies, "--strategies"), steps=args.steps,
+                      round_checks=args.round_checks)
+    md = "".join(f"{line}\n\n" for line in [f"Machine: {machine_line()}", *bench_notes(table)])
     md += markdown_table(table) + "\n"
     (Path(args.out) / "bench.md").write_text(md)
     from ..plots_scaling import bench_plot
