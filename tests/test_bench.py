@@ -94,6 +94,10 @@ def test_bench_checks_the_machine_before_every_round(tmp_path):
     # the same float written and read back: only the CSV's decimal digits separate them
     assert two[0] == pytest.approx(eff["before"], rel=1e-12)
     assert two[1] == pytest.approx(eff["round 1"], rel=1e-12)
+    # each round's machine speed: its check's time for one copy alone, on every run of it
+    alone = check[check.workers == 1].set_index("label").loop_s
+    for r, label in ((0, "before"), (1, "round 1")):
+        assert table[table.repeat == r].machine_loop_s.to_numpy() == pytest.approx(alone[label], rel=1e-12)
     md = (out / "bench.md").read_text()
     assert "Machine check before each round (bench.csv: machine_eff" in md
     assert "500 sliding reference owner x2" in md

@@ -283,6 +283,14 @@ def test_machine_round_note_keeps_the_rounds_the_machine_gave_its_cores():
     low = table.assign(machine_eff=lambda t: t.machine_eff.where(t.workers == 1, 0.9))
     assert "reference owner x2: no such round" in machine_round_note(low)
     assert machine_round_note(table[table.repeat == 0]) == ""
+    # the machine's own speed (machine_loop_s): made-up one-copy times of 80, 84 and 150 ms
+    # name the third round, 1.79x the median; at 80, 84, 88 ms (within 10 %) none
+    timed = table.assign(machine_loop_s=table.repeat.map({0: 0.080, 1: 0.084, 2: 0.150}))
+    note = machine_round_note(timed)
+    assert "one copy alone took 80-150 ms (median 84 ms" in note
+    assert "more than 10 % before round 2 (1.79x)" in note
+    even = table.assign(machine_loop_s=table.repeat.map({0: 0.080, 1: 0.084, 2: 0.088}))
+    assert "no round's machine was more than 10 % slower" in machine_round_note(even)
     # --no-round-checks: the later rounds' multi-worker runs have no figure (NaN), so the
     # check before the runs is the only one, and there is no note either
     unchecked = table.assign(machine_eff=lambda t: t.machine_eff.where(
@@ -307,6 +315,9 @@ def test_machine_round_note_takes_a_bench_s_rounds_bed_by_bed():
     assert "2 workers 90-99 % (median 96 %)" in note
     assert "10000 sliding reference owner x2 96 % (96-96 %, 1 of 2 rounds)" in note
     assert "100000 sliding reference owner x2 96 % (94-98 %, 2 of 2 rounds)" in note
+    # a slow machine names the bed and its round (100 ms against a median of 80)
+    timed = table.assign(machine_loop_s=[0.080, 0.080, 0.100, 0.080])
+    assert "before 100000 sliding round 0 (1.25x)" in machine_round_note(timed, by=["particles", "model"])
     # one bed of one round: a single check, no note
     assert machine_round_note(table[(table.particles == 10000) & (table.repeat == 0)],
                               by=["particles", "model"]) == ""
@@ -358,7 +369,12 @@ def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, mo
         two = table[(table.repeat == r) & (table.workers == 2)].machine_eff.iloc[0]
         assert two == check[(check.label == label) & (check.workers == 2)].efficiency.iloc[0]
         assert table[(table.repeat == r) & (table.workers == 1)].machine_eff.iloc[0] == 1.0
-    assert "Machine check before each round" in (tmp_path / "s" / "report.md").read_text()
+        # and the machine's own speed: the round's check's time for one copy alone
+        alone = check[(check.label == label) & (check.workers == 1)].loop_s.iloc[0]
+        assert set(table[table.repeat == r].machine_loop_s) == {alone}
+    report = (tmp_path / "s" / "report.md").read_text()
+    assert "Machine check before each round" in report
+    assert "The check's one copy alone took" in report
     said = f"given with --bed: {bed.resolve()}"
     assert set(pd.read_csv(tmp_path / "s" / "scaling.csv").bed) == {said}
     assert said in (tmp_path / "s" / "report.md").read_text()

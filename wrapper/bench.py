@@ -19,7 +19,8 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
-from .machine_check import ROUND, cpu_ticks, machine_check, outer_checks, report_line, steal_note, steal_pct
+from .machine_check import (ROUND, cpu_ticks, machine_check, outer_checks, report_line, round_figures,
+                            steal_note, steal_pct)
 from .result import write_csv_atomic
 from .scaling import machine_round_note, round_ratio, spread
 
@@ -159,8 +160,8 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                 if done and round_checks and max(workers) > 1:
                     # the machine's ceiling in this round (scaling.machine_round_note)
                     checks.append(machine_check(workers, f"{ROUND}{done}"))
-                ceiling = (dict(zip(checks[-1].workers, checks[-1].efficiency))
-                           if done == 0 or (round_checks and max(workers) > 1) else {1: 1.0})
+                ceiling, alone = round_figures(
+                    checks[-1] if done == 0 or (round_checks and max(workers) > 1) else None)
                 done += 1
                 for engine, strat, w in points:
                     tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \
@@ -169,7 +170,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                     loop = res["loop_s"] or float("nan")
                     rows.append(dict(particles=n, model=model, contacts=contacts, engine=engine,
                                      strategy=strat, workers=w, repeat=r, **res,
-                                     machine_eff=ceiling.get(w, np.nan),
+                                     machine_eff=ceiling.get(w, np.nan), machine_loop_s=alone,
                                      particle_steps_per_s=n * (res["steps"] or 0) / loop,
                                      contact_steps_per_s=contacts * (res["steps"] or 0) / loop))
                     print(f"bench {n:>7} {model:<12} {engine:<9} {strat:<5} x{w} r{r}: {res['status']} "

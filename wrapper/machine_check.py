@@ -93,6 +93,18 @@ def outer_checks(check: pd.DataFrame | None) -> pd.DataFrame | None:
     return check[~is_round(check)]
 
 
+def round_figures(check: pd.DataFrame | None) -> tuple[dict, float]:
+    """What a study's runs record of the check run before their round: ``machine_eff``
+    by worker count, and ``machine_loop_s``, the loop's time for one copy alone (the
+    machine's own speed: a slower machine that slows every copy alike leaves the
+    efficiencies at 100 %).  For a round with no check (``None``): 1 for one worker by
+    definition, NaN otherwise."""
+    if check is None:
+        return {1: 1.0}, float("nan")
+    alone = check.loop_s[check.workers == 1]
+    return dict(zip(check.workers, check.efficiency)), float(alone.iloc[0]) if len(alone) else float("nan")
+
+
 def summary(check: pd.DataFrame) -> str:
     """One line per label: ``before: 2 workers 99 %, 4 workers 61 %`` (no prefix for an
     empty label)."""

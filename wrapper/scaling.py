@@ -32,7 +32,8 @@ import numpy as np
 import pandas as pd
 
 from .errors import EngineNotFound, LghError, SceneError
-from .machine_check import ROUND, cpu_ticks, machine_check, outer_checks, report_line, steal_note, steal_pct
+from .machine_check import (ROUND, cpu_ticks, machine_check, outer_checks, report_line, round_figures,
+                            steal_note, steal_pct)
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
@@ -161,9 +162,9 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
             if r:
                 checks.append(machine_check(counts, f"{ROUND}{r}"))
-            ceiling = dict(zip(checks[-1].workers, checks[-1].efficiency))
+            ceiling, alone = round_figures(checks[-1])
         else:
-            ceiling = {1: 1.0}  # no check before this round: one worker's is 1 by definition
+            ceiling, alone = round_figures(None)
         for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
@@ -175,7 +176,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
                        status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
                        loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
                        steps=m.get("steps"), steal_pct=stolen, run_dir=m.get("run_dir"),
-                       machine_eff=ceiling.get(p.workers, np.nan))
+                       machine_eff=ceiling.get(p.workers, np.nan), machine_loop_s=alone)
             apr = m.get("atoms_per_rank")
             # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
             row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
@@ -382,7 +383,42 @@ def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL, by=(),
             "the check before the runs): " + ", ".join(ranges) + ". Round by round, in the "
             f"rounds whose check read at least {100 * full:.0f} % at the point's worker count: "
             + "; ".join(parts) + ". (A round's check runs before it, minutes from its last "
-            "run: it tells a round the machine slowed in, not by how much each run lost.)")
+            "run: it tells a round the machine slowed in, not by how much each run lost.)"
+            + machine_speed_clause(table, rounds))
+
+
+#: a round whose check's one copy alone took longer than the rounds' median by more than
+#: this is named (machine_speed_clause): as for the repeats' spread (SPREAD_NOTE); on this
+#: project's VM the copy took 78-88 ms in most rounds and 143 ms in one (session 25)
+SLOW_ROUND = 0.10
+
+
+def _round_name(key) -> str:
+    """``round 2`` (lgh scaling) or ``100000 sliding round 2`` (lgh bench: the ``by``
+    columns' values first) from a group key ending in the repeat."""
+    key = key if isinstance(key, tuple) else (key,)
+    return " ".join([*(str(k) for k in key[:-1]), f"round {key[-1]}"])
+
+
+def machine_speed_clause(table: pd.DataFrame, rounds: list[str], limit: float = SLOW_ROUND) -> str:
+    """A sentence on the machine's own speed round by round (``machine_loop_s``: the
+    check's loop time for one copy alone): its range, and the rounds slower than the
+    median by more than ``limit``; '' where fewer than two rounds have a figure."""
+    if "machine_loop_s" not in table:
+        return ""
+    per_round = table.groupby(rounds).machine_loop_s.first().dropna()
+    if per_round.size < 2:
+        return ""
+    med = per_round.median()
+    text = (f" The check's one copy alone took {1e3 * per_round.min():.0f}-{1e3 * per_round.max():.0f} ms "
+            f"(median {1e3 * med:.0f} ms; machine_loop_s)")
+    slow = per_round[per_round > (1 + limit) * med]
+    if slow.empty:
+        return text + f": no round's machine was more than {100 * limit:.0f} % slower than the median."
+    names = ", ".join(f"{_round_name(key)} ({t / med:.2f}x)" for key, t in slow.items())
+    return (text + f"; slower than the median by more than {100 * limit:.0f} % before {names}: the "
+            "whole machine ran slower then, which the efficiencies (runs against runs of the same "
+            "round) do not show and the throughputs of those rounds do.")
 
 
 def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | None) -> list[str]:
