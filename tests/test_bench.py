@@ -86,17 +86,18 @@ def test_bench_checks_the_machine_before_every_round(tmp_path):
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     check = pd.read_csv(out / "machine_check.csv")
-    assert list(dict.fromkeys(check.label)) == ["before", "round 1", "after"]
+    # the round check is labelled as the note names the round
+    assert list(dict.fromkeys(check.label)) == ["before", "round 1 of 500 sliding", "after"]
     eff = check[check.workers == 2].set_index("label").efficiency
     table = pd.read_csv(out / "bench.csv")
     assert (table[table.workers == 1].machine_eff == 1.0).all()
     two = table[table.workers == 2].set_index("repeat").machine_eff
     # the same float written and read back: only the CSV's decimal digits separate them
     assert two[0] == pytest.approx(eff["before"], rel=1e-12)
-    assert two[1] == pytest.approx(eff["round 1"], rel=1e-12)
+    assert two[1] == pytest.approx(eff["round 1 of 500 sliding"], rel=1e-12)
     # each round's machine speed: its check's time for one copy alone, on every run of it
     alone = check[check.workers == 1].set_index("label").loop_s
-    for r, label in ((0, "before"), (1, "round 1")):
+    for r, label in ((0, "before"), (1, "round 1 of 500 sliding")):
         assert table[table.repeat == r].machine_loop_s.to_numpy() == pytest.approx(alone[label], rel=1e-12)
     md = (out / "bench.md").read_text()
     assert "Machine check before each round (bench.csv: machine_eff" in md

@@ -317,7 +317,7 @@ def test_machine_round_note_takes_a_bench_s_rounds_bed_by_bed():
     assert "100000 sliding reference owner x2 96 % (94-98 %, 2 of 2 rounds)" in note
     # a slow machine names the bed and its round (100 ms against a median of 80)
     timed = table.assign(machine_loop_s=[0.080, 0.080, 0.100, 0.080])
-    assert "before 100000 sliding round 0 (1.25x)" in machine_round_note(timed, by=["particles", "model"])
+    assert "before round 0 of 100000 sliding (1.25x)" in machine_round_note(timed, by=["particles", "model"])
     # one bed of one round: a single check, no note
     assert machine_round_note(table[(table.particles == 10000) & (table.repeat == 0)],
                               by=["particles", "model"]) == ""

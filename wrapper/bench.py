@@ -19,10 +19,10 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
-from .machine_check import (ROUND, cpu_ticks, machine_check, outer_checks, report_line, round_figures,
+from .machine_check import (cpu_ticks, machine_check, outer_checks, report_line, round_figures,
                             steal_note, steal_pct)
 from .result import write_csv_atomic
-from .scaling import machine_round_note, round_ratio, spread
+from .scaling import machine_round_note, round_name, round_ratio, spread
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
@@ -159,7 +159,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
             for r in range(repeats):
                 if done and round_checks and max(workers) > 1:
                     # the machine's ceiling in this round (scaling.machine_round_note)
-                    checks.append(machine_check(workers, f"{ROUND}{done}"))
+                    checks.append(machine_check(workers, round_name((n, model, r))))
                 ceiling, alone = round_figures(
                     checks[-1] if done == 0 or (round_checks and max(workers) > 1) else None)
                 done += 1

@@ -161,7 +161,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             # the machine's ceiling in this round (machine_round_note): on this project's
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
             if r:
-                checks.append(machine_check(counts, f"{ROUND}{r}"))
+                checks.append(machine_check(counts, round_name(r)))
             ceiling, alone = round_figures(checks[-1])
         else:
             ceiling, alone = round_figures(None)
@@ -389,15 +389,16 @@ def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL, by=(),
 
 #: a round whose check's one copy alone took longer than the rounds' median by more than
 #: this is named (machine_speed_clause): as for the repeats' spread (SPREAD_NOTE); on this
-#: project's VM the copy took 78-88 ms in most rounds and 143 ms in one (session 25)
+#: project's VM the copy took 77-86 ms in most rounds of a bench and 143 ms in one (session 25)
 SLOW_ROUND = 0.10
 
 
-def _round_name(key) -> str:
-    """``round 2`` (lgh scaling) or ``100000 sliding round 2`` (lgh bench: the ``by``
-    columns' values first) from a group key ending in the repeat."""
+def round_name(key) -> str:
+    """``round 2`` (lgh scaling) or ``round 2 of 100000 sliding`` (lgh bench: the ``by``
+    columns' values after it) from a group key ending in the repeat: the label of the
+    check run before that round in machine_check.csv."""
     key = key if isinstance(key, tuple) else (key,)
-    return " ".join([*(str(k) for k in key[:-1]), f"round {key[-1]}"])
+    return f"{ROUND}{key[-1]}" + (" of " + " ".join(str(k) for k in key[:-1]) if len(key) > 1 else "")
 
 
 def machine_speed_clause(table: pd.DataFrame, rounds: list[str], limit: float = SLOW_ROUND) -> str:
@@ -415,7 +416,7 @@ def machine_speed_clause(table: pd.DataFrame, rounds: list[str], limit: float = 
     slow = per_round[per_round > (1 + limit) * med]
     if slow.empty:
         return text + f": no round's machine was more than {100 * limit:.0f} % slower than the median."
-    names = ", ".join(f"{_round_name(key)} ({t / med:.2f}x)" for key, t in slow.items())
+    names = ", ".join(f"{round_name(key)} ({t / med:.2f}x)" for key, t in slow.items())
     return (text + f"; slower than the median by more than {100 * limit:.0f} % before {names}: the "
             "whole machine ran slower then, which the efficiencies (runs against runs of the same "
             "round) do not show and the throughputs of those rounds do.")
