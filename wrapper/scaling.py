@@ -16,7 +16,8 @@ Method (the report's, made repeatable):
 4. before and after the runs, and before every round after the first,
    :mod:`wrapper.machine_check` measures how many cores the machine delivers at
    each worker count (the curve's ceiling; each run's round's figure is its
-   ``machine_eff``);
+   ``machine_eff``, and the time of one copy alone, the machine's own speed,
+   its ``machine_loop_s``);
 5. for the reference solver, the chunks' own cycle stamps split each
    multi-thread point's lost time into waiting, slower work and time outside
    the parallel regions (:func:`add_loss_budget`).
