@@ -201,4 +201,6 @@ def test_doctor():
     assert "no OpenMP granular styles" in proc.stdout
     if (os.cpu_count() or 1) > 1:
         assert re.search(r"cores free now +\d+ workers \d+ %", proc.stdout), proc.stdout
+    # the machine's own speed, as lgh scaling and lgh bench record it per round
+    assert re.search(r"one core now +\d+ ms for one copy", proc.stdout), proc.stdout
     assert re.search(r"steal since boot \d+\.\d\d %", proc.stdout), proc.stdout

@@ -64,9 +64,13 @@ def main(args) -> int:
               "(libegl1 libegl-mesa0) or OSMesa (libosmesa6)")
     # informational: how many cores the machine gives right now (wrapper.machine_check)
     cores = os.cpu_count() or 1
+    check = machine_check([cores])
     if cores > 1:
-        print(f"cores free now   {summary(machine_check([cores]))} (n copies of a fixed "
+        print(f"cores free now   {summary(check)} (n copies of a fixed "
               "loop at once against one alone: the ceiling of any speedup measured now)")
+    print(f"one core now     {1e3 * check.loop_s[check.workers == 1].iloc[0]:.0f} ms for one copy of "
+          "that loop (machine_loop_s in lgh scaling and lgh bench: on the same machine a larger "
+          "figure is a slower machine)")
     ticks = cpu_ticks()
     if ticks is not None:
         print(f"steal since boot {steal_pct((0, 0), ticks):.2f} % (the hypervisor running other "
