@@ -145,6 +145,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
     checks = [machine_check(workers, "before")]
+    each_round = round_checks and max(workers) > 1  # one worker: its figure is 1 by definition
     rows, done = [], 0
     for n in sizes:
         nsteps = steps or max(20, int(pstep_budget / n))
@@ -157,11 +158,10 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
                       for strat in (strategies if engine == "reference" else ("mpi",))
                       for w in workers]
             for r in range(repeats):
-                if done and round_checks and max(workers) > 1:
+                if done and each_round:
                     # the machine's ceiling in this round (scaling.machine_round_note)
                     checks.append(machine_check(workers, round_name((n, model, r))))
-                ceiling, alone = round_figures(
-                    checks[-1] if done == 0 or (round_checks and max(workers) > 1) else None)
+                ceiling, alone = round_figures(checks[-1] if done == 0 or each_round else None)
                 done += 1
                 for engine, strat, w in points:
                     tag = f"{n}-{model}-{engine}-{strat}-{w}-r{r}" if model != "sliding" else \

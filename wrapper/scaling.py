@@ -157,15 +157,13 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     checks = [machine_check(counts, "before")]
     # repeats outermost (round robin over the points): a slow spell of a shared machine
     # then slows every point of one round instead of all repeats of one point
+    each_round = round_checks and max(counts) > 1  # one worker: its figure is 1 by definition
     for r in range(repeats):
-        if r == 0 or (round_checks and max(counts) > 1):
+        if r and each_round:
             # the machine's ceiling in this round (machine_round_note): on this project's
             # 2-vCPU VM the two-copy check read 82 % and 100 % within an hour (session 24)
-            if r:
-                checks.append(machine_check(counts, round_name(r)))
-            ceiling, alone = round_figures(checks[-1])
-        else:
-            ceiling, alone = round_figures(None)
+            checks.append(machine_check(counts, round_name(r)))
+        ceiling, alone = round_figures(checks[-1] if r == 0 or each_round else None)
         for p in points:
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
