@@ -22,6 +22,14 @@ def count(text: str) -> int:
     return value
 
 
+def add_round_checks(p) -> None:
+    """``--round-checks/--no-round-checks`` (``lgh scaling``, ``lgh bench``): the machine
+    check before every round after the first too, or only before and after the runs."""
+    p.add_argument("--round-checks", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the machine check before every round after the first, too "
+                        "(default yes; ~2.5 s a worker count a round)")
+
+
 def counts(text: str) -> list[int]:
     """argparse type of a comma list of counts, e.g. ``1,2,4`` (worker counts, bed sizes)."""
     parts = [p.strip() for p in text.split(",") if p.strip()]

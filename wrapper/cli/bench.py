@@ -1,10 +1,9 @@
-import argparse
 import os
 from pathlib import Path
 
 from ..bench import MODELS, bench_notes, machine_line, markdown_table, run_bench
 from ..errors import LghError
-from .args import count, counts, strategies
+from .args import add_round_checks, count, counts, strategies
 
 HELP = "throughput of both engines on dense beds (10k, 100k, 900k particles)"
 
@@ -22,9 +21,7 @@ def add_arguments(p):
                    help=f"contact models of the same bed, comma list of {', '.join(MODELS)} (default sliding); "
                         "'full,sliding,frictionless' measures what modelling only what a scene needs saves")
     p.add_argument("--strategies", default="owner,pair", help="reference force strategies (default owner,pair)")
-    p.add_argument("--round-checks", action=argparse.BooleanOptionalAction, default=True,
-                   help="run the machine check before every round after the first, too "
-                        "(default yes; ~2.5 s a worker count a round)")
+    add_round_checks(p)
     p.add_argument("--out", default="runs/bench")
 
 

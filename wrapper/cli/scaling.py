@@ -1,10 +1,9 @@
-import argparse
 import os
 from pathlib import Path
 
 from ..scaling import median_table, run_scaling, study_notes
 from ..scene import load_scene
-from .args import count, counts
+from .args import add_round_checks, count, counts
 
 HELP = "speedup curves for a scene: LIGGGHTS MPI ranks and reference solver threads"
 
@@ -36,9 +35,7 @@ def add_arguments(p):
                    help="start every run from this settled bed (a bed.dump of an earlier study "
                         "or of a save stage) instead of settling the scene with LIGGGHTS first; "
                         "with --engine reference no LIGGGHTS is needed")
-    p.add_argument("--round-checks", action=argparse.BooleanOptionalAction, default=True,
-                   help="run the machine check before every round after the first, too "
-                        "(default yes; ~2.5 s a worker count a round)")
+    add_round_checks(p)
 
 
 def main(args) -> int:
