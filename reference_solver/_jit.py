@@ -118,6 +118,14 @@ def wait_policy(environ=os.environ) -> str:
     return environ.get("OMP_WAIT_POLICY", "").strip().upper()
 
 
+def workers_sleep(environ=os.environ) -> bool:
+    """Whether OpenMP's workers sleep at every barrier (``OMP_WAIT_POLICY=PASSIVE``, as
+    chosen at import on busy cores or set by the user, in any case): the compiled steps
+    then run two regions a step (``Simulation._choose_regions``), and a run on more than
+    one thread says so in its warnings (``runner.run_reference``)."""
+    return wait_policy(environ) == "PASSIVE"
+
+
 def idle_workers_spin(environ=os.environ) -> bool:
     """Whether libgomp's idle workers go on spinning after a parallel region ends.
 

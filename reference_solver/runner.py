@@ -290,7 +290,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
                 machine=f"{platform.machine()} {platform.processor() or ''}".strip(),
                 started=now_iso(), variables={}, warnings=[],
                 omp_wait_policy=_jit.OMP_WAIT_POLICY_CHOICE)
-    if threads > 1 and _jit.OMP_WAIT_POLICY_CHOICE.startswith("PASSIVE"):
+    if threads > 1 and _jit.workers_sleep():
         meta["warnings"].append(
             f"OpenMP workers sleep at every barrier ({_jit.OMP_WAIT_POLICY_CHOICE}): right for "
             "shared cores, but on free cores it made 2 threads 2.3x slower here; rerun when "

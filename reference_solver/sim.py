@@ -41,7 +41,7 @@ import numba
 import numpy as np
 
 from . import errors as _err
-from ._jit import wait_policy
+from ._jit import workers_sleep
 from . import stepper, sync
 from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
@@ -798,7 +798,7 @@ class Simulation:
                 reason = "several chunks per thread"
             elif layer != "omp":
                 reason = f"numba's threading layer is {layer}, not omp"
-            elif wait_policy() == "PASSIVE":
+            elif workers_sleep():
                 reason = "OMP_WAIT_POLICY=PASSIVE (busy cores: spinning threads would stall)"
         self.step_regions = 2 if reason else 1
         self.step_regions_reason = reason or "one region a call, threads meet at a barrier"

@@ -544,6 +544,19 @@ def test_spinning_idle_workers_are_why_a_study_refuses_active(policy):
     assert idle_workers_spin(env) == (policy == "ACTIVE")
 
 
+def test_wait_policy_is_read_as_libgomp_reads_it():
+    """One reader of OMP_WAIT_POLICY (reference_solver._jit.wait_policy) behind both
+    predicates: libgomp ignores case and blanks, so a user's " passive " sleeps at the
+    barriers as PASSIVE does (two regions a step, and the run's warning), and "active"
+    spins (lgh scaling refuses it)."""
+    from reference_solver._jit import idle_workers_spin, wait_policy, workers_sleep
+
+    assert wait_policy({}) == ""
+    assert workers_sleep({"OMP_WAIT_POLICY": " passive "}) and workers_sleep({"OMP_WAIT_POLICY": "PASSIVE"})
+    assert not workers_sleep({"OMP_WAIT_POLICY": "ACTIVE"}) and not workers_sleep({})
+    assert idle_workers_spin({"OMP_WAIT_POLICY": "active"}) and not idle_workers_spin({"OMP_WAIT_POLICY": "passive"})
+
+
 def test_a_study_with_active_wait_policy_is_refused_before_anything_runs(tmp_path, monkeypatch,
                                                                        capsys):
     from reference_solver._jit import idle_workers_spin
