@@ -572,3 +572,39 @@ def test_a_study_with_active_wait_policy_is_refused_before_anything_runs(tmp_pat
     err = capsys.readouterr().err
     assert "OMP_WAIT_POLICY=active" in err and "unset OMP_WAIT_POLICY" in err, err
     assert "nothing was run" in err and not (tmp_path / "a").exists()
+
+
+def test_bench_plot_draws_each_round_beside_its_machine_check(tmp_path):
+    # made-up bench of one bed, 3 rounds: the 2-thread owner point's rates give 90 % from
+    # the medians; round 1's check read 80 % (below MACHINE_FULL) and round 2's machine ran
+    # 1.5x slower than the median round (beyond SLOW_ROUND): those two dots are drawn
+    # hollow, round 0's filled, and each round's check is a dash at the bed's left
+    import matplotlib.pyplot as plt
+
+    from wrapper.bench import add_round_columns
+    from wrapper.plots_scaling import bench_efficiency_panel, bench_plot
+
+    rows = []
+    for r, (one, two, check, alone) in enumerate(((10e6, 18e6, 0.99, 0.080), (10e6, 17e6, 0.80, 0.082),
+                                                  (11e6, 19.8e6, 0.97, 0.123))):
+        for w, rate in ((1, one), (2, two)):
+            rows.append(dict(particles=1000, model="sliding", engine="reference", strategy="owner",
+                             workers=w, repeat=r, status="ok", particle_steps_per_s=rate,
+                             machine_eff=1.0 if w == 1 else check, machine_loop_s=alone))
+    table = add_round_columns(pd.DataFrame(rows))
+    configs = [("reference", "owner", 1), ("reference", "owner", 2)]
+    fig, ax = plt.subplots()
+    bench_efficiency_panel(ax, table, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j)
+    # one bar, the 2-thread point's: median 18 M over 2 x median 10 M
+    assert [round(p.get_height(), 9) for p in ax.patches] == [90.0]
+    points = {ln.get_label(): ln for ln in ax.lines}
+    filled = next(ln for name, ln in points.items() if name.startswith("a round:"))
+    hollow = next(ln for name, ln in points.items() if name.startswith("hollow"))
+    assert list(filled.get_ydata()) == pytest.approx([90.0])          # round 0: 18 / (2 x 10)
+    assert sorted(hollow.get_ydata()) == pytest.approx([85.0, 90.0])  # rounds 1 and 2
+    dashes = next(ln for name, ln in points.items() if name.startswith("machine check"))
+    assert sorted(dashes.get_ydata()) == pytest.approx([80.0, 97.0, 99.0])
+    plt.close(fig)
+    # the whole plot: the panel is drawn only where a point has several workers
+    assert bench_plot(table, tmp_path / "b.png", "t").stat().st_size > 0
+    assert bench_plot(table[table.workers == 1], tmp_path / "one.png", "t").stat().st_size > 0

@@ -9,9 +9,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .bench import ROUNDS_BY  # noqa: E402
 from .machine_check import is_round  # noqa: E402
 from .plots import PHASE_COLORS  # noqa: E402
-from .scaling import LOSSES, REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP, amdahl  # noqa: E402
+from .scaling import (LOSSES, MACHINE_FULL, REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP,  # noqa: E402
+                      SLOW_ROUND, amdahl, slow_rounds)
 
 COLORS = {("liggghts", "mpi"): "tab:blue", ("reference", "owner"): "tab:orange",
           ("reference", "pair"): "tab:green"}
@@ -143,7 +145,9 @@ def loss_panel(ax, ok) -> None:
 def bench_plot(table, path: Path, title: str) -> Path:
     """Throughput of every (engine, strategy, workers) at each bed size (and contact model,
     when several were measured): medians as bars, each repeat as a dot, the ratio to
-    LIGGGHTS on 1 rank (same bed, same model) written above each bar."""
+    LIGGGHTS on 1 rank (same bed, same model) written above each bar; below, each
+    multi-worker point's parallel efficiency under its bar, round by round, beside the
+    machine check of each round (bench_efficiency_panel)."""
     ok = table[table.status == "ok"].copy()
     if "model" not in ok:
         ok["model"] = "sliding"
@@ -153,8 +157,17 @@ def bench_plot(table, path: Path, title: str) -> Path:
     several = len({m for _, m in groups}) > 1
     configs = sorted({(r.engine, r.strategy, int(r.workers)) for r in ok.itertuples()},
                      key=lambda c: (c[0] != "liggghts", c[1], c[2]))
-    fig, ax = plt.subplots(figsize=(min(15, max(8.5, 0.8 * len(groups) * len(configs) + 2)), 4.8), dpi=110)
+    many = any(w > 1 for _, _, w in configs)
+    fig, axs = plt.subplots(2 if many else 1, 1, squeeze=False, dpi=110,
+                            figsize=(min(15, max(8.5, 0.8 * len(groups) * len(configs) + 2)),
+                                     9.0 if many else 4.8),
+                            gridspec_kw={"height_ratios": [1.15, 1] if many else [1]})
+    ax = axs[0, 0]
     width = 0.8 / max(1, len(configs))
+
+    def xpos(i, j):
+        return i + (j - (len(configs) - 1) / 2) * width
+
     for j, (engine, strat, w) in enumerate(configs):
         base = COLORS.get((engine, strat), "tab:grey")
         label = f"{engine} {'MPI' if strat == 'mpi' else strat} x{w}"
@@ -163,23 +176,88 @@ def bench_plot(table, path: Path, title: str) -> Path:
             g = here[(here.engine == engine) & (here.strategy == strat) & (here.workers == w)]
             if g.empty:
                 continue
-            xpos = i + (j - (len(configs) - 1) / 2) * width
             med = g.particle_steps_per_s.median() / 1e6
-            ax.bar(xpos, med, width * 0.92, color=base, alpha=0.45 + 0.55 * (w == 1),
+            ax.bar(xpos(i, j), med, width * 0.92, color=base, alpha=0.45 + 0.55 * (w == 1),
                    hatch="" if w == 1 else "//", edgecolor="k", lw=0.5, label=label if i == 0 else None)
-            ax.plot([xpos] * len(g), g.particle_steps_per_s / 1e6, "k.", ms=3)
+            ax.plot([xpos(i, j)] * len(g), g.particle_steps_per_s / 1e6, "k.", ms=3)
             ref = here[(here.engine == "liggghts") & (here.workers == 1)]
             if len(ref):
                 ratio = g.particle_steps_per_s.median() / ref.particle_steps_per_s.median()
-                ax.text(xpos, med, f"{ratio:.2f}x", ha="center", va="bottom", fontsize=7)
-    ax.set_xticks(range(len(groups)),
-                  [f"{n:,} particles" + (f"\n{model}" if several else "") for n, model in groups])
+                ax.text(xpos(i, j), med, f"{ratio:.2f}x", ha="center", va="bottom", fontsize=7)
+    ticks = [f"{n:,} particles" + (f"\n{model}" if several else "") for n, model in groups]
+    ax.set_xticks(range(len(groups)), ticks)
     ax.set_ylabel("million particle-steps per second")
     ax.set_title(f"{title}\nbars: median of repeats, dots: each repeat;\n"
                  "labels: ratio to LIGGGHTS on 1 rank (same bed, same run)", fontsize=9)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(axis="y", alpha=0.3)
+    if many:
+        bench_efficiency_panel(axs[1, 0], ok, groups, configs, xpos)
+        axs[1, 0].set_xticks(range(len(groups)), ticks)
+        axs[1, 0].set_xlim(ax.get_xlim())
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
+    """Each multi-worker point's efficiency, under its throughput bar: the bar from the
+    medians (median rate at n workers over n times the median at 1), a dot for each round
+    (``round_efficiency``: against the 1-worker run of its own round), hollow where that
+    round's machine check read below MACHINE_FULL at n workers or its machine ran more
+    than SLOW_ROUND slower than in the bench's median round (scaling.slow_rounds, the rule
+    of bench.md's note), and a black
+    dash for each round's machine check (``machine_eff``) at the left of its bed."""
+    top = 110.0
+    doubt_label = (f"hollow: its machine check read < {100 * MACHINE_FULL:.0f} %, or the machine "
+                   f"ran > {100 * SLOW_ROUND:.0f} % slower than in the median round")
+    labelled = set()
+
+    def once(name):
+        if name in labelled:
+            return None
+        labelled.add(name)
+        return name
+
+    # the rounds the bench's note names slow (scaling.machine_speed_clause: against the
+    # median over every bed's rounds)
+    slow = set(slow_rounds(ok, [*ROUNDS_BY, "repeat"]).index)
+    for i, (n, model) in enumerate(groups):
+        here = ok[(ok.particles == n) & (ok.model == model)]
+        slow_repeats = {r for (pn, pm, r) in slow if pn == n and pm == model}
+        for j, (engine, strat, w) in enumerate(configs):
+            if w == 1:
+                continue
+            g = here[(here.engine == engine) & (here.strategy == strat) & (here.workers == w)]
+            one = here[(here.engine == engine) & (here.strategy == strat) & (here.workers == 1)]
+            if g.empty or one.empty:
+                continue
+            c = COLORS.get((engine, strat), "tab:grey")
+            eff = g.particle_steps_per_s.median() / (w * one.particle_steps_per_s.median()) * 100
+            ax.bar(xpos(i, j), eff, 0.8 / max(1, len(configs)) * 0.92, color=c, alpha=0.45,
+                   hatch="//", edgecolor="k", lw=0.5)
+            ax.text(xpos(i, j), 2, f"{eff:.0f} %", ha="center", va="bottom", fontsize=7)
+            if "round_efficiency" not in g:
+                continue
+            full = g.machine_eff >= MACHINE_FULL if "machine_eff" in g else g.workers > 0
+            doubt = ~full | g.repeat.isin(slow_repeats)
+            re = g.round_efficiency * 100
+            ax.plot([xpos(i, j)] * int((~doubt).sum()), re[~doubt], "o", color="k", ms=3.5,
+                    ls="none", label=once("a round: against that round's 1-worker run"))
+            if doubt.any():
+                ax.plot([xpos(i, j)] * int(doubt.sum()), re[doubt], "o", mfc="none", mec="red",
+                        ms=5, ls="none", label=once(doubt_label))
+            top = max(top, float(np.nanmax(re, initial=0)) + 8)
+        if "machine_eff" in here:
+            checks = here[here.workers > 1].groupby(["workers", "repeat"]).machine_eff.first().dropna()
+            if len(checks):
+                ax.plot([i - 0.45] * len(checks), checks.values * 100, "_", color="k", ms=12, mew=1.5,
+                        ls="none", label=once("machine check before each round (the ceiling)"))
+    ax.axhline(100, color="k", ls=":", lw=1)
+    ax.set_ylabel("parallel efficiency (%)\nbars: from the medians", fontsize=8)
+    ax.set_ylim(0, min(top, 150))
+    ax.set_title("efficiency of each multi-worker point (under its bar above); dots: round by round",
+                 fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3)

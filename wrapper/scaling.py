@@ -400,22 +400,39 @@ def round_name(key) -> str:
     return f"{ROUND}{key[-1]}" + (" of " + " ".join(str(k) for k in key[:-1]) if len(key) > 1 else "")
 
 
+def round_machine_speed(table: pd.DataFrame, rounds: list[str]) -> pd.Series:
+    """Each round's ``machine_loop_s`` (the check's one copy alone before it), indexed by
+    the ``rounds`` columns; empty where the table has none."""
+    if "machine_loop_s" not in table:
+        return pd.Series(dtype=float)
+    return table.groupby(rounds).machine_loop_s.first().dropna()
+
+
+def slow_rounds(table: pd.DataFrame, rounds: list[str], limit: float = SLOW_ROUND) -> pd.Series:
+    """The rounds whose machine ran slower than the rounds' median by more than ``limit``
+    (machine_speed_clause's rule), as their time over the median; empty with fewer than
+    two rounds' figures."""
+    per_round = round_machine_speed(table, rounds)
+    if per_round.size < 2:
+        return per_round.iloc[0:0]
+    ratio = per_round / per_round.median()
+    return ratio[ratio > 1 + limit]
+
+
 def machine_speed_clause(table: pd.DataFrame, rounds: list[str], limit: float = SLOW_ROUND) -> str:
     """A sentence on the machine's own speed round by round (``machine_loop_s``: the
     check's loop time for one copy alone): its range, and the rounds slower than the
     median by more than ``limit``; '' where fewer than two rounds have a figure."""
-    if "machine_loop_s" not in table:
-        return ""
-    per_round = table.groupby(rounds).machine_loop_s.first().dropna()
+    per_round = round_machine_speed(table, rounds)
     if per_round.size < 2:
         return ""
     med = per_round.median()
     text = (f" The check's one copy alone took {1e3 * per_round.min():.0f}-{1e3 * per_round.max():.0f} ms "
             f"(median {1e3 * med:.0f} ms; machine_loop_s)")
-    slow = per_round[per_round > (1 + limit) * med]
+    slow = slow_rounds(table, rounds, limit)
     if slow.empty:
         return text + f": no round's machine was more than {100 * limit:.0f} % slower than the median."
-    names = ", ".join(f"{round_name(key)} ({t / med:.2f}x)" for key, t in slow.items())
+    names = ", ".join(f"{round_name(key)} ({ratio:.2f}x)" for key, ratio in slow.items())
     return (text + f"; slower than the median by more than {100 * limit:.0f} % before {names}: the "
             "whole machine ran slower then, which the efficiencies (runs against runs of the same "
             "round) do not show and the throughputs of those rounds do.")
