@@ -605,6 +605,14 @@ def test_bench_plot_draws_each_round_beside_its_machine_check(tmp_path):
     dashes = next(ln for name, ln in points.items() if name.startswith("machine check"))
     assert sorted(dashes.get_ydata()) == pytest.approx([80.0, 97.0, 99.0])
     plt.close(fig)
+    # --no-round-checks: the later rounds have no check (NaN) and no machine speed; their
+    # dots are filled, not counted as rounds whose check read low
+    unchecked = table.assign(machine_eff=table.machine_eff.where((table.repeat == 0) | (table.workers == 1)),
+                             machine_loop_s=table.machine_loop_s.where(table.repeat == 0))
+    fig, ax = plt.subplots()
+    bench_efficiency_panel(ax, unchecked, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j)
+    assert [ln.get_label() for ln in ax.lines if ln.get_label().startswith("hollow")] == []
+    plt.close(fig)
     # the whole plot: the panel is drawn only where a point has several workers
     assert bench_plot(table, tmp_path / "b.png", "t").stat().st_size > 0
     assert bench_plot(table[table.workers == 1], tmp_path / "one.png", "t").stat().st_size > 0

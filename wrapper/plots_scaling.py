@@ -240,8 +240,9 @@ def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
             ax.text(xpos(i, j), 2, f"{eff:.0f} %", ha="center", va="bottom", fontsize=7)
             if "round_efficiency" not in g:
                 continue
-            full = g.machine_eff >= MACHINE_FULL if "machine_eff" in g else g.workers > 0
-            doubt = ~full | g.repeat.isin(slow_repeats)
+            # a round without a check (--no-round-checks: NaN) is not in doubt for it
+            low = g.machine_eff < MACHINE_FULL if "machine_eff" in g else g.workers < 0
+            doubt = low | g.repeat.isin(slow_repeats)
             re = g.round_efficiency * 100
             ax.plot([xpos(i, j)] * int((~doubt).sum()), re[~doubt], "o", color="k", ms=3.5,
                     ls="none", label=once("a round: against that round's 1-worker run"))
