@@ -240,8 +240,9 @@ def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
             ax.text(xpos(i, j), 2, f"{eff:.0f} %", ha="center", va="bottom", fontsize=7)
             if "round_efficiency" not in g:
                 continue
-            # a round without a check (--no-round-checks: NaN) is not in doubt for it
-            low = g.machine_eff < MACHINE_FULL if "machine_eff" in g else g.workers < 0
+            # a round without a check (--no-round-checks, or a bench.csv from before the
+            # column: NaN) is not in doubt for it
+            low = g.reindex(columns=["machine_eff"]).machine_eff < MACHINE_FULL
             doubt = low | g.repeat.isin(slow_repeats)
             re = g.round_efficiency * 100
             ax.plot([xpos(i, j)] * int((~doubt).sum()), re[~doubt], "o", color="k", ms=3.5,
@@ -250,11 +251,11 @@ def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
                 ax.plot([xpos(i, j)] * int(doubt.sum()), re[doubt], "o", mfc="none", mec="red",
                         ms=5, ls="none", label=once(doubt_label))
             top = max(top, float(np.nanmax(re, initial=0)) + 8)
-        if "machine_eff" in here:
-            checks = here[here.workers > 1].groupby(["workers", "repeat"]).machine_eff.first().dropna()
-            if len(checks):
-                ax.plot([i - 0.45] * len(checks), checks.values * 100, "_", color="k", ms=12, mew=1.5,
-                        ls="none", label=once("machine check before each round (the ceiling)"))
+        checks = (here[here.workers > 1].reindex(columns=["workers", "repeat", "machine_eff"])
+                  .groupby(["workers", "repeat"]).machine_eff.first().dropna())
+        if len(checks):
+            ax.plot([i - 0.45] * len(checks), checks.values * 100, "_", color="k", ms=12, mew=1.5,
+                    ls="none", label=once("machine check before each round (the ceiling)"))
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.set_ylabel("parallel efficiency (%)\nbars: from the medians", fontsize=8)
     ax.set_ylim(0, min(top, 150))
