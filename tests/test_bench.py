@@ -48,6 +48,8 @@ def test_bench_runs_both_engines_and_writes_its_files(bench):
     assert share["reference"] == 0.0 and math.isnan(share["liggghts"])
     for path in ("bench.md", "bench.png", "machine_check.csv"):
         assert (out / path).stat().st_size > 0, path
+    # bench.md shows the plot beside its table, by a path relative to it
+    assert "![throughput and efficiency](bench.png)" in (out / "bench.md").read_text()
 
 
 def test_bench_rates_come_from_the_runs_own_loop_times(bench):

@@ -36,10 +36,13 @@ def main(args) -> int:
                       round_checks=args.round_checks)
     md = "".join(f"{line}\n\n" for line in [f"Machine: {machine_line()}", *bench_notes(table)])
     md += markdown_table(table) + "\n"
-    (Path(args.out) / "bench.md").write_text(md)
+    report = Path(args.out) / "bench.md"
+    report.write_text(md)  # before the plot: a plot that fails loses no table
     from ..plots_scaling import bench_plot
 
     png = bench_plot(table, Path(args.out) / "bench.png", title=f"lgh bench: dense lattice beds ({machine_line()})")
+    # the plot beside the table, as a scaling study's report.md has its speedup.png
+    report.write_text(md + f"\n![throughput and efficiency]({png.name})\n")
     print(md)
     print(Path(args.out) / "bench.csv")
     print(png)
