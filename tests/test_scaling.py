@@ -594,7 +594,7 @@ def test_bench_plot_draws_each_round_beside_its_machine_check(tmp_path):
     table = add_round_columns(pd.DataFrame(rows))
     configs = [("reference", "owner", 1), ("reference", "owner", 2)]
     fig, ax = plt.subplots()
-    bench_efficiency_panel(ax, table, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j)
+    bench_efficiency_panel(ax, table, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j, 0.4)
     # one bar, the 2-thread point's: median 18 M over 2 x median 10 M
     assert [round(p.get_height(), 9) for p in ax.patches] == [90.0]
     points = {ln.get_label(): ln for ln in ax.lines}
@@ -610,7 +610,7 @@ def test_bench_plot_draws_each_round_beside_its_machine_check(tmp_path):
     unchecked = table.assign(machine_eff=table.machine_eff.where((table.repeat == 0) | (table.workers == 1)),
                              machine_loop_s=table.machine_loop_s.where(table.repeat == 0))
     fig, ax = plt.subplots()
-    bench_efficiency_panel(ax, unchecked, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j)
+    bench_efficiency_panel(ax, unchecked, [(1000, "sliding")], configs, lambda i, j: i + 0.4 * j, 0.4)
     assert [ln.get_label() for ln in ax.lines if ln.get_label().startswith("hollow")] == []
     plt.close(fig)
     # the whole plot: the panel is drawn only where a point has several workers

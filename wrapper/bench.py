@@ -205,6 +205,26 @@ def add_round_columns(table: pd.DataFrame) -> pd.DataFrame:
     return table
 
 
+#: what identifies a point of a bench (its medians are over its rounds)
+POINT = ["particles", "model", "engine", "strategy", "workers"]
+
+
+def median_efficiency(table: pd.DataFrame) -> pd.Series:
+    """Each multi-worker point's efficiency from the medians: its median rate over n times
+    the median rate of the same bed, model, engine and strategy on 1 worker (indexed by
+    POINT; NaN where no 1-worker point ran).  bench.md's table and bench.png's lower
+    panel both read it."""
+    ok = table[(table.status == "ok")] if "status" in table else table
+    if "model" not in ok:
+        ok = ok.assign(model="sliding")
+    rate = ok.groupby(POINT, sort=False).particle_steps_per_s.median()
+    workers = rate.index.get_level_values("workers")
+    one = rate[workers == 1].droplevel("workers")
+    many = rate[workers > 1]
+    base = one.reindex(many.index.droplevel("workers")).to_numpy()
+    return many / base / many.index.get_level_values("workers")
+
+
 def bench_notes(table: pd.DataFrame) -> list[str]:
     """The sentences bench.md and ``lgh bench`` print above the table: the machine check
     before and after the runs, round by round, and the steal time (empty ones left out)."""
@@ -267,9 +287,11 @@ def markdown_table(table: pd.DataFrame) -> str:
              "efficiency (median, range) | gain over full model | "
              "peak RSS (MB) | runs (spread) | compile (s) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    effs = median_efficiency(table)
+
     def rate_of(r, **fixed):
         """Median rate of the row that matches ``r`` except in ``fixed`` (NaN if none ran)."""
-        key = {k: r[k] for k in ("particles", "model", "engine", "strategy", "workers")}
+        key = {k: r[k] for k in POINT}
         key.update(fixed)
         hit = med[np.logical_and.reduce([med[k] == v for k, v in key.items()])]
         return hit.particle_steps_per_s.iloc[0] if len(hit) else np.nan
@@ -278,8 +300,7 @@ def markdown_table(table: pd.DataFrame) -> str:
         # the LIGGGHTS baseline is its 1-rank row, whatever this row's strategy
         ratio = r.particle_steps_per_s / rate_of(r, engine="liggghts", strategy="mpi", workers=1)
         gain = r.particle_steps_per_s / rate_of(r, model="full")
-        eff = (r.particle_steps_per_s / rate_of(r, workers=1) / r.workers
-               if r.workers > 1 else np.nan)
+        eff = effs.get(tuple(r[k] for k in POINT), np.nan)
         lines.append(f"| {r.particles} | {r.model} | {r.engine} | {r.strategy} | {r.workers} | "
                      f"{r.particle_steps_per_s / 1e6:.2f} | {r.contact_steps_per_s / 1e6:.2f} | "
                      f"{_num(ratio, '.2f')} | {_num(100 * eff, '.0f', ' %')} | {_rounds_cell(r)} | "

@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .bench import ROUNDS_BY  # noqa: E402
+from .bench import ROUNDS_BY, median_efficiency  # noqa: E402
 from .machine_check import is_round  # noqa: E402
 from .plots import PHASE_COLORS  # noqa: E402
 from .scaling import (LOSSES, MACHINE_FULL, REPORT_PARALLEL_FRACTION, REPORT_SPEEDUP,  # noqa: E402
@@ -192,7 +192,7 @@ def bench_plot(table, path: Path, title: str) -> Path:
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(axis="y", alpha=0.3)
     if many:
-        bench_efficiency_panel(axs[1, 0], ok, groups, configs, xpos)
+        bench_efficiency_panel(axs[1, 0], ok, groups, configs, xpos, width)
         axs[1, 0].set_xticks(range(len(groups)), ticks)
         axs[1, 0].set_xlim(ax.get_xlim())
     fig.tight_layout()
@@ -201,9 +201,9 @@ def bench_plot(table, path: Path, title: str) -> Path:
     return path
 
 
-def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
-    """Each multi-worker point's efficiency, under its throughput bar: the bar from the
-    medians (median rate at n workers over n times the median at 1), a dot for each round
+def bench_efficiency_panel(ax, ok, groups, configs, xpos, width) -> None:
+    """Each multi-worker point's efficiency, under its throughput bar (``xpos(i, j)``,
+    ``width`` apart): the bar from the medians (bench.median_efficiency), a dot for each round
     (``round_efficiency``: against the 1-worker run of its own round), hollow where that
     round's machine check read below MACHINE_FULL at n workers or its machine ran more
     than SLOW_ROUND slower than in the bench's median round (scaling.slow_rounds, the rule
@@ -223,6 +223,7 @@ def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
     # the rounds the bench's note names slow (scaling.machine_speed_clause: against the
     # median over every bed's rounds)
     slow = set(slow_rounds(ok, [*ROUNDS_BY, "repeat"]).index)
+    effs = median_efficiency(ok)
     for i, (n, model) in enumerate(groups):
         here = ok[(ok.particles == n) & (ok.model == model)]
         slow_repeats = {r for (pn, pm, r) in slow if pn == n and pm == model}
@@ -230,12 +231,11 @@ def bench_efficiency_panel(ax, ok, groups, configs, xpos) -> None:
             if w == 1:
                 continue
             g = here[(here.engine == engine) & (here.strategy == strat) & (here.workers == w)]
-            one = here[(here.engine == engine) & (here.strategy == strat) & (here.workers == 1)]
-            if g.empty or one.empty:
+            eff = 100 * effs.get((n, model, engine, strat, w), np.nan)  # keyed by bench.POINT
+            if g.empty or np.isnan(eff):
                 continue
             c = COLORS.get((engine, strat), "tab:grey")
-            eff = g.particle_steps_per_s.median() / (w * one.particle_steps_per_s.median()) * 100
-            ax.bar(xpos(i, j), eff, 0.8 / max(1, len(configs)) * 0.92, color=c, alpha=0.45,
+            ax.bar(xpos(i, j), eff, width * 0.92, color=c, alpha=0.45,
                    hatch="//", edgecolor="k", lw=0.5)
             ax.text(xpos(i, j), 2, f"{eff:.0f} %", ha="center", va="bottom", fontsize=7)
             if "round_efficiency" not in g:
