@@ -40,6 +40,9 @@ def test_bench_runs_both_engines_and_writes_its_files(bench):
     # LIGGGHTS prints a deprecation WARNING on every run of this deck (thermo_temp): a
     # finished run's stderr is not its error
     assert set(table.error) == {""}, table.error.tolist()
+    # nor a run's warning (runs.DECK_WARNINGS), so bench.md names no warnings
+    assert set(table.warnings) == {""}, table.warnings.tolist()
+    assert "The runs warned" not in (out / "bench.md").read_text()
     # each run's steal time (wrapper.machine_check) is a share of the machine's CPU time
     assert table.steal_pct.between(0.0, 100.0).all(), table.steal_pct.tolist()
     assert "Steal time (/proc/stat" in (out / "bench.md").read_text()

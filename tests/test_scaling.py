@@ -100,6 +100,10 @@ def test_report_embeds_the_plot_and_names_the_machine(study):
     assert table.steal_pct.between(0.0, 100.0).all(), table.steal_pct.tolist()
     assert "Steal time (/proc/stat" in md and "steal_pct" in md
     assert "Fastest first, in particle-steps per second" in md
+    # no run warned (1 and 2 workers on this machine's cores; LIGGGHTS' warning about the
+    # deck's own thermo_temp change is not a run's warning: runs.DECK_WARNINGS)
+    assert (table.warnings.fillna("") == "").all() == (os.cpu_count() >= 2), table.warnings.tolist()
+    assert ("The runs warned" in md) == (os.cpu_count() < 2)
 
 
 def test_default_worker_counts_follow_the_machine():
@@ -616,3 +620,41 @@ def test_bench_plot_draws_each_round_beside_its_machine_check(tmp_path):
     # the whole plot: the panel is drawn only where a point has several workers
     assert bench_plot(table, tmp_path / "b.png", "t").stat().st_size > 0
     assert bench_plot(table[table.workers == 1], tmp_path / "one.png", "t").stat().st_size > 0
+
+
+def test_runs_warnings_are_named_point_by_point():
+    """A study's runs print nothing, so what a run warned of (run.json) must reach the
+    report: each warning once, with the points and how many of their runs gave it."""
+    from wrapper.scaling import WARNING_SEP, warnings_note
+
+    over = "3 threads on 2 cores: the threads share cores (oversubscribed)"
+    rows = [dict(engine="reference", strategy=s, workers=w, repeat=r,
+                 warnings=over if w == 3 and (s == "owner" or r == 0) else "")
+            for s in ("owner", "pair") for w in (1, 3) for r in (0, 1)]
+    rows.append(dict(engine="liggghts", strategy="mpi", workers=1, repeat=0,
+                     warnings=WARNING_SEP.join(["WARNING: a", "WARNING: b"])))
+    note = warnings_note(pd.DataFrame(rows))
+    assert note.count(over) == 1, note
+    assert f"reference owner x3 (2 of 2 runs), reference pair x3 (1 of 2 runs): {over}" in note
+    assert "liggghts mpi x1 (1 of 1 runs): WARNING: a; liggghts mpi x1 (1 of 1 runs): WARNING: b" in note
+    assert "x1 (" not in note.replace("liggghts mpi x1 (", "")  # the quiet points are not named
+    quiet = pd.DataFrame([dict(r, warnings="") for r in rows])
+    assert warnings_note(quiet) == "" and warnings_note(quiet.drop(columns="warnings")) == ""
+    # a bench's points are named with their bed
+    bench = pd.DataFrame([dict(rows[2], particles=10000, model="sliding")])
+    assert "10,000 reference owner x3 (1 of 1 runs)" in warnings_note(bench, by=["particles", "model"])
+
+
+def test_speedup_plot_marks_the_points_beyond_the_core_count():
+    import matplotlib.pyplot as plt
+
+    from wrapper.plots_scaling import mark_cores
+
+    table = pd.DataFrame(dict(workers=[1, 2, 4], cores=2, status="ok"))
+    for ok, lines in ((table, [2.5]), (table[table.workers <= 2], []),
+                      (table.drop(columns="cores"), [])):
+        fig, ax = plt.subplots()
+        mark_cores(ax, ok, ok)
+        marks = [ln for ln in ax.lines if "cores: more workers share them" in ln.get_label()]
+        assert [ln.get_xdata()[0] for ln in marks] == lines
+        plt.close(fig)

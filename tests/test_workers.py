@@ -91,3 +91,26 @@ def test_once_numba_started_its_limit_is_fixed():
     allow_threads(limit)  # within the limit: nothing to do
     with pytest.raises(LghError, match=f"at most {limit} in this process; set NUMBA_NUM_THREADS={limit + 1}"):
         allow_threads(limit + 1, "--threads")
+
+
+@pytest.mark.liggghts
+def test_more_ranks_than_cores_run_oversubscribed_with_a_warning(tmp_path):
+    """As with threads (above): mpirun gets --oversubscribe, and the run says its ranks
+    shared cores.  The deck's own deprecation warning (runs.DECK_WARNINGS) is in the
+    engine's log, but is not one of the run's warnings."""
+    ranks = (os.cpu_count() or 1) + 1
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    p = subprocess.run(lgh_command() + ["run", str(case), "--np", str(ranks),
+                                        "--out", str(tmp_path / "runs")],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert f"{ranks} ranks on {ranks - 1} cores" in p.stderr, p.stderr
+    assert "thermo_temp" not in p.stderr, p.stderr
+    run_dir = tmp_path / "runs" / os.path.basename(p.stdout.strip().splitlines()[-1])
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["status"] == "ok" and meta["workers"] == ranks
+    assert "--oversubscribe" in meta["command"]
+    assert [w for w in meta["warnings"] if "oversubscribe" in w], meta["warnings"]
+    assert not [w for w in meta["warnings"] if "thermo_temp" in w], meta["warnings"]
+    assert "Changing thermo_temp compute object" in (run_dir / "log.liggghts").read_text()

@@ -22,7 +22,7 @@ from .bedgen import count_contacts, lattice_bed, write_bed
 from .machine_check import (cpu_ticks, machine_check, outer_checks, report_line, round_figures,
                             steal_note, steal_pct)
 from .result import write_csv_atomic
-from .scaling import machine_round_note, round_name, round_ratio, spread
+from .scaling import machine_round_note, round_name, round_ratio, run_warnings, spread, warnings_note
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
@@ -120,7 +120,7 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     meta = json.loads((run_dirs[-1] / "run.json").read_text()) if run_dirs else {}
     status = meta.get("status", "failed")
     # the engine's stderr stands in for a missing error line only where the run failed:
-    # a finished run's stderr holds warnings (LIGGGHTS' deprecated thermo_temp), no error
+    # a finished run's stderr holds its warnings (printed by lgh run), no error
     error = meta.get("error") or ("" if status == "ok" else proc.stderr.strip()[-300:])
     return {"status": status, "error": error,
             "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
@@ -128,7 +128,7 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
             # owner strategy: the share of the bed on the threads' boundary (sim.parallel_profile)
             "boundary_share": (meta.get("parallel") or {}).get("boundary_share"),
             "peak_rss_mb": rss / 1024 if rss else None,
-            "run_dir": str(run_dirs[-1]) if run_dirs else None}
+            "run_dir": str(run_dirs[-1]) if run_dirs else None, "warnings": run_warnings(meta)}
 
 
 def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
@@ -227,8 +227,10 @@ def median_efficiency(table: pd.DataFrame) -> pd.Series:
 
 def bench_notes(table: pd.DataFrame) -> list[str]:
     """The sentences bench.md and ``lgh bench`` print above the table: the machine check
-    before and after the runs, round by round, and the steal time (empty ones left out)."""
+    before and after the runs, the runs' warnings, the check round by round, and the steal
+    time (empty ones left out)."""
     notes = [report_line(outer_checks(table.attrs.get("machine_check"))),
+             warnings_note(table, by=ROUNDS_BY),
              machine_round_note(add_round_columns(table), by=ROUNDS_BY, source="bench.csv"),
              steal_note(table)]
     return [n for n in notes if n]

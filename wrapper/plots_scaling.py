@@ -49,6 +49,7 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     ax.set_ylabel("speedup (median loop time, 1 worker / n)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
+    mark_cores(ax, ok, table)
     ax.legend(fontsize=6.5, loc="upper left")
     ax = axs[1]
     top = 115.0
@@ -80,6 +81,7 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
                   "dots: each run against its round's 1-worker run", fontsize=8)
     ax.set_ylim(0, min(top, 150))
     ax.grid(alpha=0.3)
+    mark_cores(ax, ok, table)
     ax.legend(fontsize=7)
     ax = axs[2]
     if len(prof):
@@ -106,6 +108,16 @@ def speedup_plot(table, prof, path: Path, title: str, check=None) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def mark_cores(ax, ok, table) -> None:
+    """Where a study ran more workers than the machine's cores (column ``cores``), a line
+    on ``ax`` between the core count and the next worker count: the points beyond it
+    share cores (their runs' warnings, in the report, say so too)."""
+    cores = int(table["cores"].iloc[0]) if "cores" in table and len(table) else 0
+    if cores and len(ok) and ok.workers.max() > cores:
+        ax.axvline(cores + 0.5, color="red", ls="-.", lw=1,
+                   label=f"{cores} cores: more workers share them")
 
 
 # neither a phase colour (PHASE_COLORS, the panel beside) nor an engine's

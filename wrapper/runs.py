@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -25,6 +26,16 @@ from .result import THERMO_COLUMNS, Result, empty_frame, write_json_atomic
 from .scene import Scene
 
 LOG_NAME = "log.liggghts"
+
+#: LIGGGHTS warnings that our own decks cause on purpose, and why each is harmless; they
+#: stay in the engine's log but are not a run's ``warnings`` (which ``lgh run`` prints
+#: and the study reports list): every run of every deck printed the first one
+DECK_WARNINGS = {
+    "Changing thermo_temp compute object":
+        "the deck's 'compute_modify thermo_temp dynamic yes', so that thermo's ke follows "
+        "the particles inserted and removed; LIGGGHTS calls modifying that compute "
+        "deprecated, which changes nothing in the values",
+}
 
 
 def run_dir_for(scene: Scene, engine_settings: dict, out: Path) -> tuple[Path, str]:
@@ -172,6 +183,12 @@ def _run_liggghts(run_dir: Path, deck_name: str, *, np: int, timeout: float | No
     log = parse_log_file(log_path) if log_path.exists() else None
     result = log_to_result(log, ex, meta, dt, expect_done=expect_done,
                            expect_discharge=expect_discharge, screen=run_dir / "screen.txt")
+    cores = os.cpu_count() or 1
+    if np > cores:
+        # as the reference solver says of threads (reference_solver.runner)
+        result.meta.setdefault("warnings", []).append(
+            f"{np} ranks on {cores} cores: the ranks share cores (mpirun --oversubscribe), "
+            f"so no speedup beyond {cores}x is possible")
     if ex.interrupted:
         result.write(run_dir)
         raise KeyboardInterrupt
@@ -207,7 +224,8 @@ def log_to_result(log: LogData | None, ex: Execution, meta: dict, dt: float | No
     error = None
     if log is not None:
         meta["engine_version"] = log.version or meta.get("engine_version")
-        meta["warnings"] = sorted(set(log.warnings))
+        meta["warnings"] = sorted({w for w in log.warnings
+                                   if not any(k in w for k in DECK_WARNINGS)})
         runs = log.runs
         meta["loop_s"] = float(runs["loop_s"].sum()) if len(runs) else 0.0
         meta["steps"] = int(runs["steps"].sum()) if len(runs) else 0

@@ -175,7 +175,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
                        status=m.get("status"), error=m.get("error"), wall_s=m.get("wall_s"),
                        loop_s=m.get("loop_s"), compile_s=m.get("compile_s", 0.0),
                        steps=m.get("steps"), steal_pct=stolen, run_dir=m.get("run_dir"),
-                       machine_eff=ceiling.get(p.workers, np.nan), machine_loop_s=alone)
+                       machine_eff=ceiling.get(p.workers, np.nan), machine_loop_s=alone,
+                       warnings=run_warnings(m))
             apr = m.get("atoms_per_rank")
             # LIGGGHTS' MPI load: the most atoms a rank held over the mean (1 = even split)
             row["mpi_imbalance"] = (apr["max"] * apr["procs"] / apr["atoms"]
@@ -202,6 +203,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     prof = pd.DataFrame(profiles)
     table = add_scaling_metrics(table, prof)
     table["machine"] = f"{platform.node()} {platform.machine()} {os.cpu_count()} cores"
+    table["cores"] = os.cpu_count() or 1  # speedup.png marks the points beyond it
     table["bed"] = bed_note
     write_csv_atomic(table, out / "scaling.csv")
     write_csv_atomic(prof, out / "profile.csv")
@@ -325,6 +327,40 @@ def round_note(med: pd.DataFrame, limit: float = ROUND_NOTE) -> str:
     return text
 
 
+#: how a run's warnings (run.json) are joined in the ``warnings`` column of scaling.csv
+#: and bench.csv
+WARNING_SEP = " | "
+
+
+def run_warnings(meta: dict) -> str:
+    """A run's warnings (its run.json's list) as one ``warnings`` cell."""
+    return WARNING_SEP.join(meta.get("warnings") or ())
+
+
+def warnings_note(table: pd.DataFrame, by=()) -> str:
+    """A sentence giving each warning the runs recorded (column ``warnings``) and the
+    points (``by`` + engine, strategy, workers) whose runs gave it, or ''.  ``lgh run``
+    prints a run's warnings; a study's runs print nothing, so without this an
+    oversubscribed point (more workers than cores) or an engine's warning was in the
+    run directories only."""
+    if "warnings" not in table:
+        return ""
+    keys = [*by, "engine", "strategy", "workers"]
+    seen: dict[str, list[str]] = {}
+    for point, g in table.groupby(keys, sort=False):
+        point = point if isinstance(point, tuple) else (point,)
+        name = " ".join(f"{v:,}" if k == "particles" else (f"x{v}" if k == "workers" else str(v))
+                        for k, v in zip(keys, point) if not (k == "model" and v == "sliding"))
+        cells = g["warnings"].fillna("").astype(str)
+        for w in dict.fromkeys(x for c in cells if c for x in c.split(WARNING_SEP)):
+            hits = int(cells.map(lambda c: w in c.split(WARNING_SEP)).sum())
+            seen.setdefault(w, []).append(f"{name} ({hits} of {len(g)} runs)")
+    if not seen:
+        return ""
+    return ("The runs warned (each run's run.json; column warnings): "
+            + "; ".join(f"{', '.join(points)}: {w}" for w, points in seen.items()) + ".")
+
+
 def fastest_note(med: pd.DataFrame) -> str:
     """A sentence ranking the points at each worker count by their median throughput, the
     fastest first (which engine and strategy to run a long job with), or '' for one point."""
@@ -440,11 +476,11 @@ def machine_speed_clause(table: pd.DataFrame, rounds: list[str], limit: float = 
 
 def study_notes(table: pd.DataFrame, med: pd.DataFrame, check: pd.DataFrame | None) -> list[str]:
     """The sentences a study's report and ``lgh scaling`` both print, in order: the machine
-    check before and after the runs, the repeats' spread, the efficiency round by round,
+    check before and after the runs, the runs' warnings, the repeats' spread, the efficiency round by round,
     the machine check round by round, the steal time, the ranking, the loss budget (empty
     ones left out)."""
-    notes = [report_line(outer_checks(check)), spread_note(med), round_note(med), machine_round_note(table),
-             steal_note(table), fastest_note(med), loss_note(med)]
+    notes = [report_line(outer_checks(check)), warnings_note(table), spread_note(med), round_note(med),
+             machine_round_note(table), steal_note(table), fastest_note(med), loss_note(med)]
     return [n for n in notes if n]
 
 

@@ -274,7 +274,7 @@ def run_stress(cases: list[Path], out: Path, *, engines=ENGINES, timeout: float 
             held, figures = False, f"check could not be evaluated: {type(err).__name__}: {err}"
         outcome = "ok" if held else "wrong"
         rows.append(dict(row, outcome=outcome, passed=outcome == spec.expect, figures=figures,
-                         message="; ".join(w for w in res.meta.get("warnings", []) if "thermo_temp" not in w)))
+                         message="; ".join(res.meta.get("warnings", []))))
     table = pd.DataFrame(rows, columns=CSV_COLUMNS)
     write_csv_atomic(table, out / "stress.csv")
     write_summary(table, out)
