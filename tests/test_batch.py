@@ -2,9 +2,11 @@
 point lists and run directories, dry runs that write nothing."""
 from __future__ import annotations
 
+import os
 import subprocess
 
 import jinja2
+import pandas as pd
 import pytest
 
 from helpers import ROOT, TEST_CASES, case_dict, lgh_command, mutate
@@ -237,3 +239,22 @@ def test_sweep_with_one_point_left_is_still_an_array(tiny, tmp_path):
     sub = submit(points, PROFILE, "test", out=tmp_path, dry_run=True)
     assert [o.skipped for o in sub.outcomes] == [True, False]
     assert "#SBATCH --array=0-0\n" in sub.script and sub.script.count("RUN_DIR=") == 1
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
+def test_atomic_writes_take_the_users_umask(tmp_path, mask):
+    """mkstemp made every table and run.json private (0600), unreadable to the user's
+    group on a shared project directory; they now get what any new file gets."""
+    import stat
+
+    from wrapper.result import write_csv_atomic, write_json_atomic
+
+    old = os.umask(mask)
+    try:
+        write_json_atomic({"a": 1}, tmp_path / "run.json")
+        write_csv_atomic(pd.DataFrame({"x": [1]}), tmp_path / "t.csv")
+        (tmp_path / "plain.txt").write_text("x")  # what the umask gives any file
+    finally:
+        os.umask(old)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
+    assert modes == {"run.json": 0o666 & ~mask, "t.csv": 0o666 & ~mask, "plain.txt": 0o666 & ~mask}

@@ -12,7 +12,8 @@ A run directory holds these files; comparisons only ever read them:
                   case_hash, and engine-specific extras.
 
 Files are written atomically (temporary name, then rename), so a killed run
-never leaves a half-written table.
+never leaves a half-written table, and with the permissions any other file the
+user makes gets (the umask), as the reports and plots beside them have.
 """
 from __future__ import annotations
 
@@ -70,11 +71,28 @@ class Result:
         )
 
 
+def _umask() -> int:
+    """This process's umask: from /proc on Linux (reading it there changes nothing), else
+    by setting and restoring it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_write_text(text: str, path: Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes the file private (0600): every table and run.json was unreadable to
+        # the user's group, on a cluster's shared project directory too
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
         os.replace(tmp, path)
