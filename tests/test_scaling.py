@@ -658,3 +658,20 @@ def test_speedup_plot_marks_the_points_beyond_the_core_count():
         marks = [ln for ln in ax.lines if "cores: more workers share them" in ln.get_label()]
         assert [ln.get_xdata()[0] for ln in marks] == lines
         plt.close(fig)
+
+
+def test_a_study_without_its_one_worker_run_is_refused_before_anything_runs(tmp_path, capsys):
+    """Every speedup, efficiency and Karp-Flatt figure is against the 1-worker run: without it
+    the study ran, printed NaN for all of them and a numpy warning ('All-NaN axis')."""
+    from wrapper.cli import main
+
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    for args, line in ((["--engine", "reference", "--threads", "4,2"], "--threads 2,4: a speedup study of "
+                        "reference needs its 1-worker run"),
+                       (["--np", "2", "--threads", "1,2"], "--np 2: a speedup study of liggghts needs")):
+        out = tmp_path / "out"
+        assert main(["scaling", str(case), *args, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert line in err and "nothing was run" in err, err
+        assert not out.exists()

@@ -132,6 +132,14 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     against the scene before anything runs; then no LIGGGHTS run is needed for a
     reference-only study."""
     out = Path(out)
+    for engine, workers in engines.items():
+        if 1 not in workers:
+            # every speedup, efficiency, Karp-Flatt fraction and Amdahl figure is against it
+            option = "--np" if engine == "liggghts" else "--threads"
+            listed = ",".join(map(str, sorted(set(workers))))
+            raise LghError(f"{option} {listed}: a speedup study of {engine} needs its 1-worker "
+                           f"run, against which every speedup and efficiency is measured; "
+                           f"add it (e.g. {option} 1,{listed}); nothing was run")
     if "reference" in engines:
         refuse_spinning_workers()
     if bed is None:
