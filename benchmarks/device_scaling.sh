@@ -83,7 +83,7 @@ run)
         "$py" -c "import numba, reference_solver; from numba.np.ufunc.parallel import _launch_threads; _launch_threads(); print('threading layer', numba.threading_layer())" || true
     } > "$out/machine.txt" 2>&1 || true
     cat "$out/machine.txt"
-    work=$(mktemp -d)  # fresh studies (lgh keeps finished runs of an out directory and skips them)
+    work=$(mktemp -d)  # studies of their own (lgh scaling measures every run anew in any case)
     for strategy in owner pair; do
         # a failed point makes lgh exit 1 after writing the study: keep what it wrote
         "$py" -c "import sys; from wrapper.cli import main; sys.exit(main(sys.argv[1:]))" \

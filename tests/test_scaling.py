@@ -384,6 +384,17 @@ def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, mo
     assert said in (tmp_path / "s" / "report.md").read_text()
     thermo = pd.read_csv(Path(table.run_dir.iloc[0]) / "thermo.csv")
     assert thermo.atoms.iloc[0] == read_bed(bed).n
+    # the same study again into the same folder measures every run anew: before, it
+    # reused the earlier runs' timings (made by other code, on another day's machine)
+    # beside a fresh machine check, and said nothing
+    first = {d: json.loads((Path(d) / "run.json").read_text())["started"] for d in table.run_dir}
+    again = run_scaling(scene, tmp_path / "s", engines={"reference": [1, 2]}, strategies=("owner",),
+                        repeats=2, steps=20, progress=False, bed=bed)
+    assert sorted(again.run_dir) == sorted(first)
+    for d in again.run_dir:
+        meta = json.loads((Path(d) / "run.json").read_text())
+        assert "skipped" not in meta and meta["started"] >= first[d], (d, meta["started"], first[d])
+    assert (again.loop_s != table.loop_s).all(), "the timings are an earlier study's"
 
 
 def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):

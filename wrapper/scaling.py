@@ -130,7 +130,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     up to its last settle (:func:`settled_bed`), or ``bed`` names one already made
     (a ``bed.dump`` of an earlier study or of a save stage), which is checked
     against the scene before anything runs; then no LIGGGHTS run is needed for a
-    reference-only study."""
+    reference-only study.  Every run is measured anew, also where ``out`` holds an earlier
+    study of the same points; only the settled bed is reused."""
     out = Path(out)
     for engine, workers in engines.items():
         if 1 not in workers:
@@ -176,7 +177,9 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             pdir = out / "points" / f"{p.engine}-{p.strategy}-{p.workers}-r{r}"
             kw = dict(np=p.workers) if p.engine == "liggghts" else dict(threads=p.workers, strategy=p.strategy)
             ticks = cpu_ticks()
-            res = run_scene(timed, p.engine, out=pdir, progress=progress, **kw)
+            # force: every run measured now, in its round, never an earlier study's run of
+            # the same point found in ``out`` (other code, perhaps, and another machine state)
+            res = run_scene(timed, p.engine, out=pdir, progress=progress, force=True, **kw)
             stolen = steal_pct(ticks, cpu_ticks())
             m = res.meta
             row = dict(engine=p.engine, strategy=p.strategy, workers=p.workers, repeat=r,
