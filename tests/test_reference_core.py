@@ -1203,3 +1203,23 @@ def test_each_kernel_compiles_once_a_signature():
                     twins.append(f"{name}.{fn_name}: {seen[plain]} and {sig}")
                 seen[plain] = sig
     assert not twins, twins
+
+
+def test_run_a_case_file_from_python(tmp_path):
+    """reference_solver.run: the issue's Python API, the run `lgh run --engine reference`
+    makes (same run directory, files and Result)."""
+    import reference_solver
+    from wrapper import load_scene, run_scene
+
+    from helpers import TEST_CASES
+
+    case = TEST_CASES / "tiny_hopper.toml"
+    res = reference_solver.run(case, threads=2, out=tmp_path)
+    assert res.ok and res.meta["workers"] == 2 and res.meta["engine"] == "reference"
+    run_dir = Path(res.meta["run_dir"])
+    for name in ("run.json", "thermo.csv", "discharge.csv", "timings.csv"):
+        assert (run_dir / name).stat().st_size > 0, name
+    assert len(res.discharge) and res.discharge.mass_out.iloc[-1] > 0
+    # the same run as the wrapper's: found and returned as it is, not run again
+    again = run_scene(load_scene(case), "reference", out=tmp_path, threads=2)
+    assert again.meta.get("skipped") and again.meta["run_dir"] == str(run_dir)
