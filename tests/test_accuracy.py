@@ -112,13 +112,18 @@ def test_impact_sweep_on_both_engines(tmp_path):
     assert res["recommendation"]["liggghts"] is not None and len(res["lines"]) == 2
     assert (tmp_path / "pareto.png").stat().st_size > 20_000
     assert "Recommendation" in (tmp_path / "report.html").read_text()
-    # a rerun skips every finished point (hash-named run directories)
-    run_accuracy("impact:t1_glass", tmp_path, knobs=knobs, max_error=0.01)
+    assert res["reused"] == "" and "found finished" not in (tmp_path / "report.html").read_text()
+    # a rerun skips every finished point (hash-named run directories), and says so: the
+    # cost axis then holds the loop times of the first invocation
+    again = run_accuracy("impact:t1_glass", tmp_path, knobs=knobs, max_error=0.01)
     sweep_csv = next(tmp_path.glob("sweep-*/sweep.csv"))
     summary = pd.read_csv(sweep_csv)
     assert summary[summary.status == "ok"].skipped.all()
     failed = summary[summary.status == "failed"]
     assert len(failed) == 1 and "skin" in json.dumps(list(failed.point))
+    said = f"{int(summary.skipped.sum())} of {len(summary)} runs were found finished in this folder"
+    assert again["reused"].startswith(said) and "--force measures every run anew" in again["reused"]
+    assert said in (tmp_path / "report.html").read_text()
 
 
 def test_whole_bed_packing_of_a_cone(tmp_path):

@@ -39,6 +39,7 @@ picks the cheapest setting within a stated error.
 from __future__ import annotations
 
 import html
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -407,8 +408,9 @@ def run_accuracy(spec: str, out: Path, *, knobs: dict | None = None, engines=ENG
     for p in planned:
         if p.point is not None:
             pts.setdefault(p.point.locate(out)[0], p.point)
-    if pts:
-        run_local(Sweep(list(pts.values()), out), timeout=timeout, progress=progress, force=force)
+    outcomes = (run_local(Sweep(list(pts.values()), out), timeout=timeout, progress=progress,
+                          force=force) if pts else [])
+    reused = reused_note(outcomes)
     base = base_setting(case.scene)
     table = evaluate(case, planned, out, base_dt=base["dt_fraction"])
     table["machine"] = machine_line()
@@ -421,9 +423,24 @@ def run_accuracy(spec: str, out: Path, *, knobs: dict | None = None, engines=ENG
 
     png = pareto_plot(points, pareto_front, out / "pareto.png",
                       title=f"{case.name}: error against loop time ({case.kind}; {machine_line()})", max_error=max_error)
-    write_report(case, table, points, lines, png, out, max_error)
+    write_report(case, table, points, lines, png, out, max_error, reused)
     return {"table": table, "points": points, "recommendation": rec, "max_error": max_error,
-            "lines": lines, "dir": out}
+            "lines": lines, "dir": out, "reused": reused}
+
+
+def reused_note(outcomes) -> str:
+    """A sentence on the runs an earlier invocation left finished in the folder (a sweep
+    keeps them and does not run them again), or '': their loop times, the cost axis, were
+    measured when they ran, perhaps on other code or on another machine state."""
+    old = [o for o in outcomes if o.skipped]
+    if not old:
+        return ""
+    started = sorted(json.loads((Path(o.run_dir) / "run.json").read_text()).get("started") or ""
+                     for o in old)
+    when = started[0] if started[0] == started[-1] else f"{started[0]} to {started[-1]}"
+    return (f"{len(old)} of {len(outcomes)} runs were found finished in this folder and not run "
+            f"again (started {when}): their loop times are from then, perhaps of other code or "
+            "another machine state; --force measures every run anew.")
 
 
 def machine_line() -> str:
@@ -433,7 +450,7 @@ def machine_line() -> str:
 
 
 def write_report(case: Case, table: pd.DataFrame, points: pd.DataFrame, lines: list[str], png: Path,
-                 out: Path, max_error: float) -> Path:
+                 out: Path, max_error: float, reused: str = "") -> Path:
     from .htmlpage import img_tag, page
 
     shown = points.drop(columns=["run_dir"]).copy()
@@ -444,7 +461,7 @@ def write_report(case: Case, table: pd.DataFrame, points: pd.DataFrame, lines: l
             f"{', '.join(HEADLINE[case.kind])} against "
             + ("Hertz theory of the true material" if case.kind == "impact"
                else "the finest time step of the same engine, beside the seed-to-seed spread (noise)")
-            + ".</p><h2>Recommendation</h2><pre>"
+            + "." + (f" {html.escape(reused)}" if reused else "") + "</p><h2>Recommendation</h2><pre>"
             + html.escape(f"cheapest setting within {max_error:.1%}:\n" + "\n".join(lines)) + "</pre>"
             + img_tag(png, "pareto") + "<h2>Runs</h2>" + shown.to_html(index=False, na_rep="–", float_format=lambda v: f"{v:.4g}"))
     path = out / "report.html"

@@ -49,6 +49,8 @@ def main(args) -> int:
                                                      if r.dangerous_builds == r.dangerous_builds and r.dangerous_builds else "")
         print(f"{r.engine:<9} {r.knob:<12} {str(r.knob_value):<8} {r.status:<8} {wall} error {err}{flags}"
               + (f"  {r.note}" if r.status != "ok" else ""))
+    if res["reused"]:
+        print(res["reused"])
     print(f"recommended (cheapest within {res['max_error']:.1%}):")
     for line in res["lines"]:
         print("  " + line)
