@@ -69,3 +69,25 @@ def test_bulk_flow_agrees(both):
     # trials here, and a systematic physics difference (e.g. friction or a wall
     # leak) shifts it by more.
     assert abs(na - nb) / na < 0.10, (na, nb)
+
+
+def test_a_compare_rerun_says_its_runs_are_earlier_ones(tmp_path):
+    """A compare (and make demo) into a folder holding its finished runs shows those runs'
+    figures, their speed too: it says so, per engine, as lgh run does."""
+    import warnings
+
+    from helpers import mini_hopper
+    from wrapper.compare import compare_scene
+
+    scene = scene_from_dict(mini_hopper(), source="mini_hopper")
+    with warnings.catch_warnings(record=True) as first:
+        warnings.simplefilter("always")
+        compare_scene(scene, tmp_path, progress=False)
+    assert not [w for w in first if "not run again" in str(w.message)]
+    with warnings.catch_warnings(record=True) as again:
+        warnings.simplefilter("always")
+        compare_scene(scene, tmp_path, progress=False)
+    said = sorted(str(w.message).split(":")[0] for w in again if "not run again" in str(w.message))
+    assert said == ["liggghts", "reference"], [str(w.message) for w in again]
+    assert all("particle_steps_per_s too, are from then" in str(w.message) for w in again
+               if "not run again" in str(w.message))

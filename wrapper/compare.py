@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -49,6 +50,13 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
             "reference": run_scene(sc, "reference", out=out / "runs", threads=threads,
                                    strategy=strategy, force=force, progress=progress),
         })
+    for res in per_seed:
+        for engine, r in res.items():
+            if r.meta.get("skipped"):
+                # its figures, the speed too, are that run's: say so, as lgh run does
+                warnings.warn(f"{engine}: already finished ok, not run again (--force reruns): "
+                              f"{r.meta.get('run_dir')}, started {r.meta.get('started')}; its "
+                              "figures, particle_steps_per_s too, are from then")
     seed_rates = None
     if seeds and len(seeds) > 1:
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
