@@ -686,3 +686,21 @@ def test_a_study_without_its_one_worker_run_is_refused_before_anything_runs(tmp_
         err = capsys.readouterr().err
         assert line in err and "nothing was run" in err, err
         assert not out.exists()
+
+
+def test_loss_panel_bars_end_at_100_with_a_loss_below_zero():
+    """A loss below zero (here outside the regions, -4 points: that part ran faster than on
+    one thread) was drawn as nothing, so the bar rose to 104 %; it is drawn hatched, down
+    from the others' top."""
+    import matplotlib.pyplot as plt
+
+    from wrapper.plots_scaling import loss_panel
+
+    ok = pd.DataFrame([dict(strategy="owner", workers=2, efficiency=0.95, loss_wait=0.08,
+                            loss_work=0.01, loss_outside=-0.04)])
+    fig, ax = plt.subplots()
+    loss_panel(ax, ok)
+    tops = [p.get_y() + p.get_height() for p in ax.patches]
+    assert max(tops) == pytest.approx(104.0) and tops[-1] == pytest.approx(100.0)
+    assert [p.get_hatch() for p in ax.patches] == [None, None, None, None, "///"]
+    plt.close(fig)

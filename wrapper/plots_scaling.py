@@ -126,7 +126,8 @@ LOSS_COLORS = {"loss_wait": "#f2c14e", "loss_work": "#5b5b5b", "loss_outside": "
 
 def loss_panel(ax, ok) -> None:
     """Stacked bars: each multi-thread reference point's efficiency and its losses
-    (wrapper.scaling.add_loss_budget), adding up to 100 %."""
+    (wrapper.scaling.add_loss_budget), adding up to 100 % (a loss below zero hatched,
+    down from the top of the others)."""
     rows = ok[ok.loss_wait.notna()] if "loss_wait" in ok else ok.iloc[0:0]
     ax.set_title("reference solver: where the efficiency went", fontsize=9)
     if rows.empty:
@@ -142,10 +143,18 @@ def loss_panel(ax, ok) -> None:
     names = {"loss_wait": "waiting at region ends", "loss_work": "slower work (same work, more time)",
              "loss_outside": "outside the regions (rebuilds, serial)"}
     for col in LOSSES:
-        # a loss below zero (work faster than on one thread) is drawn as nothing
         h = np.clip(med[col].values * 100, 0, None)
         ax.bar(labels, h, bottom=bottom, color=LOSS_COLORS[col], label=names[col])
         bottom = bottom + h
+    # a loss below zero (that part faster than on one thread: a round's 1-thread run slowed,
+    # or caches that hold a thread's half and not the whole) is drawn hatched, down from the
+    # top of the others, so that each bar still ends at 100 %
+    for col in LOSSES:
+        h = np.clip(med[col].values * 100, None, 0)
+        if (h < 0).any():
+            ax.bar(labels, h, bottom=bottom, facecolor="white", edgecolor=LOSS_COLORS[col],
+                   hatch="///", label="below zero (hatched; edge: which loss)")
+            bottom = bottom + h
     ax.axhline(100, color="k", ls=":", lw=1)
     ax.set_ylabel("share of n threads' time (%)")
     ax.set_ylim(0, 140)
