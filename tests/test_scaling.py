@@ -395,6 +395,27 @@ def test_a_given_bed_runs_a_reference_study_without_liggghts(study, tmp_path, mo
         meta = json.loads((Path(d) / "run.json").read_text())
         assert "skipped" not in meta and meta["started"] >= first[d], (d, meta["started"], first[d])
     assert (again.loop_s != table.loop_s).all(), "the timings are an earlier study's"
+    # interrupted at its third run (Ctrl-C): its first two runs are in scaling.csv, and
+    # nothing of the finished study before it is left beside them
+    import wrapper.scaling as scaling_mod
+
+    calls = []
+
+    def interrupted(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real_run_scene(*a, **k)
+    real_run_scene = scaling_mod.run_scene
+    monkeypatch.setattr(scaling_mod, "run_scene", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_scaling(scene, tmp_path / "s", engines={"reference": [1, 2]}, strategies=("owner",),
+                    repeats=2, steps=20, progress=False, bed=bed)
+    kept = pd.read_csv(tmp_path / "s" / "scaling.csv")
+    assert len(kept) == 2 and set(kept.status) == {"ok"}
+    assert not set(kept.loop_s) & set(again.loop_s)
+    for name in ("report.md", "report.html", "speedup.png", "profile.csv", "machine_check.csv"):
+        assert not (tmp_path / "s" / name).exists(), name
 
 
 def test_a_bad_bed_is_refused_before_anything_runs(study, tmp_path, capsys):

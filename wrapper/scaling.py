@@ -118,6 +118,11 @@ def refuse_spinning_workers() -> None:
             "at a barrier, then sleeps) and rerun; nothing was run")
 
 
+#: what a study writes into its folder besides the runs (removed when the next one starts)
+STUDY_FILES = ("scaling.csv", "profile.csv", "machine_check.csv", "speedup.png", "report.md",
+               "report.html")
+
+
 def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strategies=("owner",),
                 repeats: int = 3, steps: int = 2000, progress=None,
                 bed: Path | None = None, round_checks: bool = True) -> pd.DataFrame:
@@ -131,7 +136,9 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     (a ``bed.dump`` of an earlier study or of a save stage), which is checked
     against the scene before anything runs; then no LIGGGHTS run is needed for a
     reference-only study.  Every run is measured anew, also where ``out`` holds an earlier
-    study of the same points; only the settled bed is reused."""
+    study of the same points; only the settled bed is reused.  The earlier study's tables and
+    report are removed when the runs start, and ``scaling.csv`` holds the runs so far after
+    each one, so an interrupted study leaves what it measured and nothing of the last one."""
     out = Path(out)
     for engine, workers in engines.items():
         if 1 not in workers:
@@ -162,6 +169,10 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             for w in workers:
                 points.append(Point(engine, strat, w))
     rows, profiles = [], []
+    # an earlier study's tables and report would sit beside this one's runs (which replace
+    # its runs, point by point) until this one ends, and for good if it is interrupted
+    for name in STUDY_FILES:
+        (out / name).unlink(missing_ok=True)
     counts = sorted({p.workers for p in points})
     checks = [machine_check(counts, "before")]
     # repeats outermost (round robin over the points): a slow spell of a shared machine
@@ -204,6 +215,8 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
             n = res.thermo["atoms"].mean() if len(res.thermo) else float("nan")
             row["particle_steps_per_s"] = (row["steps"] or 0) * n / row["loop_s"] if row["loop_s"] else np.nan
             rows.append(row)
+            # the runs so far (as lgh bench does): an interrupted study keeps what it measured
+            write_csv_atomic(pd.DataFrame(rows), out / "scaling.csv")
             if res.ok:
                 for _, t in res.timings.iterrows():
                     profiles.append(dict(engine=p.engine, strategy=p.strategy, workers=p.workers,
