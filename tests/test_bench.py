@@ -128,3 +128,22 @@ def test_bench_round_checks_can_be_left_out_from_the_command_line(monkeypatch, t
     assert main([*args, "--no-round-checks"]) == 0
     assert main(args) == 0
     assert seen == [False, True]
+
+
+def test_an_interrupted_bench_leaves_no_earlier_report_beside_its_runs(tmp_path, monkeypatch):
+    """The last bench's bench.md and bench.png stayed beside a new bench's runs when that one
+    was interrupted; they are removed when its runs start."""
+    import wrapper.bench as bench_mod
+
+    out = tmp_path / "bench"
+    out.mkdir()
+    for name in ("bench.csv", "bench.md", "bench.png", "machine_check.csv"):
+        (out / name).write_text("an earlier bench's\n")
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(bench_mod, "run_point", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        bench_mod.run_bench(out, sizes=(500,), workers=(1,), repeats=1, steps=20,
+                            engines=("reference",), strategies=("owner",))
+    assert not [p.name for p in out.iterdir() if p.suffix in (".csv", ".md", ".png")]

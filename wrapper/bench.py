@@ -144,6 +144,10 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
     worker, NaN where its round had no check)."""
     out = Path(out)
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
+    # the last bench's table, report and plot would sit beside this one's runs until it ends,
+    # and for good if it is interrupted (bench.csv then holds the runs so far)
+    for name in ("bench.csv", "bench.md", "bench.png", "machine_check.csv"):
+        (out / name).unlink(missing_ok=True)
     checks = [machine_check(workers, "before")]
     each_round = round_checks and max(workers) > 1  # one worker: its figure is 1 by definition
     rows, done = [], 0
