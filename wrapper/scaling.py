@@ -118,6 +118,19 @@ def refuse_spinning_workers() -> None:
             "at a barrier, then sleeps) and rerun; nothing was run")
 
 
+def need_one_worker(engines: dict[str, list[int]]) -> None:
+    """Stop a study, before anything runs, whose worker list for an engine lacks 1: every
+    speedup, efficiency, Karp-Flatt fraction and Amdahl figure is against that run (without
+    it the study ran and printed NaN for all of them)."""
+    for engine, workers in engines.items():
+        if 1 not in workers:
+            option = "--np" if engine == "liggghts" else "--threads"
+            listed = ",".join(map(str, sorted(set(workers))))
+            raise LghError(f"{option} {listed}: a speedup study of {engine} needs its 1-worker "
+                           f"run, against which every speedup and efficiency is measured; "
+                           f"add it (e.g. {option} 1,{listed}); nothing was run")
+
+
 #: what a study writes into its folder besides the runs (removed when the next one starts)
 STUDY_FILES = ("scaling.csv", "profile.csv", "machine_check.csv", "speedup.png", "report.md",
                "report.html")
@@ -140,14 +153,7 @@ def run_scaling(scene: Scene, out: Path, *, engines: dict[str, list[int]], strat
     report are removed when the runs start, and ``scaling.csv`` holds the runs so far after
     each one, so an interrupted study leaves what it measured and nothing of the last one."""
     out = Path(out)
-    for engine, workers in engines.items():
-        if 1 not in workers:
-            # every speedup, efficiency, Karp-Flatt fraction and Amdahl figure is against it
-            option = "--np" if engine == "liggghts" else "--threads"
-            listed = ",".join(map(str, sorted(set(workers))))
-            raise LghError(f"{option} {listed}: a speedup study of {engine} needs its 1-worker "
-                           f"run, against which every speedup and efficiency is measured; "
-                           f"add it (e.g. {option} 1,{listed}); nothing was run")
+    need_one_worker(engines)
     if "reference" in engines:
         refuse_spinning_workers()
     if bed is None:

@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, mod in COMMANDS.items():
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
-        p.set_defaults(func=mod.main)
+        p.set_defaults(func=mod.main, check=getattr(mod, "check_args", None))
     return parser
 
 
@@ -56,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.showwarning = _warning_line
     try:
+        if args.check is not None:  # a command's own checks of its arguments, before all else
+            args.check(args)
         # reference threads asked for (bench: --workers are ranks and threads), before numba starts
         for option in ("threads", "workers"):
             asked = getattr(args, option, None)

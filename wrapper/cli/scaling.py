@@ -1,7 +1,7 @@
 import os
 from pathlib import Path
 
-from ..scaling import median_table, run_scaling, study_notes
+from ..scaling import median_table, need_one_worker, run_scaling, study_notes
 from ..scene import load_scene
 from .args import add_round_checks, count, counts
 
@@ -38,11 +38,20 @@ def add_arguments(p):
     add_round_checks(p)
 
 
+def engines_asked(args) -> dict[str, list[int]]:
+    """The worker counts of each engine the command line asks for."""
+    return {e: (args.np if e == "liggghts" else args.threads) or default_workers(os.cpu_count() or 1)
+            for e in args.engine or ("liggghts", "reference")}
+
+
+def check_args(args) -> None:
+    """Before anything, numba's thread limit included (cli.main): a list without 1."""
+    need_one_worker(engines_asked(args))
+
+
 def main(args) -> int:
     scene = load_scene(args.case)
-    engines = {}
-    for e in args.engine or ("liggghts", "reference"):
-        engines[e] = (args.np if e == "liggghts" else args.threads) or default_workers(os.cpu_count() or 1)
+    engines = engines_asked(args)
     out = Path(args.out or f"runs/scaling-{scene.name}")
     table = run_scaling(scene, out, engines=engines, strategies=tuple(args.strategy or ("owner", "pair")),
                         repeats=args.repeats, steps=args.steps, bed=args.bed,
