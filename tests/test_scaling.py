@@ -694,8 +694,14 @@ def test_speedup_plot_marks_the_points_beyond_the_core_count():
 
 def test_a_study_without_its_one_worker_run_is_refused_before_anything_runs(tmp_path, capsys):
     """Every speedup, efficiency and Karp-Flatt figure is against the 1-worker run: without it
-    the study ran, printed NaN for all of them and a numpy warning ('All-NaN axis')."""
+    the study ran, printed NaN for all of them and a numpy warning ('All-NaN axis').
+    This comes before numba's thread limit is checked (cli.main): in a process where numba
+    runs already, 4 threads on 2 cores would otherwise be refused for that."""
+    from numba.np.ufunc.parallel import _launch_threads
+
     from wrapper.cli import main
+
+    _launch_threads()  # numba started with its limit, as in the suite's process
 
     case = tmp_path / "mini.toml"
     case.write_text(to_toml(mini_hopper()))
