@@ -23,8 +23,8 @@ def run(scene, threads: int = 1, strategy: str = "owner", *, out: str | Path = "
     """Run a scene (a ``wrapper.Scene``, or the path of its case file) on this solver, as
     ``lgh run CASE --engine reference --threads N`` does: the run directory under ``out``
     (``run.json``, ``thermo.csv``, ``discharge.csv``, ``timings.csv``, and VTK dumps when
-    the scene asks for them), the same one a LIGGGHTS run of the scene gets beside it;
-    returns its ``wrapper.Result``.  An identical earlier run that finished ok is returned
+    the scene asks for them, in the same schema as a LIGGGHTS run's), the very directory
+    that command makes; returns its ``wrapper.Result``.  An identical earlier run that finished ok is returned
     as it is unless ``force``."""
     from wrapper.runs import run_scene
     from wrapper.scene import load_scene
