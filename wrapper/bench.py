@@ -131,6 +131,11 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
             "run_dir": str(run_dirs[-1]) if run_dirs else None, "warnings": run_warnings(meta)}
 
 
+#: what a bench writes into its folder besides its beds and runs (lgh bench writes the last
+#: two; removed when the next bench starts, as scaling.STUDY_FILES)
+BENCH_FILES = ("bench.csv", "machine_check.csv", "bench.md", "bench.png")
+
+
 def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats: int = 3,
               engines=("liggghts", "reference"), strategies=("owner", "pair"),
               pstep_budget: float = 2e7, models=("sliding",), steps: int | None = None,
@@ -146,7 +151,7 @@ def run_bench(out: Path, sizes=(10_000, 100_000, 900_000), workers=None, repeats
     workers = sorted(set(workers or (1, os.cpu_count() or 1)))
     # the last bench's table, report and plot would sit beside this one's runs until it ends,
     # and for good if it is interrupted (bench.csv then holds the runs so far)
-    for name in ("bench.csv", "bench.md", "bench.png", "machine_check.csv"):
+    for name in BENCH_FILES:
         (out / name).unlink(missing_ok=True)
     checks = [machine_check(workers, "before")]
     each_round = round_checks and max(workers) > 1  # one worker: its figure is 1 by definition

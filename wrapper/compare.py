@@ -20,7 +20,7 @@ from .errors import LghError
 from .htmlpage import markdown_to_html, page
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import write_csv_atomic
-from .runs import run_scene
+from .runs import reused_line, run_scene
 from .scene import Scene
 
 
@@ -54,9 +54,8 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
         for engine, r in res.items():
             if r.meta.get("skipped"):
                 # its figures, the speed too, are that run's: say so, as lgh run does
-                warnings.warn(f"{engine}: already finished ok, not run again (--force reruns): "
-                              f"{r.meta.get('run_dir')}, started {r.meta.get('started')}; its "
-                              "figures, particle_steps_per_s too, are from then")
+                warnings.warn(f"{engine}: {reused_line(r.meta)}; its figures, particle_steps_per_s "
+                              "too, are from then")
     seed_rates = None
     if seeds and len(seeds) > 1:
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}

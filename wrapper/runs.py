@@ -76,6 +76,13 @@ def start_run_dir(scene: Scene, settings: dict, out: Path, *, status: str = "run
     return run_dir, case_hash, meta
 
 
+def reused_line(meta: dict) -> str:
+    """What a command says of a run it found finished ok and did not run again
+    (``meta['skipped']``, :func:`run_scene`): its figures are from when it ran."""
+    return (f"already finished ok, not run again (--force reruns): {meta.get('run_dir')}, "
+            f"started {meta.get('started')}")
+
+
 def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"), np: int = 1,
               threads: int = 1, strategy: str = "owner", force: bool = False,
               timeout: float | None = None, progress: bool | None = None,

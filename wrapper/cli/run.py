@@ -3,7 +3,7 @@ from pathlib import Path
 
 from ..errors import ProfileError, RunFailed
 from ..profiles import LocalProfile, get_profile
-from ..runs import run_scene
+from ..runs import reused_line, run_scene
 from ..scene import load_scene
 from .args import count
 from .profiles import add_profiles_argument
@@ -43,7 +43,7 @@ def main(args) -> int:
 def report(res) -> None:
     m = res.meta
     if m.get("skipped"):
-        print(f"already finished ok (use --force to rerun): {m['run_dir']}")
+        print(reused_line(m))
     if not res.ok:
         raise RunFailed(f"{m.get('engine')} run failed: {m.get('error')} (see {m['run_dir']})")
     d = res.discharge
