@@ -24,8 +24,8 @@ def run(scene, threads: int = 1, strategy: str = "owner", *, out: str | Path = "
     ``lgh run CASE --engine reference --threads N`` does: the run directory under ``out``
     (``run.json``, ``thermo.csv``, ``discharge.csv``, ``timings.csv``, and VTK dumps when
     the scene asks for them, in the same schema as a LIGGGHTS run's), the very directory
-    that command makes; returns its ``wrapper.Result``.  An identical earlier run that finished ok is returned
-    as it is unless ``force``."""
+    that command makes; returns its ``wrapper.Result``.  An identical earlier run that
+    finished ok is returned as it is unless ``force``."""
     from wrapper.runs import run_scene
     from wrapper.scene import load_scene
     from wrapper.workers import allow_threads

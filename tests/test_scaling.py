@@ -674,7 +674,7 @@ def test_runs_warnings_are_named_point_by_point():
     assert warnings_note(quiet) == "" and warnings_note(quiet.drop(columns="warnings")) == ""
     # a bench's points are named with their bed
     bench = pd.DataFrame([dict(rows[2], particles=10000, model="sliding")])
-    assert "10,000 reference owner x3 (1 of 1 runs)" in warnings_note(bench, by=["particles", "model"])
+    assert "10000 sliding reference owner x3 (1 of 1 runs)" in warnings_note(bench, by=["particles", "model"])
 
 
 def test_speedup_plot_marks_the_points_beyond_the_core_count():

@@ -357,6 +357,12 @@ def round_note(med: pd.DataFrame, limit: float = ROUND_NOTE) -> str:
     return text
 
 
+def point_name(key) -> str:
+    """How the reports name a point from its group key, the worker count last:
+    ``reference owner x2``, or with a bench's bed first, ``500 sliding reference owner x2``."""
+    return " ".join(str(k) for k in key[:-1]) + f" x{key[-1]}"
+
+
 #: how a run's warnings (run.json) are joined in the ``warnings`` column of scaling.csv
 #: and bench.csv
 WARNING_SEP = " | "
@@ -375,12 +381,9 @@ def warnings_note(table: pd.DataFrame, by=()) -> str:
     run directories only."""
     if "warnings" not in table:
         return ""
-    keys = [*by, "engine", "strategy", "workers"]
     seen: dict[str, list[str]] = {}
-    for point, g in table.groupby(keys, sort=False):
-        point = point if isinstance(point, tuple) else (point,)
-        name = " ".join(f"{v:,}" if k == "particles" else (f"x{v}" if k == "workers" else str(v))
-                        for k, v in zip(keys, point) if not (k == "model" and v == "sliding"))
+    for key, g in table.groupby([*by, "engine", "strategy", "workers"], sort=False):
+        name = point_name(key)
         cells = g["warnings"].fillna("").astype(str)
         for w in dict.fromkeys(x for c in cells if c for x in c.split(WARNING_SEP)):
             hits = int(cells.map(lambda c: w in c.split(WARNING_SEP)).sum())
@@ -436,7 +439,7 @@ def machine_round_note(table: pd.DataFrame, full: float = MACHINE_FULL, by=(),
               for w, g in per_round.groupby(level="workers")]
     parts = []
     for key, g in ok.groupby([*by, "engine", "strategy", "workers"], sort=False):
-        name = " ".join(str(k) for k in key[:-1]) + f" x{key[-1]}"
+        name = point_name(key)
         good = g[g.machine_eff >= full].round_efficiency.dropna()
         if good.empty:
             parts.append(f"{name}: no such round")
