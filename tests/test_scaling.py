@@ -718,7 +718,7 @@ def test_a_study_without_its_one_worker_run_is_refused_before_anything_runs(tmp_
 def test_loss_panel_bars_end_at_100_with_a_loss_below_zero():
     """A loss below zero (here outside the regions, -4 points: that part ran faster than on
     one thread) was drawn as nothing, so the bar rose to 104 %; it is drawn hatched, down
-    from the others' top."""
+    from the others' top, and unfilled (a white fill hid the waiting it overlapped)."""
     import matplotlib.pyplot as plt
 
     from wrapper.plots_scaling import loss_panel
@@ -730,4 +730,6 @@ def test_loss_panel_bars_end_at_100_with_a_loss_below_zero():
     tops = [p.get_y() + p.get_height() for p in ax.patches]
     assert max(tops) == pytest.approx(104.0) and tops[-1] == pytest.approx(100.0)
     assert [p.get_hatch() for p in ax.patches] == [None, None, None, None, "///"]
+    # unfilled: the losses it cancels stay visible under the hatching
+    assert ax.patches[-1].get_facecolor()[3] == 0.0
     plt.close(fig)

@@ -148,11 +148,13 @@ def loss_panel(ax, ok) -> None:
         bottom = bottom + h
     # a loss below zero (that part faster than on one thread: a round's 1-thread run slowed,
     # or caches that hold a thread's half and not the whole) is drawn hatched, down from the
-    # top of the others, so that each bar still ends at 100 %
+    # top of the others, so that each bar still ends at 100 %; unfilled, so that the parts it
+    # cancels still show under it (hopper_seed, session 28: a white fill hid 6 points of
+    # waiting)
     for col in LOSSES:
         h = np.clip(med[col].values * 100, None, 0)
         if (h < 0).any():
-            ax.bar(labels, h, bottom=bottom, facecolor="white", edgecolor=LOSS_COLORS[col],
+            ax.bar(labels, h, bottom=bottom, facecolor="none", edgecolor=LOSS_COLORS[col],
                    hatch="///", label="below zero (hatched; edge: which loss)")
             bottom = bottom + h
     ax.axhline(100, color="k", ls=":", lw=1)
