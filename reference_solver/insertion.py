@@ -21,6 +21,9 @@ class InsertionError(RuntimeError):
 
 #: region kinds of :func:`_place`
 BOX, CYLINDER = 0, 1
+#: the most cells of the insertion grid (one int64 each: 512 MB), so that a region vast
+#: against its particles is refused with its sizes rather than exhausting memory
+MAX_GRID_CELLS = 1 << 26
 
 
 def _region_params(region, radii: np.ndarray) -> tuple[int, np.ndarray]:
@@ -178,7 +181,14 @@ def insert_spheres(region, radii: list[float], number_fractions: list[float], *,
     blo, bhi = _region_box(region)
     glo = np.array([int(v // cell) - 2 for v in blo], np.int64)
     gdim = np.array([int(v // cell) + 3 for v in bhi], np.int64) - glo
-    head = np.full(int(np.prod(gdim)), -1, np.int64)
+    n_cells = int(np.prod(gdim.astype(float)))  # float: no int64 overflow on the way
+    if n_cells > MAX_GRID_CELLS:
+        raise InsertionError(
+            f"insertion region of {bhi[0] - blo[0]:g} x {bhi[1] - blo[1]:g} x {bhi[2] - blo[2]:g} m "
+            f"is {n_cells:.3g} cells of {cell:g} m (the largest particle's diameter), over the "
+            f"{MAX_GRID_CELLS:.3g} ({MAX_GRID_CELLS * 8 >> 20} MB) the insertion grid may take: "
+            f"use a smaller region")
+    head = np.full(n_cells, -1, np.int64)
     n0 = len(ex_rad)
     xyz = np.empty((n0 + len(wanted), 3))
     rad = np.empty(n0 + len(wanted))

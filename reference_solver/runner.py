@@ -39,7 +39,7 @@ from wrapper.scene import (
 
 from . import _jit
 from .errors import SimulationError
-from .insertion import insert_spheres
+from .insertion import InsertionError, insert_spheres
 
 AXES = {"x": 0, "y": 1, "z": 2}
 PHASES = ("pair", "walls", "neigh", "integrate", "output", "other")
@@ -313,7 +313,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         sim, walls = build_simulation(scene, threads=threads, strategy=strategy)
         rec = _Recorder(scene, sim, run_dir, bar)
         run_stages(scene, sim, walls, rec, meta)
-    except SimulationError as err:
+    except (SimulationError, InsertionError) as err:
         error = f"reference solver stopped: {err}"
     except KeyboardInterrupt:
         error = "interrupted by the user"

@@ -4,12 +4,16 @@ first, the same placements for the same seed, fewer than asked (never an overlap
 the region is too full, and a clear refusal of a region thinner than a sphere."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from reference_solver.insertion import InsertionError, insert_spheres
+from wrapper.runs import run_scene
+from wrapper.scene import scene_from_dict
 
 BOX = SimpleNamespace(kind="box", lo=(-0.01, -0.012, 0.0), hi=(0.01, 0.011, 0.02))
 CYLINDER = SimpleNamespace(kind="cylinder", center=(0.001, -0.002), radius=0.01, z_min=0.0,
@@ -109,3 +113,35 @@ def test_particles_already_there_are_avoided():
 def test_a_region_thinner_than_a_sphere_is_refused(region, why):
     with pytest.raises(InsertionError, match=why):
         insert_spheres(region, [0.0005], [1.0], seed=1, count=3)
+
+
+def test_a_region_too_vast_for_the_grid_is_refused_with_its_sizes():
+    # 2 m cube of 0.1 mm beads: (2 / 2e-4)^3 = 1e12 cells of the placement grid, 8 TB;
+    # refused before any memory is taken, naming the region and the cell
+    vast = SimpleNamespace(kind="box", lo=(-1.0, -1.0, 0.0), hi=(1.0, 1.0, 2.0))
+    with pytest.raises(InsertionError, match=r"2 x 2 x 2 m is 1e\+12 cells of 0.0002 m"):
+        insert_spheres(vast, [1e-4], [1.0], seed=1, count=10)
+
+
+def test_a_run_whose_fill_is_refused_is_recorded_failed_with_the_reason(tmp_path):
+    # the same refusal inside a run: a failed run with the insertion's line in run.json and
+    # the Result (it was a traceback, and run.json stayed "running"); no step is compiled
+    glass = {"density": 2500.0, "youngs_modulus": 5e7, "poisson_ratio": 0.25}
+    scene = scene_from_dict({
+        "name": "vast_layer", "domain": {"lo": [-1.0, -1.0, 0.0], "hi": [1.0, 1.0, 0.01]},
+        "materials": {"glass": glass},
+        "contacts": [{"materials": ["glass", "glass"], "restitution": 0.6, "friction": 0.5}],
+        "particles": {"material": "glass", "size": {"kind": "constant", "radius": 1e-4}},
+        "walls": [{"kind": "plane", "name": "floor", "material": "glass", "axis": "z",
+                   "position": 0.0}],
+        "stages": [{"kind": "fill", "count": 10, "region": {
+            "kind": "box", "lo": [-0.99, -0.99, 0.0002], "hi": [0.99, 0.99, 0.002]}},
+            {"kind": "run", "duration": 1e-4}],
+        "measure": {"thermo_interval": 5e-5},
+        "numerics": {"timestep_rayleigh_fraction": 0.2, "seed": 1}})
+    res = run_scene(scene, "reference", out=tmp_path, progress=False)
+    assert res.meta["status"] == "failed"
+    assert res.meta["error"].startswith("reference solver stopped: insertion region of 1.98 x "
+                                        "1.98 x 0.0018 m is 1.28e+09 cells")
+    on_disk = json.loads((Path(res.meta["run_dir"]) / "run.json").read_text())
+    assert on_disk["status"] == "failed" and on_disk["error"] == res.meta["error"]
