@@ -147,3 +147,53 @@ def test_an_interrupted_bench_leaves_no_earlier_report_beside_its_runs(tmp_path,
         bench_mod.run_bench(out, sizes=(500,), workers=(1,), repeats=1, steps=20,
                             engines=("reference",), strategies=("owner",))
     assert not [p.name for p in out.iterdir() if p.suffix in (".csv", ".md", ".png")]
+
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie (a dead child its parent, here init, has not reaped yet)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_a_bench_killed_alone_leaves_no_point_running():
+    # a parent standing in for `lgh bench`: it runs a point's process (bench.measured) around
+    # `sleep 300`; SIGKILL to the parent alone (no Ctrl-C to the group) must take the point's
+    # process and its command down with it, as it did not (a 900k point ran on for minutes)
+    import os
+    import signal
+    import sys
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c",
+                               "from wrapper.bench import measured; measured(['sleep', '300'])"],
+                              start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30  # the parent's imports (pandas, numpy) take ~1-2 s
+        sleeper = None
+        while sleeper is None and time.monotonic() < deadline:
+            for pid in (g for point in _children(parent.pid) for g in _children(point)):
+                if Path(f"/proc/{pid}/cmdline").read_bytes() == b"sleep\x00300\x00":
+                    sleeper = pid
+            time.sleep(0.05)
+        assert sleeper is not None, "the point's command never started"
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        # the kernel sends SIGTERM at once; 10 s only bounds a loaded machine's scheduling
+        deadline = time.monotonic() + 10
+        while _running(sleeper) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(sleeper), "the point's command outlived the killed bench"
+    finally:
+        if parent.poll() is None:
+            os.killpg(parent.pid, signal.SIGKILL)

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from .bedgen import count_contacts, lattice_bed, write_bed
+from .launch import die_with_parent
 from .machine_check import (cpu_ticks, machine_check, outer_checks, report_line, round_figures,
                             steal_note, steal_pct)
 from .result import write_csv_atomic
@@ -33,9 +34,26 @@ MODELS = {
     "sliding": dict(friction=0.5, wall_friction=0.4, rolling=None),
     "frictionless": dict(friction=0.0, wall_friction=0.0, rolling=None),
 }
-MEM_WRAPPER = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:]); "
-               "print('LGH_MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); "
+#: a point's process: runs its command and prints the command's peak memory; it and the
+#: command die with their parent (launch.die_with_parent: prctl PR_SET_PDEATHSIG = 1, SIGTERM
+#: = 15), so a bench killed alone (`kill PID`) leaves no point running on (it did: a 900k
+#: point ran on for minutes, writing into its run directory)
+MEM_WRAPPER = ("import ctypes, resource, subprocess, sys\n"
+               "def die_with_parent():\n"
+               "    try:\n"
+               "        ctypes.CDLL(None, use_errno=True).prctl(1, 15)\n"
+               "    except (OSError, AttributeError):\n"
+               "        pass\n"
+               "p = subprocess.run(sys.argv[1:], preexec_fn=die_with_parent)\n"
+               "print('LGH_MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
                "sys.exit(p.returncode)")
+
+
+def measured(cmd: list[str]) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in a point's process (MEM_WRAPPER): its output, exit code and a line
+    ``LGH_MAXRSS_KB n`` with its peak memory."""
+    return subprocess.run([sys.executable, "-c", MEM_WRAPPER, *cmd], capture_output=True,
+                          text=True, preexec_fn=die_with_parent)
 
 
 def bench_case(n: int, folder: Path, steps: int, model: str = "sliding") -> Path:
@@ -112,7 +130,7 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     cmd = [str(lgh), "run", str(case), "--engine", engine, "--out", str(out), "--force"]
     cmd += ["--np", str(workers)] if engine == "liggghts" else ["--threads", str(workers), "--strategy", strategy]
     ticks = cpu_ticks()
-    proc = subprocess.run([sys.executable, "-c", MEM_WRAPPER, *cmd], capture_output=True, text=True)
+    proc = measured(cmd)
     stolen = steal_pct(ticks, cpu_ticks())
     rss = next((int(line.split()[1]) for line in proc.stdout.splitlines()
                 if line.startswith("LGH_MAXRSS_KB")), None)

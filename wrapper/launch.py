@@ -107,7 +107,7 @@ def execute(command: list[str], cwd: Path, *, timeout: float | None = None,
     with open(cwd / "screen.txt", "wb") as screen:
         proc = subprocess.Popen(command, cwd=cwd, stdout=screen, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=env or mpi_env(),
-                                start_new_session=True, preexec_fn=_die_with_parent)
+                                start_new_session=True, preexec_fn=die_with_parent)
         try:
             while True:
                 try:
@@ -130,14 +130,15 @@ def execute(command: list[str], cwd: Path, *, timeout: float | None = None,
                      timed_out=timed_out, signal=sig, interrupted=interrupted)
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child, before exec: ask Linux to SIGTERM it when lgh dies.
 
     The engine runs in its own session (so Ctrl-C and timeouts can kill the
     whole MPI job), which also means a SIGKILLed lgh would leave it running,
     still writing into a run directory that a resumed sweep is about to
     recreate.  PR_SET_PDEATHSIG closes that gap; mpirun passes the SIGTERM
-    on to its ranks.  Elsewhere than Linux this does nothing.
+    on to its ranks.  ``lgh bench``'s point processes use it too.  Elsewhere than Linux
+    this does nothing.
     """
     try:
         import ctypes
