@@ -37,7 +37,8 @@ MODELS = {
 #: a point's process: runs its command and prints the command's peak memory; it and the
 #: command die with their parent (launch.die_with_parent: prctl PR_SET_PDEATHSIG = 1, SIGTERM
 #: = 15), so a bench killed alone (`kill PID`) leaves no point running on (it did: a 900k
-#: point ran on for minutes, writing into its run directory)
+#: point ran on for minutes, writing into its run directory).  The prctl is written out, not
+#: imported from wrapper.launch: importing the wrapper package (pandas) takes ~1 s a point
 MEM_WRAPPER = ("import ctypes, resource, subprocess, sys\n"
                "def die_with_parent():\n"
                "    try:\n"
