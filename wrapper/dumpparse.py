@@ -28,7 +28,7 @@ def read_dump(path: str | Path) -> pd.DataFrame:
             if len(body) < n:
                 break
             # numpy's C parser: the same doubles as float() (both round correctly), 6x faster
-            # (a 900k bed: 1.2 s against 7.4 s)
+            # (a 900k bed: 2.5 s against 6.8 s, session 28, as RESULTS.md says)
             data = np.loadtxt(body, dtype=float, ndmin=2) if n else np.empty((0, len(cols)))
             df = pd.DataFrame(data, columns=cols)
             df.insert(0, "step", step)
