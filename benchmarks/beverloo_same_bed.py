@@ -11,18 +11,20 @@ and that orifice, as ``lgh beverloo`` runs it), saves its bed and discharges it
 contact history (``load`` + ``open`` + ``discharge``).  That is nine discharges
 an engine for three seeds: three of its own fills, three of each bed it shares
 with the other engine.  The steady rates (``analysis.steady_rate``, as ``lgh
-beverloo`` takes them) go to ``same_bed.csv`` with, at the end, the mean, the
-standard deviation and the standard error of each engine's nine and the paired
-differences on the shared beds.  Finished runs are kept and skipped on rerun.
+beverloo`` takes them) go to ``same_bed.csv``; at the end the engines' means are
+judged as ``lgh compare --seeds`` judges seed means (``compare.seed_mean_row``: 2
+sigma of their difference), and the paired differences on the shared beds given.
+Finished runs are kept and skipped on rerun.
 
 Why: a granular discharge is chaotic, so two runs of the same bed on two engines
 are two realisations, not one trajectory; but a bed both engines discharge
 takes the packing (which insertion and settling make) out of the difference.
 Session 29 (2026-12-24, a 2-vCPU AMD EPYC Zen 3 VM, 31 min, one run at a time):
 7 diameters, seeds 4242 / 7 / 11: LIGGGHTS 83.60 +- 0.63 g/s (sd 1.90, n 9),
-reference 83.31 +- 0.34 g/s (sd 1.01, n 9), 0.35 % apart; on the shared beds
-LIGGGHTS minus reference -0.47 +- 0.80 g/s (six pairs).  The 2.2 % of the three
-own fills alone (session 28) was three realisations' chance.
+reference 83.31 +- 0.34 g/s (sd 1.01, n 9), 0.36 % apart (tolerance 1.71 %:
+agree); on the shared beds LIGGGHTS minus reference -0.47 +- 0.80 g/s (six
+pairs).  The 2.2 % of the three own fills alone (session 28) was three
+realisations' chance.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wrapper.analysis import steady_rate  # noqa: E402
 from wrapper.beverloo import orifice_scene  # noqa: E402
+from wrapper.compare import seed_mean_row  # noqa: E402
 from wrapper.result import write_csv_atomic  # noqa: E402
 from wrapper.runs import run_scene  # noqa: E402
 from wrapper.scene import load_scene, scene_from_dict  # noqa: E402
@@ -73,11 +76,13 @@ def discharge(base, seed: int, engine: str, out: Path, bed_from: str | None) -> 
 
 
 def summary(table: pd.DataFrame) -> str:
-    lines = []
-    for e in ENGINES:
-        v = table[table.engine == e].rate_g_s
-        lines.append(f"{e:>9}: mean {v.mean():.2f} +- {v.std(ddof=1) / math.sqrt(len(v)):.2f} g/s "
-                     f"(sd {v.std(ddof=1):.2f}, n {len(v)})")
+    # the engines' means judged by lgh compare's rule for seed means (2 sigma of their
+    # difference), then the paired differences on the beds both engines discharged
+    rates = {e: list(table[table.engine == e].rate_g_s / 1e3) for e in ENGINES}
+    row = seed_mean_row(rates)
+    lines = [f"means: LIGGGHTS {row['value_a'] * 1e3:.2f} g/s, reference "
+             f"{row['value_b'] * 1e3:.2f} g/s, {row['rel_err']:.2%} apart (tolerance {row['tolerance']:.2%}: "
+             f"{'agree' if row['passed'] else 'DIFFER'}); {row['reason']}"]
     shared = table[table.bed != "own fill"].pivot_table(index=["seed", "bed"], columns="engine",
                                                         values="rate_g_s")
     d = (shared.liggghts - shared.reference).to_numpy()
