@@ -1,13 +1,15 @@
-"""Contact laws: Hertz normal + tangential history (+ optional CDT rolling friction).
+"""Contact laws: Hertz normal + tangential history (+ optional CDT rolling friction
+and SJKR cohesion).
 
 These are small numba functions over scalars, called from the force kernels
 in :mod:`reference_solver.pair` and :mod:`reference_solver.walls`.  They
 reproduce, step for step, LIGGGHTS-PUBLIC 3.8 ``pair_style gran model hertz
-tangential history [rolling_friction cdt]`` and the same models in ``fix
-wall/gran``.  The code is ours; the formulas and the order of operations come
-from reading ``surface_model_default.h``, ``normal_model_hertz.h``,
-``tangential_model_history.h``, ``rolling_model_cdt.h``, ``pair_gran_base.h``
-and ``fix_wall_gran_base.h``.  Floating-point operations are evaluated in the
+tangential history [cohesion sjkr] [rolling_friction cdt]`` and the same models
+in ``fix wall/gran``.  The code is ours; the formulas and the order of
+operations come from reading ``surface_model_default.h``, ``normal_model_hertz.h``,
+``tangential_model_history.h``, ``cohesion_model_sjkr.h``, ``rolling_model_cdt.h``,
+``contact_models.h`` (normal, cohesion, tangential, rolling: in this order),
+``pair_gran_base.h`` and ``fix_wall_gran_base.h``.  Floating-point operations are evaluated in the
 same order as there (see :mod:`reference_solver._jit` for the flags), so a
 two-body contact matches the real engine to the last bit.
 
@@ -43,6 +45,12 @@ contact see exactly opposite forces (owner-computes strategy).
 * rolling friction CDT: ``wroll = w_i - w_j``; if ``|wroll| > 0``:
   ``Tr = wroll * (rmu kn deltan reff / |wroll|)`` minus its normal part
   (``torsionTorque off``), ``T_i -= Tr``, ``T_j += Tr``.
+* cohesion SJKR (``cohesion sjkr``, cohesion_model_sjkr.h): while touching,
+  ``Fc = -ced A`` along ``en`` (attractive), ``ced`` the cohesion energy density
+  (J/m^3), ``A = -pi/4 (r-R_i-R_j)(r+R_i-R_j)(r-R_i+R_j)(r+R_i+R_j) / r^2`` the
+  intersection circle's area (m^2); walls ``A = pi (R_i^2 - r^2)``.  Summed as
+  ``(Fn en + Fc en) + Ft``; the Coulomb limit sees ``Fn`` alone
+  (``tangential_reduce off``, LIGGGHTS' default).
 
 Walls (particle i, wall as j): the wall solver passes ``dist`` from the centre
 to the closest wall point and ``delta_w = wallpoint - x_i``.  As in
@@ -221,9 +229,10 @@ def wall_kinematics(dist, wdx, wdy, wdz, ri, vx, vy, vz, wx, wy, wz):
     fix_wall_gran and surface_model_default.h (wall branch) compute them.
 
     Arguments as for :func:`hertz_history_wall` (``v`` relative to the wall).
-    Returns ``(enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3)``:
+    Returns ``(enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3, r)``:
     unit normal from the wall to the particle, normal and tangential slip velocity
-    (m/s), overlap (m), lever arm (m) and ``wr = cr w / r`` (m/s).
+    (m/s), overlap (m), lever arm (m), ``wr = cr w / r`` (m/s) and the distance
+    ``r`` (m) from the centre to the wall.
     """
     # fix_wall_gran.cpp / fix_wall_gran_base.h conventions
     deltan0 = -(dist - ri)
@@ -249,7 +258,7 @@ def wall_kinematics(dist, wdx, wdy, wdz, ri, vx, vy, vz, wx, wy, wz):
     vtr1 = vt1 - (ddz * wr2 - ddy * wr3)
     vtr2 = vt2 - (ddx * wr3 - ddz * wr1)
     vtr3 = vt3 - (ddy * wr1 - ddx * wr2)
-    return enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3
+    return enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3, r
 
 
 @njit_inline
@@ -266,7 +275,7 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
 
     Returns ``(Fx, Fy, Fz, Tx, Ty, Tz, deltan)`` on the particle (N, N m, m).
     """
-    enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3 = wall_kinematics(
+    enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3, _r = wall_kinematics(
         dist, wdx, wdy, wdz, ri, vx, vy, vz, wx, wy, wz)
     # normal_model_hertz.h with reff = R_i, meff = m_i
     fx, fy, fz, tor1, tor2, tor3, kn = hertz_history_core(
@@ -293,7 +302,7 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
 
 @njit_always_inline
 def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
-                      c_kn, c_sn, c_st, c_gamma, mu, s0, s1, s2, update, dt):
+                      c_kn, c_sn, c_st, c_gamma, mu, s0, s1, s2, update, dt, coh=None, fc=0.0):
     """:func:`hertz_history_core` in branch-free form, for the SIMD batch loops.
 
     ``sqrtval = sqrt(reff deltan)`` is the caller's; the shear history ``s``
@@ -301,6 +310,10 @@ def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz
     unchanged when ``update`` is False).  The Coulomb branches are both
     evaluated and the right one selected, which gives the bits of the
     if/else form (test_reference_core checks both laws against each other).
+    ``fc``: the SJKR cohesion force (N, :func:`sjkr_pair` / :func:`sjkr_wall`), added
+    along ``en`` after the normal force and before the tangential one, as LIGGGHTS
+    sums them; only when ``coh`` is not None (numba drops the term otherwise).  It
+    does not enter the Coulomb limit (``tangential_reduce off``, the default).
     Returns ``(Fx, Fy, Fz, (en x Ft)x, (en x Ft)y, (en x Ft)z, kn, s0, s1, s2)``.
     """
     sn = c_sn * sqrtval
@@ -343,4 +356,27 @@ def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz
     tor1 = eny * ft3 - enz * ft2
     tor2 = enz * ft1 - enx * ft3
     tor3 = enx * ft2 - eny * ft1
-    return (fn * enx + ft1, fn * eny + ft2, fn * enz + ft3, tor1, tor2, tor3, kn, s0, s1, s2)
+    if coh is None:
+        return (fn * enx + ft1, fn * eny + ft2, fn * enz + ft3, tor1, tor2, tor3, kn, s0, s1, s2)
+    return ((fn * enx + fc * enx) + ft1, (fn * eny + fc * eny) + ft2, (fn * enz + fc * enz) + ft3,
+            tor1, tor2, tor3, kn, s0, s1, s2)
+
+
+@njit_always_inline
+def sjkr_pair(r, ri, rj, ced):
+    """SJKR cohesion force (N; negative: attractive) of two touching spheres at
+    centre distance ``r`` (m), radii ``ri, rj`` (m), cohesion energy density ``ced``
+    (J/m^3): ``-ced A``, ``A`` the area of their intersection circle,
+    ``-pi/4 (r-ri-rj)(r+ri-rj)(r-ri+rj)(r+ri+rj) / r^2`` (cohesion_model_sjkr.h,
+    in its order of operations)."""
+    acont = -math.pi / 4.0 * ((r - ri - rj) * (r + ri - rj) * (r - ri + rj) * (r + ri + rj)) / (r * r)
+    return -ced * acont
+
+
+@njit_always_inline
+def sjkr_wall(r, ri, ced):
+    """SJKR cohesion force (N) of a sphere of radius ``ri`` whose centre is ``r`` (m)
+    from a wall: ``-ced pi (ri^2 - r^2)`` (cohesion_model_sjkr.h, wall branch; its
+    ``area_ratio`` is 1 for every wall of fix wall/gran)."""
+    acont = (ri * ri - r * r) * math.pi
+    return -ced * acont

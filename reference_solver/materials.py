@@ -39,7 +39,8 @@ C_ST = 2      #: 8 Geff                -> St = kt = C_ST * sqrtval    (Pa)
 C_GAMMA = 3   #: -2 sqrt(5/6) betaeff  -> gamma = C_GAMMA * sqrt(S meff) (-)
 C_MU = 4      #: sliding friction coefficient                          (-)
 C_RMU = 5     #: rolling friction coefficient (cdt), 0 if unused        (-)
-NCOL = 6
+C_COH = 6     #: cohesion energy density (sjkr), 0 if unused            (J/m^3)
+NCOL = 7
 
 #: LIGGGHTS refuses youngsModulus < 5e6 in SI units (global_properties.cpp)
 MIN_YOUNGS_SI = 5e6
@@ -99,7 +100,7 @@ def beta_effective(restitution):
     return out
 
 
-def pair_table(youngs, poisson, restitution, friction, rolling_friction=None):
+def pair_table(youngs, poisson, restitution, friction, rolling_friction=None, cohesion=None):
     """Validate per-type material data and build the contact constant table.
 
     Parameters
@@ -111,6 +112,8 @@ def pair_table(youngs, poisson, restitution, friction, rolling_friction=None):
         Coefficient of restitution (0.05 < e <= 1) and of sliding friction (>= 0).
     rolling_friction : (ntypes, ntypes) symmetric array or None
         Coefficient of rolling friction of the ``cdt`` model (>= 0).
+    cohesion : (ntypes, ntypes) symmetric array or None
+        Cohesion energy density of the ``sjkr`` model (J/m^3, >= 0).
 
     Returns
     -------
@@ -133,6 +136,10 @@ def pair_table(youngs, poisson, restitution, friction, rolling_friction=None):
         rolling_friction = _as_matrix("rolling_friction", rolling_friction, ntypes)
         if np.any(rolling_friction < 0.0):
             raise ValueError("rolling_friction: must be >= 0")
+    if cohesion is not None:
+        cohesion = _as_matrix("cohesion", cohesion, ntypes)
+        if np.any(cohesion < 0.0):
+            raise ValueError("cohesion: must be >= 0 (J/m^3)")
 
     yeff = youngs_effective(youngs, poisson)
     geff = shear_effective(youngs, poisson)
@@ -147,6 +154,7 @@ def pair_table(youngs, poisson, restitution, friction, rolling_friction=None):
             table[i, j, C_GAMMA] = -2.0 * SQRT_FIVE_OVER_SIX * beta[i, j]
             table[i, j, C_MU] = friction[i, j]
             table[i, j, C_RMU] = 0.0 if rolling_friction is None else rolling_friction[i, j]
+            table[i, j, C_COH] = 0.0 if cohesion is None else cohesion[i, j]
     return np.ascontiguousarray(table)
 
 

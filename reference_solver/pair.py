@@ -50,8 +50,10 @@ How a chunk is processed (both strategies)
    buffer), the new shear history is stored.
 
 Both kernels take ``roll`` = the rolling-friction coefficient matrix or
-``None``; numba prunes the ``roll is not None`` branches at compile time, so a
-scene without rolling friction runs kernels without any rolling code.
+``None`` and ``coh`` = the cohesion energy density matrix (SJKR) or ``None``;
+numba prunes the ``roll is not None`` / ``coh is not None`` branches at compile
+time, so a scene without rolling friction or cohesion runs kernels without any
+rolling or cohesion code.
 
 Units: positions m, velocities m/s, angular velocities rad/s, radii m,
 masses kg, gravity m/s^2, forces N, torques N m, history m.
@@ -65,9 +67,9 @@ import numpy as np
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ._jit import cycles, njit, njit_always_inline, njit_borrow, njit_parallel, prange
-from .contact import hertz_core_select
+from .contact import hertz_core_select, sjkr_pair
 from .errors import OVERLAP_PAIR
-from .materials import C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
+from .materials import C_COH, C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
 from .neighbor import touching
 
 #: contacts per batch (the scratch of a chunk is NROW * BATCH doubles, 20 kB: stays in L1)
@@ -88,13 +90,15 @@ R_TPX, R_TPY, R_TPZ = 29, 30, 31
 R_TQX, R_TQY, R_TQZ = 32, 33, 34
 R_DELTAN = 35
 R_N0, R_N1, R_N2 = 36, 37, 38
-NROW = 39
+R_COH = 39  # input: cohesion energy density (only when the scene has cohesion)
+NROW = 40
 
 _B = BATCH
 
 
 @njit_always_inline
-def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff):
+def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff,
+                  coh, pcoh):
     """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
 
     The type-pair constants come from the scratch rows, or, when ``pc`` is not
@@ -102,6 +106,8 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
     and masses likewise, or, when ``mono`` is not None (all particles of one
     size and mass), the scalars ``mr, mm`` with the effective radius and mass
     ``mreff, mmeff`` computed once (the same operations, so the same bits).
+    With ``coh`` not None the SJKR cohesion force joins the normal force (its
+    energy density from the scratch row, or ``pcoh`` with ``pc``).
     Returns ``(kn, deltan, enx, eny, enz, ri, rj, reff)`` for the overlap check
     and the rolling-friction term.
     """
@@ -160,9 +166,13 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
     s0 = S[R_S0 * B + m]
     s1 = S[R_S1 * B + m]
     s2 = S[R_S2 * B + m]
+    if coh is not None:
+        fc = sjkr_pair(r, ri, rj, S[R_COH * B + m] if pc is None else pcoh)
+    else:
+        fc = 0.0
     fx, fy, fz, tor1, tor2, tor3, kn, s0, s1, s2 = hertz_core_select(
         meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz, ckn, csn, cst, cg, cmu,
-        s0, s1, s2, update, dt)
+        s0, s1, s2, update, dt, coh, fc)
     S[R_FX * B + m] = fx
     S[R_FY * B + m] = fy
     S[R_FZ * B + m] = fz
@@ -250,35 +260,37 @@ def _overlapping(m, nb, deltan, ri, rj, frac):
 
 @njit_always_inline
 def _constants(pc):
-    """The one type pair's constants ``(kn, sn, st, gamma, mu, rmu)``, or zeros when
+    """The one type pair's constants ``(kn, sn, st, gamma, mu, rmu, coh)``, or zeros when
     ``pc`` is None (then the kernels read them from the scratch rows)."""
     if pc is None:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    return pc[C_KN], pc[C_SN], pc[C_ST], pc[C_GAMMA], pc[C_MU], pc[C_RMU]
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return pc[C_KN], pc[C_SN], pc[C_ST], pc[C_GAMMA], pc[C_MU], pc[C_RMU], pc[C_COH]
 
 
 @njit_borrow
-def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
+def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None, coh=None):
     """Contact law for all BATCH columns of the flat scratch ``S`` (no rolling friction).
 
     Returns how many of the first ``nb`` columns overlap by more than ``frac``
     of the smaller radius (counted in the same SIMD loop; the caller finds
     which one only when there is one).  ``pc``: the contact constants (NCOL,)
     when every particle has the same type, else None (see :func:`_gather`);
-    ``mono``: see :func:`mono_values`.
+    ``mono``: see :func:`mono_values`; ``coh``: None, or the scene has SJKR
+    cohesion (its energy densities in the scratch row R_COH, or in ``pc``).
     """
-    pkn, psn, pst, pg, pmu, prmu = _constants(pc)
+    pkn, psn, pst, pg, pmu, prmu, pcoh = _constants(pc)
     mr, mm, mreff, mmeff = _mono_values(mono)
     nover = 0
     for m in range(_B):
         kn, deltan, enx, eny, enz, ri, rj, reff = _contact_math(
-            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff)
+            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff,
+            coh, pcoh)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
     return nover
 
 
 @njit_borrow
-def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None):
+def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None, coh=None):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
     ``Tr = (w_i - w_j) * (rmu kn deltan reff / |w_i - w_j|)`` minus its normal
@@ -286,12 +298,13 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None
     Returns the overlap count as :func:`compute_batch_plain`.
     """
     B = _B
-    pkn, psn, pst, pg, pmu, prmu = _constants(pc)
+    pkn, psn, pst, pg, pmu, prmu, pcoh = _constants(pc)
     mr, mm, mreff, mmeff = _mono_values(mono)
     nover = 0
     for m in range(B):
         kn, deltan, enx, eny, enz, ri, rj, reff = _contact_math(
-            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff)
+            S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff,
+            coh, pcoh)
         nover += _overlapping(m, nb, deltan, ri, rj, frac)
         crmu = S[R_RMU * B + m] if pc is None else prmu
         w1 = S[R_WIX * B + m] - S[R_WJX * B + m]
@@ -318,7 +331,7 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None
 
 @njit_always_inline
 def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc, mono):
+            table, roll, coh, pc, mono):
     """Copy the data of ``nb`` touching entries into ``S``: ``owner[k]`` is
     the first particle of the pair (it has the smaller id, see neighbor.py).
     With ``pc`` (one particle type) the type-pair constants are not copied:
@@ -362,6 +375,8 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
             S[R_MU * B + m] = table[tp, tq, C_MU]
             if roll is not None:
                 S[R_RMU * B + m] = roll[tp, tq]
+            if coh is not None:
+                S[R_COH * B + m] = coh[tp, tq]
         new = fresh[m] != 0
         S[R_S0 * B + m] = 0.0 if new else hist[k, 0]
         S[R_S1 * B + m] = 0.0 if new else hist[k, 1]
@@ -369,10 +384,10 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
 
 
 @njit_always_inline
-def _compute(S, dt, update, roll, nb, frac, pc, mono):
+def _compute(S, dt, update, roll, coh, nb, frac, pc, mono):
     if roll is not None:
-        return compute_batch_rolling(S, dt, update, nb, frac, pc, mono)
-    return compute_batch_plain(S, dt, update, nb, frac, pc, mono)
+        return compute_batch_rolling(S, dt, update, nb, frac, pc, mono, coh)
+    return compute_batch_plain(S, dt, update, nb, frac, pc, mono, coh)
 
 
 @njit
@@ -405,7 +420,7 @@ def _store_row(res, row, fx, fy, fz, tx, ty, tz):
 
 @njit_borrow
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, pc, mono, dt, update, f, torque, res, slot_of, lo,
+                 hist, table, roll, coh, pc, mono, dt, update, f, torque, res, slot_of, lo,
                  overlap_fraction, err):
     """Evaluate a batch of the owner strategy, in list order: ``p = owner[k]``
     gets the contact's force F and its torque, ``q = nb_idx[k]`` -F and its
@@ -416,8 +431,8 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
     (:func:`reverse_list`), for :func:`boundary_sum`."""
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc, mono)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc, mono)
+            table, roll, coh, pc, mono)
+    nover = _compute(S, dt, update, roll, coh, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -454,11 +469,11 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
 
 @njit_borrow
 def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                hist, table, roll, pc, mono, dt, update, b, overlap_fraction, err):
+                hist, table, roll, coh, pc, mono, dt, update, b, overlap_fraction, err):
     B = _B
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, pc, mono)
-    nover = _compute(S, dt, update, roll, nb, overlap_fraction, pc, mono)
+            table, roll, coh, pc, mono)
+    nover = _compute(S, dt, update, roll, coh, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -566,7 +581,7 @@ def boundary_work(work, first, rev_start, weight):
 
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
-                      nb_start, nb_idx, hist, touch, table, roll, pc, mono,
+                      nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono,
                       dt, update, gravity, f, torque, bounds,
                       overlap_fraction, err, scratch, res, slot_of, first):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
@@ -613,13 +628,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     for c in prange(nchunk):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         owner_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
-                    hist, touch, table, roll, pc, mono, dt, update, gravity, f, torque, bounds,
+                    hist, touch, table, roll, coh, pc, mono, dt, update, gravity, f, torque, bounds,
                     overlap_fraction, err, scratch, res, slot_of, first)
 
 
 @njit_borrow
 def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
-                table, roll, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
+                table, roll, coh, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
                 err, scratch, res, slot_of, first):
     """Chunk c of :func:`pair_forces_owner` (also run by ``stepper.one_region``);
     ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
@@ -649,12 +664,12 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
                               kk, fresh, nb)
         if nb >= BATCH:
             _flush_slots(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                         owner, nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res,
+                         owner, nb_idx, hist, table, roll, coh, pc, mono, dt, update, f, torque, res,
                          slot_of, lo, overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                     nb_idx, hist, table, roll, pc, mono, dt, update, f, torque, res, slot_of,
+                     nb_idx, hist, table, roll, coh, pc, mono, dt, update, f, torque, res, slot_of,
                      lo, overlap_fraction, err)
     # gravity after the pair forces (boundary particles: in boundary_sum, after
     # their shares from later chunks)
@@ -707,7 +722,7 @@ def boundary_sum(i, r0, res, rev_start, mass, gx, gy, gz, f, torque):
 
 @njit_parallel
 def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
-                     nb_start, nb_idx, hist, touch, table, roll, pc, mono,
+                     nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono,
                      dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Pair-once forces from a half neighbour list into per-thread buffers.
 
@@ -721,13 +736,13 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     for c in prange(nchunk):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         half_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
-                   hist, touch, table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction,
+                   hist, touch, table, roll, coh, pc, mono, dt, update, buf, bounds, overlap_fraction,
                    err, scratch)
 
 
 @njit_borrow
 def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
-               table, roll, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
+               table, roll, coh, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Chunk c of :func:`pair_forces_half` (also run by ``stepper.one_region``);
     ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
     S_all, kk_all, fr_all, pcyc = scratch
@@ -742,12 +757,12 @@ def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
                               kk, fresh, nb)
         if nb >= BATCH:
             _flush_half(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                        owner, nb_idx, hist, table, roll, pc, mono, dt, update, b,
+                        owner, nb_idx, hist, table, roll, coh, pc, mono, dt, update, b,
                         overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                    nb_idx, hist, table, roll, pc, mono, dt, update, b, overlap_fraction,
+                    nb_idx, hist, table, roll, coh, pc, mono, dt, update, b, overlap_fraction,
                     err)
     pcyc[c, 0] = cycles() - t0
 

@@ -56,6 +56,7 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner", ch
     rest = np.ones((n, n))
     fric = np.zeros((n, n))
     roll = np.zeros((n, n))
+    coh = np.zeros((n, n))
     for i, a in enumerate(order):
         for j, b in enumerate(order):
             c = scene.contact(a, b)
@@ -63,10 +64,12 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner", ch
                 rest[i, j] = c.restitution
                 fric[i, j] = c.friction
                 roll[i, j] = c.rolling_friction or 0.0
+                coh[i, j] = c.cohesion_energy_density or 0.0
     sim = Simulation(scene.timestep, np.asarray(scene.domain.gravity, float),
                      np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
                      scene.skin, youngs, poisson, rest, fric,
                      rolling_friction=roll if scene.rolling_friction else None,
+                     cohesion=coh if scene.cohesion else None,
                      threads=threads, strategy=strategy,
                      overlap_fraction=scene.numerics.max_overlap, chunks_per_thread=chunks_per_thread,
                      # the deck says `thermo_modify lost ignore`: LIGGGHTS drops such atoms

@@ -46,7 +46,7 @@ from . import stepper, sync
 from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
-from .materials import C_RMU, pair_table, sphere_mass
+from .materials import C_COH, C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -115,6 +115,9 @@ class Simulation:
     rolling_friction : (ntypes, ntypes) array or None
         CDT rolling friction coefficients; ``None`` compiles kernels without
         any rolling-friction code.
+    cohesion : (ntypes, ntypes) array or None
+        SJKR cohesion energy densities (J/m^3, LIGGGHTS' ``cohesionEnergyDensity``);
+        ``None`` compiles kernels without any cohesion code.
     threads : int
         Worker threads (numba prange).
     strategy : {"owner", "pair"}
@@ -150,7 +153,8 @@ class Simulation:
     def __init__(self, dt, gravity, domain_lo, domain_hi, skin,
                  youngs, poisson, restitution, friction,
                  rolling_friction=None, threads=1, strategy="owner",
-                 overlap_fraction=0.05, chunks_per_thread=1, lost="error", one_region=True):
+                 overlap_fraction=0.05, chunks_per_thread=1, lost="error", one_region=True,
+                 cohesion=None):
         self.dt = float(dt)
         if not (self.dt > 0.0 and math.isfinite(self.dt)):
             raise ValueError(f"dt: must be a positive number of seconds, got {dt!r}")
@@ -181,11 +185,14 @@ class Simulation:
 
         self._material_args = (np.array(youngs, dtype=float), np.array(poisson, dtype=float),
                                np.array(restitution, dtype=float), np.array(friction, dtype=float),
-                               None if rolling_friction is None else np.array(rolling_friction, dtype=float))
-        self.table = pair_table(youngs, poisson, restitution, friction, rolling_friction)
+                               None if rolling_friction is None else np.array(rolling_friction, dtype=float),
+                               None if cohesion is None else np.array(cohesion, dtype=float))
+        self.table = pair_table(youngs, poisson, restitution, friction, rolling_friction, cohesion)
         self.ntypes = self.table.shape[0]
         self._roll = None if rolling_friction is None else np.ascontiguousarray(
-            self.table[:, :, 5].copy())
+            self.table[:, :, C_RMU].copy())
+        self._coh = None if cohesion is None else np.ascontiguousarray(
+            self.table[:, :, C_COH].copy())
 
         chunks_per_thread = int(chunks_per_thread)
         if chunks_per_thread < 1:
@@ -720,7 +727,7 @@ class Simulation:
         owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
         return (owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
                 self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
-                self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll,
+                self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll, self._coh,
                 self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
                 self._pair_scratch, prim, mesh, integ, self.dt, update, self.overlap_fraction,
                 self._err, self._fcyc, cyc, bal)
@@ -879,20 +886,20 @@ class Simulation:
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                              self.table, self._roll, self._pconst, self._mono, self.dt, update,
+                              self.table, self._roll, self._coh, self._pconst, self._mono, self.dt, update,
                               self.gravity, self._f, self._torque, self._bounds_pair,
                               self.overlap_fraction, self._err, self._pair_scratch, self._res,
                               self._slot_of, self._first)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                             self.table, self._roll, self._pconst, self._mono, self.dt, update,
+                             self.table, self._roll, self._coh, self._pconst, self._mono, self.dt, update,
                              self._buf, self._bounds_pair, self.overlap_fraction, self._err,
                              self._pair_scratch)
         t1 = perf()
         owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
         finish_forces(owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
-                      self._torque, self._radius, self._mass, self._ptype, self.table, self._roll,
+                      self._torque, self._radius, self._mass, self._ptype, self.table, self._roll, self._coh,
                       self.gravity, self.dt, update, self.overlap_fraction, self._err, prim, mesh,
                       integ, self._bounds_finish, self._fcyc)
         if timers is not None:
@@ -1233,10 +1240,10 @@ class Simulation:
     # ------------------------------------------------------------------ compilation
     def _features(self):
         """What decides which kernels a run compiles: their argument types (rolling
-        friction, strategy, one particle type, one size: the pair kernels' ``pc`` and
+        friction, cohesion, strategy, one particle type, one size: the pair kernels' ``pc`` and
         ``mono``) and which kernels it calls (walls, meshes, an outlet, the region mode:
         a run in two regions a step compiles the two-region kernels in its warm-up)."""
-        return (self.ntypes, self._roll is not None, self.strategy, bool(self._pkind.size),
+        return (self.ntypes, self._roll is not None, self._coh is not None, self.strategy, bool(self._pkind.size),
                 bool(self._tri.shape[0]), self._outlet[0] >= 0,
                 self._one_type_constants() is not None,
                 mono_values(self._radius, self._mass) is not None, self.step_regions == 1)
@@ -1252,14 +1259,14 @@ class Simulation:
         Done again whenever the scene gains a feature (e.g. a first mesh)."""
         key = self._features()
         t0 = _time.perf_counter()
-        y, nu, e, mu, rmu = self._material_args
+        y, nu, e, mu, rmu, coh = self._material_args
         c = 0.5 * (self.domain_lo + self.domain_hi)
         s = 0.01 * float(np.min(self.domain_hi - self.domain_lo))
         # A motionless tiny copy: no gravity, nothing touching, but a skin so large
         # that every pair and wall element is a list candidate, so that every
         # kernel of this feature set is called (compiled) without any physics.
         w = Simulation(self.dt, np.zeros(3), self.domain_lo, self.domain_hi, 4.0 * s,
-                       y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy,
+                       y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy, cohesion=coh,
                        overlap_fraction=1e9, one_region=self.step_regions == 1)
         w._warm = True
         w._pkind = self._pkind.copy()
@@ -1278,7 +1285,7 @@ class Simulation:
             w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
         if self._outlet[0] >= 0:
             w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
-        one_type, one_size = key[6], key[7]  # as the scene's, so the same kernel variant
+        one_type, one_size = key[7], key[8]  # as the scene's, so the same kernel variant
         w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
                         [0.5 * s, 0.5 * s if one_size else 0.4 * s], [1000.0, 1000.0],
                         [0, 0] if one_type else [0, 1])

@@ -60,7 +60,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_borrow, njit_always_inline, njit_parallel, prange
-from .contact import hertz_core_select, wall_kinematics
+from .contact import hertz_core_select, sjkr_wall, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 from .neighbor import walk_in_chunks
@@ -184,7 +184,7 @@ def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, 
 
 @njit_borrow
 def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code,
-                         hist, touch, kind, axis, param, wtype, table, roll, dt, update, f,
+                         hist, touch, kind, axis, param, wtype, table, roll, coh, dt, update, f,
                          torque, overlap_fraction, err, wscr):
     """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``,
     for particles ``i0 <= i < i1``, as chunk ``c`` (its scratch and its error row);
@@ -238,15 +238,15 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
                 # primitive walls do not move: the particle's own velocity
                 nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
                                           v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
-                                          wtype[w], roll, hist)
+                                          wtype[w], roll, coh, hist)
                 if nb == WBATCH:
-                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
                                       overlap_fraction, err)
                     nb = np.int64(0)
             else:
                 touch[k] = 0
     if nb:
-        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
                           overlap_fraction, err)
 
 
@@ -542,7 +542,8 @@ WBATCH = 64
  W_KN, W_SN, W_ST, W_G, W_MU, W_RMU, W_S0, W_S1, W_S2) = range(21)
 # ... and outputs (the new history goes back into W_S0..W_S2)
 W_FX, W_FY, W_FZ, W_TX, W_TY, W_TZ, W_DELTAN = range(21, 28)
-NWROW = 28
+W_COH = 28  # input: cohesion energy density (only when the scene has cohesion)
+NWROW = 29
 
 
 def make_wall_scratch(nchunk):
@@ -553,24 +554,27 @@ def make_wall_scratch(nchunk):
 
 
 @njit_borrow
-def wall_batch(S, dt, update, roll):
+def wall_batch(S, dt, update, roll, coh=None):
     """The wall law (contact.hertz_history_wall, with the CDT rolling torque when
-    ``roll`` is not None) for all WBATCH columns of ``S``, in one branch-free loop
+    ``roll`` is not None and the SJKR cohesion force, contact.sjkr_wall, when ``coh``
+    is not None) for all WBATCH columns of ``S``, in one branch-free loop
     that LLVM turns into SIMD code.  Same operations in the same order as the
     scalar law, the branches evaluated as selects: the same bits (test).  On the
     hopper_small bed (~500 mesh contacts) the mesh kernel took 52 -> 46 us."""
     B = WBATCH
     for m in range(B):
         ri = S[W_RI * B + m]
-        enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3 = wall_kinematics(
+        enx, eny, enz, vn, vtr1, vtr2, vtr3, deltan, cr, wr1, wr2, wr3, r = wall_kinematics(
             S[W_D * B + m], S[W_DX * B + m], S[W_DY * B + m], S[W_DZ * B + m], ri,
             S[W_VX * B + m], S[W_VY * B + m], S[W_VZ * B + m],
             S[W_WX * B + m], S[W_WY * B + m], S[W_WZ * B + m])
         sqrtval = math.sqrt(ri * deltan)
+        fc = sjkr_wall(r, ri, S[W_COH * B + m]) if coh is not None else 0.0
         fx, fy, fz, tor1, tor2, tor3, kn, s0, s1, s2 = hertz_core_select(
             S[W_MI * B + m], deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
             S[W_KN * B + m], S[W_SN * B + m], S[W_ST * B + m], S[W_G * B + m],
-            S[W_MU * B + m], S[W_S0 * B + m], S[W_S1 * B + m], S[W_S2 * B + m], update, dt)
+            S[W_MU * B + m], S[W_S0 * B + m], S[W_S1 * B + m], S[W_S2 * B + m], update, dt,
+            coh, fc)
         tx = -cr * tor1
         ty = -cr * tor2
         tz = -cr * tor3
@@ -600,7 +604,7 @@ def wall_batch(S, dt, update, roll):
 
 @njit_always_inline
 def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, omega, table, ti,
-                         tw, roll, hist):
+                         tw, roll, coh, hist):
     """Put the contact of particle ``i`` (candidate entry ``k``) with a wall of type
     ``tw`` into column ``nb`` of a chunk's wall scratch; returns ``nb + 1``.
     ``d, dx, dy, dz``: distance (m) and vector to the closest wall point; ``v*``
@@ -625,6 +629,8 @@ def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, om
     WS[W_MU * B + nb] = table[ti, tw, C_MU]
     if roll is not None:
         WS[W_RMU * B + nb] = roll[ti, tw]
+    if coh is not None:
+        WS[W_COH * B + nb] = coh[ti, tw]
     WS[W_S0 * B + nb] = hist[k, 0]
     WS[W_S1 * B + nb] = hist[k, 1]
     WS[W_S2 * B + nb] = hist[k, 2]
@@ -634,10 +640,10 @@ def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, om
 
 
 @njit_borrow
-def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fraction, err):
+def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, f, torque, hist, overlap_fraction, err):
     """Evaluate a chunk's batch of ``nb`` mesh contacts; add forces and torques to the
     particles in batch order, store the new histories, check the overlaps."""
-    wall_batch(S, dt, update, roll)
+    wall_batch(S, dt, update, roll, coh)
     B = WBATCH
     for m in range(nb):
         i = I[m, 0]
@@ -661,7 +667,7 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, f, torque, hist, overlap_fr
 
 @njit_borrow
 def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code, hist,
-                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll,
+                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll, coh,
                     dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
                     tlen, wscr):
     """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts),
@@ -833,12 +839,12 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
             vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
             nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
                                       sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
-                                      v[i, 2] - vwz, omega, table, ti, tri_type[t], roll,
+                                      v[i, 2] - vwz, omega, table, ti, tri_type[t], roll, coh,
                                       hist)
             if nb == WBATCH:
-                _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+                _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
                                   overlap_fraction, err)
                 nb = np.int64(0)
     if nb:
-        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, f, torque, hist,
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
                           overlap_fraction, err)

@@ -203,6 +203,30 @@ def scene_rolling(strategy="owner", threads=1):
     return sim
 
 
+#: in.cohesion's cohesionEnergyDensity (J/m^3), types 1-2 particles, 3 walls
+COHESION = [[5e4, 8e4, 1.5e5], [8e4, 6e4, 1.2e5], [1.5e5, 1.2e5, 1.5e5]]
+
+
+def scene_cohesion(strategy="owner", threads=1, cohesion=COHESION):
+    # in.cohesion: SJKR on a sliding oblique pair (two types), a sphere hanging under a
+    # plane, a sphere sliding on a mesh; without the cohesion term (cohesion=None) this
+    # case misses LIGGGHTS by 2e-3 in x, and with the Coulomb limit seeing the cohesion
+    # force too (tangential_reduce on) by 6e-5: both far above RTOL
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.03], [0.2, 0.05, 0.05], 0.001,
+                     [5e6, 2e7, 1e9], [0.3, 0.25, 0.25],
+                     [[0.5, 0.4, 0.6], [0.4, 0.3, 0.5], [0.6, 0.5, 0.5]],
+                     [[0.1, 0.1, 0.3], [0.1, 0.2, 0.3], [0.3, 0.3, 0.3]],
+                     cohesion=cohesion, strategy=strategy, threads=threads)
+    sim.add_particles([[0.0449, 0.0, 0.02], [0.0551, 0.003, 0.0205], [-0.03, 0.0, 0.03501],
+                       [0.12, 0.0, 0.00499]],
+                      [[0.15, 0, 0], [-0.15, -0.05, 0], [0, 0, 0], [0.2, 0, 0]],
+                      [[0, 0, 20.0], [-15.0, 0, 0], [0, 0, 0], [0, 30.0, 0]],
+                      [0.005] * 4, [2500] * 4, [0, 1, 0, 0])
+    sim.add_plane([0, 0, 0.04], [0, 0, 1], 2)
+    sim.add_mesh(MESH_TRIANGLES, 2)
+    return sim
+
+
 def scene_restitution(strategy="owner", threads=1):
     e = [[0.3, 0.5, 0.5], [0.5, 0.6, 0.5], [0.5, 0.5, 0.9]]
     sim = Simulation(5e-7, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
@@ -222,6 +246,8 @@ CASES = {
     "mesh_edge": ("in.mesh_edge", scene_mesh_edge, 2000,
                   (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),)),
     "rolling": ("in.rolling", scene_rolling, 3000, ()),
+    "cohesion": ("in.cohesion", scene_cohesion, 6000,
+                 (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),)),
 }
 
 
@@ -248,12 +274,32 @@ def test_trajectory_matches_liggghts(case, tmp_path):
 
 @pytest.mark.liggghts
 @needs_liggghts
-def test_trajectory_matches_liggghts_pair_strategy(tmp_path):
+@pytest.mark.parametrize("case", ["two_sphere_oblique", "cohesion"])
+def test_trajectory_matches_liggghts_pair_strategy(case, tmp_path):
     # the pair-once kernel must reproduce LIGGGHTS just as well (one contact per particle:
     # the summation order is the same, so this is as tight as the owner kernel)
-    deck, builder, nsteps, extra = CASES["two_sphere_oblique"]
+    deck, builder, nsteps, extra = CASES[case]
     frames = run_liggghts(deck, tmp_path, extra)
     compare_trajectory(builder(strategy="pair"), frames, nsteps)
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+def test_cohesion_holds_a_sphere_under_a_plane(tmp_path):
+    # in.cohesion's sphere 3 starts at rest touching the plane z = 0.04 from below:
+    # gravity pulls it away, cohesion (1.5e5 J/m^3: up to ~4x its weight) pulls it in.
+    # In LIGGGHTS and in ours it must still touch after 6 ms, pulled in from its start
+    # (overlap 1e-5 m; LIGGGHTS: 7.0e-5 m); without cohesion it falls free within
+    # ~0.05 ms and is 1.7e-4 m below the plane after 6 ms (g t^2 / 2 less the push)
+    frames = run_liggghts("in.cohesion", tmp_path, (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),))
+    sim = scene_cohesion()
+    sim.run(6000)
+    for z in (frames[6000][2, 3], sim.positions[2, 2]):
+        overlap = z + 0.005 - 0.04
+        assert 2e-5 < overlap < 2.5e-4, overlap  # held: 0.4-5 % of the radius
+    free = scene_cohesion(cohesion=None)
+    free.run(6000)
+    assert free.positions[2, 2] + 0.005 - 0.04 < -1e-4  # fell: a gap of at least 0.1 mm
 
 
 def _measured_restitution(frame):
