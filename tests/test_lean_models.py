@@ -12,8 +12,12 @@ def test_bench_models_differ_only_in_the_contact_model(tmp_path):
     scenes = {m: load_scene(bench_case(500, tmp_path / "bed", 50, m)) for m in MODELS}
     # same bed, same numerics: only the contact table differs
     dumps = {m: s.model_dump(exclude={"contacts", "name"}) for m, s in scenes.items()}
-    assert dumps["full"] == dumps["sliding"] == dumps["frictionless"]
+    assert dumps["full"] == dumps["sliding"] == dumps["frictionless"] == dumps["cohesive"]
     assert scenes["full"].rolling_friction and not scenes["sliding"].rolling_friction
+    assert scenes["cohesive"].cohesion and not any(scenes[m].cohesion for m in
+                                                   ("full", "sliding", "frictionless"))
+    assert "cohesion sjkr" in render_deck(scenes["cohesive"]).text
+    assert "cohesion" not in render_deck(scenes["sliding"]).text
     assert max(c.friction for c in scenes["frictionless"].contacts) == 0.0
     # the deck omits rolling friction where no contact sets it
     assert "rolling_friction cdt" in render_deck(scenes["full"]).text

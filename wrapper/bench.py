@@ -27,12 +27,14 @@ from .scaling import machine_round_note, round_name, round_ratio, run_warnings, 
 
 RADIUS = 0.0015  # m
 # Contact models of the same bed, from the full one to the leanest (what "modelling only
-# what a scene needs" saves): friction and rolling friction as the deck and the reference
-# solver get them.  "sliding" is the classic bench (the default).
+# what a scene needs" saves): friction, rolling friction and cohesion as the deck and the
+# reference solver get them.  "sliding" is the classic bench (the default); "cohesive" is
+# sliding plus SJKR cohesion (what the cohesion term costs).
 MODELS = {
-    "full": dict(friction=0.5, wall_friction=0.4, rolling=0.1),  # + rolling friction (cdt)
-    "sliding": dict(friction=0.5, wall_friction=0.4, rolling=None),
-    "frictionless": dict(friction=0.0, wall_friction=0.0, rolling=None),
+    "full": dict(friction=0.5, wall_friction=0.4, rolling=0.1, cohesion=None),  # + cdt
+    "sliding": dict(friction=0.5, wall_friction=0.4, rolling=None, cohesion=None),
+    "frictionless": dict(friction=0.0, wall_friction=0.0, rolling=None, cohesion=None),
+    "cohesive": dict(friction=0.5, wall_friction=0.4, rolling=None, cohesion=3e5),  # J/m^3
 }
 #: a point's process: runs its command and prints the command's peak memory; it and the
 #: command die with their parent (launch.die_with_parent: prctl PR_SET_PDEATHSIG = 1, SIGTERM
@@ -61,7 +63,9 @@ def bench_case(n: int, folder: Path, steps: int, model: str = "sliding") -> Path
     """Write a bed of ``n`` spheres and a box scene that loads it and runs ``steps`` steps,
     with the contact model ``model`` (a key of MODELS)."""
     mod = MODELS[model]
-    roll = "" if mod["rolling"] is None else f"rolling_friction = {mod['rolling']!r}\n"
+    extra = "" if mod["rolling"] is None else f"rolling_friction = {mod['rolling']!r}\n"
+    if mod["cohesion"] is not None:
+        extra += f"cohesion_energy_density = {mod['cohesion']!r}\n"
     folder.mkdir(parents=True, exist_ok=True)
     pos, lo, hi = lattice_bed(n, RADIUS)
     write_bed(folder / "bed.dump", pos, RADIUS, lo, hi)
@@ -93,12 +97,12 @@ poisson_ratio = 0.3
 materials = ["glass", "glass"]
 restitution = 0.6
 friction = {mod["friction"]!r}
-{roll}
+{extra}
 [[contacts]]
 materials = ["glass", "steel"]
 restitution = 0.6
 friction = {mod["wall_friction"]!r}
-{roll}
+{extra}
 [particles]
 material = "glass"
 size = {{ kind = "constant", radius = {RADIUS!r} }}

@@ -92,6 +92,9 @@ class Contact(Strict):
     restitution: float
     friction: NonNegFloat
     rolling_friction: NonNegFloat | None = None
+    #: SJKR cohesion (LIGGGHTS ``cohesion sjkr``): energy density in J/m^3; a touching
+    #: pair attracts with this times the area of its contact circle
+    cohesion_energy_density: NonNegFloat | None = None
 
     @field_validator("restitution")
     @classmethod
@@ -569,6 +572,10 @@ class Scene(Strict):
         return any(c.rolling_friction for c in self.contacts)
 
     @property
+    def cohesion(self) -> bool:
+        return any(c.cohesion_energy_density for c in self.contacts)
+
+    @property
     def min_radius(self) -> float:
         """Smallest particle radius (m) of any stage: inserted classes and placed particles."""
         placed = [p.radius for s in self.stages if isinstance(s, PlaceStage) for p in s.particles]
@@ -682,6 +689,11 @@ class Scene(Strict):
     def resolved(self) -> dict:
         """Canonical, fully resolved description (what the run hash covers)."""
         d = self.model_dump(mode="json")
+        # cohesion came after the first runs: unset, it stays out, so the scenes of before
+        # keep their hash and their finished runs are still found (and skipped)
+        for c in d["contacts"]:
+            if c["cohesion_energy_density"] is None:
+                del c["cohesion_energy_density"]
         radii, fractions, basis = self.particles.classes()
         d["resolved"] = {
             "timestep": self.timestep,
@@ -734,7 +746,12 @@ class Scene(Strict):
         f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
         f["gravity"] = f"{g:g} m/s^2" if g else "off: domain.gravity is zero"
-        f["cohesion"] = "off: not supported in this version"
+        if self.cohesion:
+            f["cohesion"] = "sjkr: " + ", ".join(
+                f"{c.cohesion_energy_density:g} J/m^3 ({'-'.join(c.materials)})"
+                for c in self.contacts if c.cohesion_energy_density)
+        else:
+            f["cohesion"] = "off: no contact sets cohesion_energy_density"
         f["outlet"] = (f"counting plane at z = {self.measure.outlet.z:g} m"
                        if self.measure.outlet else "none: no discharge measured")
         return f
