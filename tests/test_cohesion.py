@@ -6,6 +6,7 @@ limit sees) is checked step by step against LIGGGHTS in test_reference_liggghts.
 (case "cohesion")."""
 from __future__ import annotations
 
+import math
 import subprocess
 from pathlib import Path
 
@@ -55,7 +56,7 @@ def test_check_says_what_cohesion_is_modelled(tmp_path):
     assert line(TEST_CASES / "tiny_hopper.toml").split(None, 1)[1] == \
         "off: no contact sets cohesion_energy_density"
     assert line(cohesive_hopper(tmp_path, ARCHING)).split(None, 1)[1] == \
-        "sjkr: 1e+06 J/m^3 (glass-glass), 1e+06 J/m^3 (glass-steel)"
+        "sjkr: 1e+06 J/m^3 (glass-glass; at rest ~1.56% overlap), 1e+06 J/m^3 (glass-steel; at rest ~1.21% overlap)"
 
 
 @pytest.mark.liggghts
@@ -70,3 +71,53 @@ def test_cohesive_beads_arch_over_the_orifice(engine, tmp_path):
         counts[ced] = int(res.discharge["count_out"].iloc[-1])
     assert counts[None] >= 100, counts
     assert counts[ARCHING] == 0, counts
+
+
+def _rest_overlap(force, d_max):
+    # the overlap d at which Hertz repulsion and the cohesion force cancel (bisection)
+    lo, hi = 0.0, d_max
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if force(mid) < 0 else (lo, mid)
+    return lo
+
+
+@pytest.mark.parametrize("ced", [3e5, 2e6])
+def test_rest_overlap_estimate_against_the_contact_law(tmp_path, ced):
+    # Scene.cohesion_overlaps (what lgh check refuses on) against the overlap where the
+    # solver's own SJKR force and LIGGGHTS' Hertz force 4/3 E* sqrt(R*) d^1.5 cancel, for the
+    # glass pair and the glass-steel wall of tiny_hopper (r 1.5 mm)
+    from reference_solver.contact import sjkr_pair, sjkr_wall
+    pair_f = getattr(sjkr_pair, "py_func", sjkr_pair)
+    wall_f = getattr(sjkr_wall, "py_func", sjkr_wall)
+    scene = load_scene(cohesive_hopper(tmp_path, ced))
+    r = scene.min_radius
+    mats = scene.materials
+
+    def estar(a, b):
+        a, b = mats[a], mats[b]
+        return 1 / ((1 - a.poisson_ratio**2) / a.youngs_modulus + (1 - b.poisson_ratio**2) / b.youngs_modulus)
+
+    e_gg, e_gs = estar("glass", "glass"), estar("glass", "steel")
+    exact = {
+        0: _rest_overlap(lambda d: 4 / 3 * e_gg * math.sqrt(r / 2) * d**1.5 + pair_f(2 * r - d, r, r, ced), r) / r,
+        1: _rest_overlap(lambda d: 4 / 3 * e_gs * math.sqrt(r) * d**1.5 + wall_f(r - d, r, ced), r) / r,
+    }
+    est = dict(scene.cohesion_overlaps())
+    assert est.keys() == exact.keys()
+    for i, frac in est.items():
+        # the estimate takes the contact circle's area to first order (2 pi R* d); the exact
+        # area is smaller by a fraction d/(4 r) (pair) or d/(2 r) (wall), and the rest overlap
+        # goes as the area squared: so it overstates by about half the overlap fraction (pair)
+        # or the fraction itself (wall), never understates (measured, pair / wall: 0.07 % /
+        # 0.11 % at 3e5 J/m^3, 3.1 % / 4.8 % at 2e6, where the fractions are 6.2 % / 4.8 %)
+        assert exact[i] <= frac <= exact[i] * (1 + 1.5 * frac), (i, frac, exact[i])
+
+
+def test_cohesion_that_would_crush_the_beads_is_refused(tmp_path):
+    # 1e7 J/m^3 on these soft beads: at rest about 160 % overlap; refused before anything runs
+    path = cohesive_hopper(tmp_path, 1e7)
+    out = subprocess.run(lgh_command() + ["check", str(path)], capture_output=True, text=True)
+    assert out.returncode != 0
+    assert str(path) in out.stderr and "contacts[0].cohesion_energy_density" in out.stderr, out.stderr
+    assert "contacts[1].cohesion_energy_density" in out.stderr, out.stderr

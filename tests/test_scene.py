@@ -44,6 +44,9 @@ BAD = [
      ["contacts.0.cohesion_energy_density", "greater than or equal to 0"]),
     ("contacts.0.cohesion_energy_density", "1e5 rolling_friction cdt",
      ["contacts.0.cohesion_energy_density", "valid number"]),
+    # glass beads this soft, this cohesive, would rest at ~160 % overlap (SJKR against Hertz)
+    ("contacts.0.cohesion_energy_density", 1e7,
+     ["contacts[0].cohesion_energy_density", "1e+07 J/m^3", "glass-glass", "numerics.max_overlap"]),
     ("particles.material", "sand", ["particles.material", "unknown material 'sand'"]),
     ("walls.0.orifice_diameter", 0.005, ["walls[0].orifice_diameter", "clog"]),
     ("walls.0.kind", "cone", ["walls.0", "cone"]),

@@ -643,6 +643,28 @@ class Scene(Strict):
         mass = m.density * 4.0 / 3.0 * math.pi * rl**3
         return hertz_impact(yeff, rs * rl / (rs + rl), mass, v)["max_overlap_m"]
 
+    def cohesion_overlaps(self) -> list[tuple[int, float]]:
+        """(contact index, overlap / smaller radius) at which SJKR cohesion holds a contact at
+        rest against its Hertz repulsion, for each contact that sets cohesion_energy_density.
+
+        For a small overlap d the contact circle's area is ``2 pi R* d`` (sphere-sphere and
+        sphere-wall alike: contact_models' SJKR areas to first order), so ``ced 2 pi R* d =
+        4/3 E* sqrt(R*) d^1.5`` gives ``d / R* = (3 pi ced / (2 E*))^2``, whatever the size.
+        Against the smaller radius: x 1 on a wall (R* = r), x r_l/(r_s + r_l) for a pair (the
+        coarse-fine pair is the worst; 1/2 for equal beads)."""
+        rs, rl = self.min_radius, self.max_radius
+        out = []
+        for i, c in enumerate(self.contacts):
+            if not c.cohesion_energy_density:
+                continue
+            a, b = (self.materials[m] for m in c.materials)
+            estar = 1.0 / ((1 - a.poisson_ratio**2) / a.youngs_modulus
+                           + (1 - b.poisson_ratio**2) / b.youngs_modulus)
+            k2 = (3 * math.pi * c.cohesion_energy_density / (2 * estar)) ** 2
+            pair = c.materials[0] == c.materials[1] == self.particles.material
+            out.append((i, k2 * (rl / (rs + rl) if pair else 1.0)))
+        return out
+
     @property
     def timestep(self) -> float:
         n = self.numerics
@@ -747,9 +769,10 @@ class Scene(Strict):
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
         f["gravity"] = f"{g:g} m/s^2" if g else "off: domain.gravity is zero"
         if self.cohesion:
+            rest = dict(self.cohesion_overlaps())
             f["cohesion"] = "sjkr: " + ", ".join(
-                f"{c.cohesion_energy_density:g} J/m^3 ({'-'.join(c.materials)})"
-                for c in self.contacts if c.cohesion_energy_density)
+                f"{c.cohesion_energy_density:g} J/m^3 ({'-'.join(c.materials)}; at rest ~{rest[i]:.2%} overlap)"
+                for i, c in enumerate(self.contacts) if c.cohesion_energy_density)
         else:
             f["cohesion"] = "off: no contact sets cohesion_energy_density"
         f["outlet"] = (f"counting plane at z = {self.measure.outlet.z:g} m"
@@ -910,6 +933,15 @@ class Scene(Strict):
                 f"numerics.max_overlap: a Hertz impact at {self.max_impact_speed():.2g} m/s overlaps "
                 f"{d_over_r:.1%} of the smallest radius, above the limit {self.numerics.max_overlap:.0%}: "
                 "raise youngs_modulus or numerics.max_overlap")
+        for i, frac in self.cohesion_overlaps():
+            if frac > self.numerics.max_overlap:
+                c = self.contacts[i]
+                problems.append(
+                    f"contacts[{i}].cohesion_energy_density: {c.cohesion_energy_density:g} J/m^3 holds a "
+                    f"{'-'.join(c.materials)} contact at rest at an overlap of "
+                    f"{f'about {frac:.0%}' if frac <= 0.5 else 'over half'} of the "
+                    f"smaller radius (SJKR against Hertz), above numerics.max_overlap "
+                    f"({self.numerics.max_overlap:.0%}): lower it or raise youngs_modulus")
         # Coarse on fine (polydisperse beds): the estimate is an upper bound (a fall over the
         # whole domain height onto a fine particle that cannot give way), so beyond max_overlap
         # it only warns (the reference solver stops if it happens; LIGGGHTS runs on silently);
