@@ -209,7 +209,9 @@ COHESION = [[5e4, 8e4, 1.5e5], [8e4, 6e4, 1.2e5], [1.5e5, 1.2e5, 1.5e5]]
 
 def scene_cohesion(strategy="owner", threads=1, cohesion=COHESION):
     # in.cohesion: SJKR on a sliding oblique pair (two types), a sphere hanging under a
-    # plane, a sphere sliding on a mesh; without the cohesion term (cohesion=None) this
+    # plane, spheres on a mesh face, its ridge edge and a corner (spheres 4-6, the edge and
+    # corner ones held there by cohesion; without it they miss by 1e-4 / 6e-5 m in 6 ms);
+    # without the cohesion term (cohesion=None) this
     # case misses LIGGGHTS by 2e-3 in x, and with the Coulomb limit seeing the cohesion
     # force too (tangential_reduce on) by 6e-5: both far above RTOL
     sim = Simulation(1e-6, [0, 0, -9.81], [-0.05, -0.05, -0.03], [0.2, 0.05, 0.05], 0.001,
@@ -218,10 +220,10 @@ def scene_cohesion(strategy="owner", threads=1, cohesion=COHESION):
                      [[0.1, 0.1, 0.3], [0.1, 0.2, 0.3], [0.3, 0.3, 0.3]],
                      cohesion=cohesion, strategy=strategy, threads=threads)
     sim.add_particles([[0.0449, 0.0, 0.02], [0.0551, 0.003, 0.0205], [-0.03, 0.0, 0.03501],
-                       [0.12, 0.0, 0.00499]],
-                      [[0.15, 0, 0], [-0.15, -0.05, 0], [0, 0, 0], [0.2, 0, 0]],
-                      [[0, 0, 20.0], [-15.0, 0, 0], [0, 0, 0], [0, 30.0, 0]],
-                      [0.005] * 4, [2500] * 4, [0, 1, 0, 0])
+                       [0.12, 0.0, 0.00499], [0.0, 0.005, 0.00499], [0.0, 0.024, 0.00299]],
+                      [[0.15, 0, 0], [-0.15, -0.05, 0], [0, 0, 0], [0.2, 0, 0], [0, 0.1, 0], [0, 0, 0]],
+                      [[0, 0, 20.0], [-15.0, 0, 0], [0, 0, 0], [0, 30.0, 0], [10.0, 0, 0], [0, 0, 0]],
+                      [0.005] * 6, [2500] * 6, [0, 1, 0, 0, 1, 0])
     sim.add_plane([0, 0, 0.04], [0, 0, 1], 2)
     sim.add_mesh(MESH_TRIANGLES, 2)
     return sim
