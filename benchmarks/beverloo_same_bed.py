@@ -25,6 +25,11 @@ reference 83.31 +- 0.34 g/s (sd 1.01, n 9), 0.36 % apart (tolerance 1.71 %:
 agree); on the shared beds LIGGGHTS minus reference -0.47 +- 0.80 g/s (six
 pairs).  The 2.2 % of the three own fills alone (session 28) was three
 realisations' chance.
+Session 32 (a Zen 3 VM, 19 min): ``--case cases/hopper_cohesive.toml --orifice
+0.018 --seeds 1,2,3,4`` (the hopper, 6 diameters, SJKR cohesion): LIGGGHTS 58.45
+g/s, reference 58.06 g/s over 12 discharges each, 0.67 % apart (tolerance 1.92 %:
+agree); on the shared beds LIGGGHTS minus reference +1.29 +- 0.70 g/s (eight
+pairs), against the reference's +2 % on six own fills of lgh compare.
 """
 from __future__ import annotations
 
