@@ -4,6 +4,12 @@ from __future__ import annotations
 import math
 
 
+def effective_modulus(e1: float, nu1: float, e2: float, nu2: float) -> float:
+    """E* (Pa) of two bodies' Young's moduli and Poisson ratios, as LIGGGHTS' Hertz law has it:
+    ``1 / ((1 - nu1^2) / E1 + (1 - nu2^2) / E2)``."""
+    return 1.0 / ((1 - nu1**2) / e1 + (1 - nu2**2) / e2)
+
+
 def hertz_impact(estar: float, rstar: float, mstar: float, speed: float) -> dict[str, float]:
     """Maximum overlap (m), maximum force (N) and contact time (s) of an elastic Hertz impact.
 

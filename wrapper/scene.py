@@ -29,6 +29,7 @@ from pydantic import (
 )
 
 from .errors import SceneError
+from .hertz import effective_modulus
 
 # Words LIGGGHTS reads as commands or that our decks generate themselves; a
 # user name equal to one of them is refused so that no generated line can be
@@ -608,7 +609,7 @@ class Scene(Strict):
         m = self.particle_material
         r = self.min_radius
         mass = m.density * 4.0 / 3.0 * math.pi * r**3
-        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
+        yeff = effective_modulus(m.youngs_modulus, m.poisson_ratio, m.youngs_modulus, m.poisson_ratio)
         v = speed if speed is not None else self.max_impact_speed()
         return yeff, r / 2, mass / 2, v
 
@@ -639,7 +640,7 @@ class Scene(Strict):
         if rl < 2 * rs or v <= 0:
             return 0.0
         m = self.particle_material
-        yeff = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
+        yeff = effective_modulus(m.youngs_modulus, m.poisson_ratio, m.youngs_modulus, m.poisson_ratio)
         mass = m.density * 4.0 / 3.0 * math.pi * rl**3
         return hertz_impact(yeff, rs * rl / (rs + rl), mass, v)["max_overlap_m"]
 
@@ -658,8 +659,7 @@ class Scene(Strict):
             if not c.cohesion_energy_density:
                 continue
             a, b = (self.materials[m] for m in c.materials)
-            estar = 1.0 / ((1 - a.poisson_ratio**2) / a.youngs_modulus
-                           + (1 - b.poisson_ratio**2) / b.youngs_modulus)
+            estar = effective_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio)
             k2 = (3 * math.pi * c.cohesion_energy_density / (2 * estar)) ** 2
             pair = c.materials[0] == c.materials[1] == self.particles.material
             out.append((i, k2 * (rl / (rs + rl) if pair else 1.0)))

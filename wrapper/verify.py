@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from .dumpparse import read_dump
+from .hertz import effective_modulus
 from .result import write_csv_atomic
 from .runs import run_scene
 from .scene import Scene, scene_from_dict
@@ -59,9 +60,8 @@ def effective(imp: Impact) -> tuple[float, float, float]:
     mass = m["density"] * 4.0 / 3.0 * math.pi * imp.radius**3
     if imp.wall:
         w = MATERIALS["rigid"]
-        estar = 1.0 / ((1 - nu**2) / e + (1 - w["poisson_ratio"] ** 2) / w["youngs_modulus"])
-        return estar, imp.radius, mass
-    return 1.0 / (2 * (1 - nu**2) / e), imp.radius / 2, mass / 2
+        return effective_modulus(e, nu, w["youngs_modulus"], w["poisson_ratio"]), imp.radius, mass
+    return effective_modulus(e, nu, e, nu), imp.radius / 2, mass / 2
 
 
 def hertz(imp: Impact) -> dict[str, float]:
