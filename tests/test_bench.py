@@ -149,7 +149,6 @@ def test_an_interrupted_bench_leaves_no_earlier_report_beside_its_runs(tmp_path,
     assert not [p.name for p in out.iterdir() if p.suffix in (".csv", ".md", ".png")]
 
 
-
 def _children(pid: int) -> list[int]:
     try:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]

@@ -649,7 +649,7 @@ class Scene(Strict):
         rest against its Hertz repulsion, for each contact that sets cohesion_energy_density.
 
         For a small overlap d the contact circle's area is ``2 pi R* d`` (sphere-sphere and
-        sphere-wall alike: contact_models' SJKR areas to first order), so ``ced 2 pi R* d =
+        sphere-wall alike: cohesion_model_sjkr.h's areas to first order), so ``ced 2 pi R* d =
         4/3 E* sqrt(R*) d^1.5`` gives ``d / R* = (3 pi ced / (2 E*))^2``, whatever the size.
         Against the smaller radius: x 1 on a wall (R* = r), x r_l/(r_s + r_l) for a pair (the
         coarse-fine pair is the worst; 1/2 for equal beads)."""
