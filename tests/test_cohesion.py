@@ -14,6 +14,7 @@ import pytest
 
 from wrapper import load_scene, run_scene
 from wrapper.deck import render_deck
+from wrapper.scene import scene_from_dict
 
 from helpers import TEST_CASES, case_dict, lgh_command, to_toml
 
@@ -71,6 +72,42 @@ def test_cohesive_beads_arch_over_the_orifice(engine, tmp_path):
         counts[ced] = int(res.discharge["count_out"].iloc[-1])
     assert counts[None] >= 100, counts
     assert counts[ARCHING] == 0, counts
+
+
+#: J/m^3: cohesive, yet the tiny hopper still flows (LIGGGHTS lets 126 of 200 out in 0.2 s)
+FLOWING = 3e5
+
+
+@pytest.mark.liggghts
+def test_cohesive_bed_discharges_on_the_same_trajectory_in_both_engines(tmp_path):
+    # The decks as the wrapper renders them, not hand-written ones: LIGGGHTS fills and
+    # settles the cohesive tiny hopper and saves the bed; both engines load it, pull the
+    # plug and discharge 0.025 s (~2200 steps) with thermo every 44 steps.  Many beads,
+    # pair and mesh-wall cohesion, neighbour-list rebuilds: the kinetic energies must
+    # agree to LIGGGHTS' printed digits until the flow's chaos parts them.
+    data = case_dict("tiny_hopper")
+    for c in data["contacts"]:
+        c["cohesion_energy_density"] = FLOWING
+    bed_data = dict(data, name="tiny_cohesive_bed", stages=data["stages"][:2] + [{"kind": "save"}])
+    bed_run = run_scene(scene_from_dict(bed_data), "liggghts", out=tmp_path)
+    assert bed_run.ok, bed_run.meta["error"]
+    bed = Path(bed_run.meta["run_dir"]) / "bed.dump"
+    stages = [{"kind": "load", "file": str(bed)}, {"kind": "open", "remove": ["plug"]},
+              {"kind": "discharge", "duration": 0.025}]
+    scene = scene_from_dict(dict(data, name="tiny_cohesive_from_bed", stages=stages,
+                                 measure=dict(data["measure"], thermo_interval=0.0005)))
+    runs = {e: run_scene(scene, e, out=tmp_path) for e in ("liggghts", "reference")}
+    for e, r in runs.items():
+        assert r.ok, (e, r.meta["error"])
+    m = runs["liggghts"].thermo.merge(runs["reference"].thermo, on="step", suffixes=("_l", "_r"))
+    early = m[m["step"] <= 2000]
+    assert len(early) >= 40 and early["ke_l"].min() > 0
+    rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
+    # 1e-6 over 2000 steps: measured <= 3e-8 (LIGGGHTS prints 8 digits) until step 2508;
+    # 1e-6 is first passed at step 3476, as the flow amplifies rounding.  Cohesion 10 %
+    # weaker in the reference gave 3e-2 at step 44, 1 % weaker 7e-4 at 44 and 2e-2 by
+    # step 440, none at all a factor 5: any difference in the rendered deck or the law shows.
+    assert rel < 1e-6, rel
 
 
 def _rest_overlap(force, d_max):
