@@ -103,8 +103,9 @@ def test_cohesive_bed_discharges_on_the_same_trajectory_in_both_engines(tmp_path
     early = m[m["step"] <= 2000]
     assert len(early) >= 40 and early["ke_l"].min() > 0
     rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
-    # 1e-6 over 2000 steps: measured <= 3e-8 (LIGGGHTS prints 8 digits) until step 2508;
-    # 1e-6 is first passed at step 3476, as the flow amplifies rounding.  Cohesion 10 %
+    # 1e-6 over 2000 steps: measured 3.1e-8 (LIGGGHTS prints 8 digits) to step 2000, 4.6e-8
+    # to 2500, 1.8e-7 to 3000; 1e-6 is first passed at step 3476, as the flow amplifies
+    # rounding.  Cohesion 10 %
     # weaker in the reference gave 3e-2 at step 44, 1 % weaker 7e-4 at 44 and 2e-2 by
     # step 440, none at all a factor 5: any difference in the rendered deck or the law shows.
     assert rel < 1e-6, rel
