@@ -29,7 +29,8 @@ Session 32 (a Zen 3 VM, 19 min): ``--case cases/hopper_cohesive.toml --orifice
 0.018 --seeds 1,2,3,4`` (the hopper, 6 diameters, SJKR cohesion): LIGGGHTS 58.45
 g/s, reference 58.06 g/s over 12 discharges each, 0.67 % apart (tolerance 1.92 %:
 agree); on the shared beds LIGGGHTS minus reference +1.29 +- 0.70 g/s (eight
-pairs), against the reference's +2 % on six own fills of lgh compare.
+pairs), against the reference's +2 % on six own fills of lgh compare (session 33:
+over 36 own fills 58.18 / 58.33 g/s, 0.25 % apart: both gaps were chance).
 """
 from __future__ import annotations
 
