@@ -18,6 +18,7 @@ import pandas as pd
 from .analysis import open_time, steady_rate
 from .errors import LghError
 from .htmlpage import markdown_to_html, page
+from .locks import claimed
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import write_csv_atomic
 from .runs import reused_line, run_scene
@@ -26,8 +27,9 @@ from .scene import Scene
 
 def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, strategy: str = "owner",
                   force: bool = False, timeout: float | None = None, progress: bool | None = None,
-                  seeds: list[int] | None = None) -> Path:
-    """Run both engines on ``scene`` and write the report; returns the report.html path.
+                  seeds: list[int] | None = None) -> tuple[Path, pd.DataFrame]:
+    """Run both engines on ``scene`` and write the report; returns the report.html path and
+    the comparison table (comparison.csv) of these runs.
 
     With ``seeds`` (two or more), each engine runs once per insertion seed and
     the discharge rates are compared as seed means, with a tolerance from the
@@ -60,7 +62,12 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
     if seeds and len(seeds) > 1:
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
         seed_rates["seeds"] = list(seeds)
-    return write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates)
+    # Two compares into one folder (say, of different seeds) run side by side, each run
+    # directory claimed by its writer (runs.run_scene); their reports are written one
+    # after the other, each whole, and each returns the table it wrote.
+    with claimed(out, wait=True, what="its report"):
+        report = write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates)
+        return report, pd.read_csv(out / "comparison.csv")
 
 
 def with_saved_bed(scene: Scene) -> Scene:

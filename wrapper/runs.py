@@ -20,6 +20,7 @@ import pandas as pd
 from . import deck as deckmod
 from .errors import LghError
 from .launch import Execution, execute, liggghts_command, liggghts_version, now_iso
+from .locks import claimed
 from .logparse import LogData, parse_log_file
 from .progress import Progress, last_thermo_step
 from .result import THERMO_COLUMNS, Result, empty_frame, write_json_atomic
@@ -101,10 +102,19 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
     else:
         raise LghError(f"unknown engine '{engine}': use liggghts or reference")
     run_dir, case_hash = run_dir_for(scene, settings, out)
-    if not force and finished_ok(run_dir, case_hash):
-        res = Result.read(run_dir)
-        res.meta["skipped"] = True
-        return res
+    with claimed(run_dir, what="this run"):  # no second process wipes it while it runs
+        if not force and finished_ok(run_dir, case_hash):
+            res = Result.read(run_dir)
+            res.meta["skipped"] = True
+            return res
+        return _run_scene_here(scene, engine, settings, out, np=np, threads=threads,
+                               strategy=strategy, timeout=timeout, progress=progress,
+                               mpi_args=mpi_args)
+
+
+def _run_scene_here(scene: Scene, engine: str, settings: dict, out: Path, *, np: int, threads: int,
+                    strategy: str, timeout: float | None, progress: bool | None,
+                    mpi_args: tuple[str, ...]) -> Result:
     run_dir, case_hash, meta = start_run_dir(
         scene, settings, out, extra={"mpi_args": list(mpi_args)} if mpi_args else None)
     if engine == "reference":
@@ -140,10 +150,18 @@ def run_deck(deck_path: Path, *, out: Path = Path("runs"), np: int = 1, force: b
     case_hash = digest.hexdigest()[:12]
     name = re.sub(r"[^A-Za-z0-9_]+", "_", deck_path.stem.removeprefix("in."))[:40] or "deck"
     run_dir = Path(out) / f"{name}-liggghts-{case_hash}"
-    if not force and finished_ok(run_dir, case_hash):
-        res = Result.read(run_dir)
-        res.meta["skipped"] = True
-        return res
+    with claimed(run_dir, what="this run"):
+        if not force and finished_ok(run_dir, case_hash):
+            res = Result.read(run_dir)
+            res.meta["skipped"] = True
+            return res
+        return _run_deck_here(deck_path, run_dir, case_hash, name, np=np, timeout=timeout,
+                              progress=progress)
+
+
+def _run_deck_here(deck_path: Path, run_dir: Path, case_hash: str, name: str, *, np: int,
+                   timeout: float | None, progress: bool | None) -> Result:
+    src = deck_path.parent
     if run_dir.exists():
         shutil.rmtree(run_dir)
     shutil.copytree(src, run_dir, ignore=shutil.ignore_patterns("log.*", "*.vtk", "post"))

@@ -27,10 +27,9 @@ def add_arguments(p):
 def main(args) -> int:
     scene = load_scene(args.case)
     out = Path(args.out or f"runs/compare-{scene.name}")
-    report = compare_scene(scene, out, np=args.np, threads=args.threads, strategy=args.strategy,
-                           force=args.force, timeout=args.timeout,
-                           seeds=parse_int_list(args.seeds, "--seeds") if args.seeds else None)
-    table = pd.read_csv(out / "comparison.csv")
+    report, table = compare_scene(scene, out, np=args.np, threads=args.threads,
+                                  strategy=args.strategy, force=args.force, timeout=args.timeout,
+                                  seeds=parse_int_list(args.seeds, "--seeds") if args.seeds else None)
     for _, r in table.iterrows():
         verdict = "" if pd.isna(r.passed) else ("  ok" if r.passed else "  DIFFERS")
         print(f"{r.metric:<24} liggghts {r.value_a:<12.5g} reference {r.value_b:<12.5g}{verdict}")
