@@ -64,3 +64,18 @@ def test_second_run_of_a_running_scene_is_refused_and_wipes_nothing(tmp_path):
     # a killed holder leaves no claim behind: the next writer gets it at once
     with claimed(run_dir):
         pass
+
+
+def test_a_run_waiting_for_its_slurm_job_is_not_run_locally(tmp_path):
+    # lgh submit writes the run directory with status "submitted"; its job writes there on
+    # a node, holding no claim here.  A local run of the same scene would wipe it.
+    from wrapper.runs import run_scene, start_run_dir
+
+    scene = scene_from_dict(endless_hopper())
+    out = tmp_path / "runs"
+    run_dir, _, _ = start_run_dir(scene, {"engine": "liggghts", "np": 1}, out, status="submitted",
+                                  extra={"job_id": "4242"})
+    (run_dir / "in.lgh").write_text("# the job's deck\n")
+    with pytest.raises(LghError, match="already submitted as Slurm job 4242 and not collected"):
+        run_scene(scene, "liggghts", out=out)
+    assert (run_dir / "in.lgh").read_text() == "# the job's deck\n"

@@ -27,7 +27,7 @@ from .launch import Execution, now_iso
 from .logparse import parse_log_file
 from .profiles import SlurmProfile
 from .result import Result, write_json_atomic
-from .runs import finished_ok, log_to_result, start_run_dir
+from .runs import finished_ok, log_to_result, refuse_if_submitted, start_run_dir
 from .slurm import JobState, Slurm
 from .sweep import MANIFEST_NAME, Outcome, Point, Sweep, refresh_summary, write_summary
 
@@ -66,9 +66,8 @@ def submit(points: list[Point], profile: SlurmProfile, profile_name: str, *, out
     for point in points:
         run_dir, case_hash = point.locate(out)
         meta = _read_json(run_dir / "run.json") or {}
-        if not force and meta.get("status") == "submitted" and meta.get("case_hash") == case_hash:
-            raise LghError(f"{run_dir}: already submitted as Slurm job {meta.get('job_id')} and not "
-                           f"collected: run 'lgh collect {run_dir}' (or submit with --force)")
+        if not force:
+            refuse_if_submitted(run_dir, case_hash)
         if not force and finished_ok(run_dir, case_hash):
             outcomes.append(Outcome(point.label, point.params, run_dir, "ok", wall_s=meta.get("wall_s"),
                                     skipped=True))

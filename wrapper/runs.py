@@ -53,6 +53,18 @@ def finished_ok(run_dir: Path, case_hash: str) -> bool:
     return meta.get("status") == "ok" and meta.get("case_hash") == case_hash
 
 
+def refuse_if_submitted(run_dir: Path, case_hash: str) -> None:
+    """LghError when ``run_dir`` waits for an uncollected Slurm job of ``case_hash`` (its job
+    writes there, on a node, holding no claim here: running it again would wipe its files)."""
+    try:
+        meta = json.loads((Path(run_dir) / "run.json").read_text())
+    except (OSError, ValueError):
+        return
+    if meta.get("status") == "submitted" and meta.get("case_hash") == case_hash:
+        raise LghError(f"{run_dir}: already submitted as Slurm job {meta.get('job_id')} and not "
+                       f"collected: run 'lgh collect {run_dir}' (or rerun with --force)")
+
+
 def _fresh_dir(run_dir: Path) -> None:
     if run_dir.exists():
         shutil.rmtree(run_dir)
@@ -103,6 +115,8 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
         raise LghError(f"unknown engine '{engine}': use liggghts or reference")
     run_dir, case_hash = run_dir_for(scene, settings, out)
     with claimed(run_dir, what="this run"):  # no second process wipes it while it runs
+        if not force:
+            refuse_if_submitted(run_dir, case_hash)
         if not force and finished_ok(run_dir, case_hash):
             res = Result.read(run_dir)
             res.meta["skipped"] = True
