@@ -58,9 +58,17 @@ def test_second_run_of_a_running_scene_is_refused_and_wipes_nothing(tmp_path):
         assert first.poll() is None
         assert json.loads((run_dir / "run.json").read_text())["status"] == "running"
         assert log.is_file()
+        shown = subprocess.run(lgh_command() + ["status", str(out)], capture_output=True, text=True,
+                               check=True).stdout
+        assert shown.startswith("running ") and f"(pid {first.pid} on " in shown, shown
     finally:
         os.killpg(first.pid, signal.SIGKILL)  # as a batch system's kill would end it
         first.wait(timeout=30)
+    # run.json still says running; no process holds it: lgh status says so
+    shown = subprocess.run(lgh_command() + ["status", str(out)], capture_output=True, text=True,
+                           check=True).stdout
+    assert shown.startswith("interrupted ") and "no process runs it" in shown, shown
+    assert shown.splitlines()[-1] == "1 interrupted", shown
     # a killed holder leaves no claim behind: the next writer gets it at once
     with claimed(run_dir):
         pass

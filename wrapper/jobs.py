@@ -24,6 +24,7 @@ from . import deck as deckmod
 from .batch import EXIT_FILE, LOG_NAME, SCRIPT_NAME, BatchPoint, launch_command, render_batch_script
 from .errors import LghError
 from .launch import Execution, now_iso
+from .locks import holder
 from .logparse import parse_log_file
 from .profiles import SlurmProfile
 from .result import Result, write_json_atomic
@@ -147,7 +148,7 @@ class JobRow:
     """One run directory's state: its run.json status and, for a batch job, Slurm's word."""
 
     run_dir: Path
-    status: str  # run.json status: submitted, ok, failed, running, ...
+    status: str  # run.json status: submitted, ok, failed, running, ...; interrupted: running, held by no process
     job_id: str | None
     slurm_state: str | None  # Slurm's state (the last one seen, once collected); None for local runs
     error: str | None = None
@@ -179,6 +180,15 @@ def status(path: Path, *, slurm: Slurm | None = None) -> list[JobRow]:
             else:
                 word = st.state
             rows.append(JobRow(d, "submitted", st.job_id, word, reason=st.reason))
+        elif meta.get("status") == "running" and not meta.get("scheduler"):
+            # a local run: its lgh holds the run directory's claim while it runs
+            who = holder(d)
+            if who:
+                rows.append(JobRow(d, "running", None, None, reason=who))
+            else:
+                rows.append(JobRow(d, "interrupted", None, None,
+                                   error="no process runs it: its lgh ended before the run finished "
+                                         "(killed?); a rerun runs it again"))
         else:
             rows.append(JobRow(d, meta.get("status", "?"), meta.get("job_id"), meta.get("slurm_state"),
                                meta.get("error")))

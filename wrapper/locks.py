@@ -51,3 +51,22 @@ def claimed(folder: Path, *, wait: bool = False, what: str = "this folder"):
         yield
     finally:
         os.close(fd)  # releases the lock
+
+
+def holder(folder: Path) -> str | None:
+    """The line of the process holding the claim on ``folder`` now, or None when none does
+    (never claimed, or its holder ended: the kernel dropped the lock)."""
+    try:
+        fd = os.open(lock_path(folder), os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise
+            return os.pread(fd, 300, 0).decode(errors="replace").strip() or "another process"
+        return None
+    finally:
+        os.close(fd)

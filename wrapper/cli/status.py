@@ -12,8 +12,8 @@ def add_arguments(p):
 def print_rows(rows) -> None:
     for r in rows:
         state = r.slurm_state or "-"
-        extra = f"  ({r.reason})" if r.reason and r.slurm_state == "PENDING" else ""
-        extra += f"  {r.error}" if r.error and r.status == "failed" else ""
+        extra = f"  ({r.reason})" if r.reason and (r.slurm_state == "PENDING" or r.status == "running") else ""
+        extra += f"  {r.error}" if r.error and r.status in ("failed", "interrupted") else ""
         print(f"{r.status:<10} {state:<12} {r.job_id or '-':<12} {r.run_dir}{extra}")
 
 
