@@ -91,3 +91,37 @@ def test_a_compare_rerun_says_its_runs_are_earlier_ones(tmp_path):
     assert said == ["liggghts", "reference"], [str(w.message) for w in again]
     assert all("particle_steps_per_s too, are from then" in str(w.message) for w in again
                if "not run again" in str(w.message))
+
+
+def test_compare_jobs_runs_side_by_side_to_the_same_bits(tmp_path):
+    """lgh compare --jobs 2 runs its runs two at a time, each in its own process: every
+    run is deterministic, so each discharge curve is the one --jobs 1 gives, byte for
+    byte; run.json and the speed row say the runs shared the machine."""
+    import json
+    import subprocess
+
+    import pandas as pd
+
+    from helpers import lgh_command, mini_hopper, to_toml
+
+    case = tmp_path / "mini.toml"
+    case.write_text(to_toml(mini_hopper()))
+    outs = {}
+    for jobs in (1, 2):
+        outs[jobs] = tmp_path / f"jobs{jobs}"
+        done = subprocess.run(lgh_command() + ["compare", str(case), "--seeds", "1,2", "--threads", "1",
+                                               "--jobs", str(jobs), "--out", str(outs[jobs])],
+                              capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        assert (jobs == 2) == ("seed 2 reference:" in done.stdout), done.stdout
+    names = sorted(p.name for p in (outs[1] / "runs").iterdir() if p.is_dir())
+    assert len(names) == 4 and names == sorted(p.name for p in (outs[2] / "runs").iterdir() if p.is_dir())
+    for name in names:
+        one, two = (outs[j] / "runs" / name for j in (1, 2))
+        assert (one / "discharge.csv").read_bytes() == (two / "discharge.csv").read_bytes(), name
+        assert "side_by_side" not in json.loads((one / "run.json").read_text())
+        assert json.loads((two / "run.json").read_text())["side_by_side"] == 2
+    speed = {j: pd.read_csv(outs[j] / "comparison.csv").set_index("metric").loc["particle_steps_per_s", "reason"]
+             for j in (1, 2)}
+    assert speed[1].endswith("one run each on this machine")
+    assert speed[2].startswith("not a speed measurement: the runs went 2 at a time"), speed[2]

@@ -27,13 +27,15 @@ from .scene import Scene
 
 def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, strategy: str = "owner",
                   force: bool = False, timeout: float | None = None, progress: bool | None = None,
-                  seeds: list[int] | None = None) -> tuple[Path, pd.DataFrame]:
+                  seeds: list[int] | None = None, jobs: int = 1) -> tuple[Path, pd.DataFrame]:
     """Run both engines on ``scene`` and write the report; returns the report.html path and
     the comparison table (comparison.csv) of these runs.
 
     With ``seeds`` (two or more), each engine runs once per insertion seed and
     the discharge rates are compared as seed means, with a tolerance from the
-    seed-to-seed spread; figures show the first seed.
+    seed-to-seed spread; figures show the first seed.  ``jobs`` > 1 runs that
+    many runs at a time, each in a process of its own (a seed study's rates are
+    the same, each run being deterministic; its speeds are then no measurement).
     """
     from .sweep import with_seed
 
@@ -41,17 +43,19 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
     out.mkdir(parents=True, exist_ok=True)
     from .diefill import die_walls, with_die_saves
 
-    per_seed = []
     # a die-fill scene also keeps its final state (final.dump) for the die metrics
     base = with_die_saves(scene) if die_walls(scene) else with_saved_bed(scene)
-    for seed in seeds or [None]:
-        sc = base if seed is None else with_seed(base, seed)
-        per_seed.append({
-            "liggghts": run_scene(sc, "liggghts", out=out / "runs", np=np, force=force,
-                                  timeout=timeout, progress=progress),
-            "reference": run_scene(sc, "reference", out=out / "runs", threads=threads,
-                                   strategy=strategy, force=force, progress=progress),
-        })
+    kw = {"liggghts": dict(np=np, force=force, timeout=timeout),
+          "reference": dict(threads=threads, strategy=strategy, force=force)}
+    tasks = [(i, engine, base if seed is None else with_seed(base, seed))
+             for i, seed in enumerate(seeds or [None]) for engine in ("liggghts", "reference")]
+    per_seed = [{} for _ in seeds or [None]]
+    if jobs <= 1:
+        for i, engine, sc in tasks:
+            per_seed[i][engine] = run_scene(sc, engine, out=out / "runs", progress=progress, **kw[engine])
+    else:
+        for i, engine, res in _side_by_side(tasks, out / "runs", kw, jobs):
+            per_seed[i][engine] = res
     for res in per_seed:
         for engine, r in res.items():
             if r.meta.get("skipped"):
@@ -95,6 +99,37 @@ def _bed_metrics(scene: Scene, r) -> dict:
     rho = scene.particle_material.density
     return {"packing_fraction": phi, "bulk_density": phi * rho,
             "mass": float(rho * (4.0 / 3.0 * math.pi * bed.radius**3).sum())}
+
+
+def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
+    """Yield ``(i, engine, Result)`` of every task, ``jobs`` runs at a time, each in a worker
+    process that dies with lgh; a line per finished run.  An error (say, a run directory
+    another process holds) stops the study once the runs under way have ended: finished
+    runs are kept, and a rerun skips them."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from .launch import die_with_parent
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=die_with_parent) as pool:
+        futures = {pool.submit(run_scene, sc, engine, out=out, progress=False, side_by_side=jobs,
+                               **kw[engine]): (i, engine, sc) for i, engine, sc in tasks}
+        try:
+            for fut in as_completed(futures):
+                i, engine, sc = futures[fut]
+                res = fut.result()
+                try:
+                    rate = f"{steady_rate(res.discharge).rate * 1e3:.2f} g/s"
+                except (ValueError, KeyError):
+                    rate = "no steady rate"
+                state = "kept from before" if res.meta.get("skipped") else f"{res.meta.get('wall_s') or 0:.1f} s"
+                what = res.meta.get("status") if not res.ok else rate
+                print(f"seed {sc.numerics.seed} {engine}: {what} ({state})", flush=True)
+                yield i, engine, res
+        except BaseException:
+            pool.shutdown(cancel_futures=True)
+            raise
 
 
 def _rate_or_none(r):
@@ -262,8 +297,11 @@ def _metrics(results, rates, scene=None) -> list[dict]:
         loop = r.meta.get("loop_s") or float("nan")
         n = r.thermo["atoms"].mean() if len(r.thermo) else float("nan")
         r.meta["particle_steps_per_s"] = steps * n / loop if loop else float("nan")
+    shared = max(a.meta.get("side_by_side") or 1, b.meta.get("side_by_side") or 1)
     add("particle_steps_per_s", a.meta["particle_steps_per_s"], b.meta["particle_steps_per_s"], None,
-        "speed, mean atoms x steps / loop seconds; one run each on this machine")
+        "speed, mean atoms x steps / loop seconds; one run each on this machine" if shared == 1 else
+        f"not a speed measurement: the runs went {shared} at a time (lgh compare --jobs) on this "
+        "machine's cores")
     return rows
 
 

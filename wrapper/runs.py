@@ -99,13 +99,15 @@ def reused_line(meta: dict) -> str:
 def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"), np: int = 1,
               threads: int = 1, strategy: str = "owner", force: bool = False,
               timeout: float | None = None, progress: bool | None = None,
-              mpi_args: tuple[str, ...] = ()) -> Result:
+              mpi_args: tuple[str, ...] = (), side_by_side: int = 1) -> Result:
     """Run ``scene`` on ``engine`` ("liggghts" or "reference"); returns its Result.
 
     The Result is also written to the run directory (``result.meta['run_dir']``).
     A previous ok run with the same hash is returned unchanged unless ``force``.
     ``mpi_args`` go to mpirun when ``np > 1`` (hostfile, binding: see
     wrapper.profiles); like the host, they are not part of the run's hash.
+    ``side_by_side`` > 1 records in run.json that the run shared the machine with
+    that many runs in all (``lgh compare --jobs``): its speed is no measurement.
     """
     if engine == "liggghts":
         settings = {"engine": "liggghts", "np": int(np)}
@@ -121,16 +123,18 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
             res = Result.read(run_dir)
             res.meta["skipped"] = True
             return res
+        extra = {"mpi_args": list(mpi_args)} if mpi_args else {}
+        if side_by_side > 1:
+            extra["side_by_side"] = int(side_by_side)
         return _run_scene_here(scene, engine, settings, out, np=np, threads=threads,
                                strategy=strategy, timeout=timeout, progress=progress,
-                               mpi_args=mpi_args)
+                               mpi_args=mpi_args, extra=extra)
 
 
 def _run_scene_here(scene: Scene, engine: str, settings: dict, out: Path, *, np: int, threads: int,
                     strategy: str, timeout: float | None, progress: bool | None,
-                    mpi_args: tuple[str, ...]) -> Result:
-    run_dir, case_hash, meta = start_run_dir(
-        scene, settings, out, extra={"mpi_args": list(mpi_args)} if mpi_args else None)
+                    mpi_args: tuple[str, ...], extra: dict) -> Result:
+    run_dir, case_hash, meta = start_run_dir(scene, settings, out, extra=extra or None)
     if engine == "reference":
         from reference_solver.runner import run_reference  # numba import only when needed
 
