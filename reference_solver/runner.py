@@ -279,7 +279,8 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
 
 def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: str = "owner",
                   meta: dict | None = None, progress: bool | None = None) -> Result:
-    """Run ``scene`` in ``run_dir`` on the reference solver; return the Result (not written)."""
+    """Run ``scene`` in ``run_dir`` on the reference solver; return the Result (not written;
+    on KeyboardInterrupt it is written, failed, and the interrupt raised again)."""
     import numba
 
     from wrapper import __version__
@@ -310,6 +311,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
     planned = scene.planned_steps()
     bar = Progress(f"reference x{threads}", planned, scene.timestep, enabled=progress)
     error = None
+    interrupted = False
     sim = None
     rec = None
     try:
@@ -320,7 +322,7 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
         error = f"reference solver stopped: {err}"
     except KeyboardInterrupt:
         error = "interrupted by the user"
-        raise
+        interrupted = True  # recorded as failed below, then raised again (as a LIGGGHTS run is)
     finally:
         bar.close()
         if rec is not None:
@@ -362,4 +364,8 @@ def run_reference(scene: Scene, run_dir: Path, *, threads: int = 1, strategy: st
     discharge = (thermo[["time", "mass_out", "count_out"]].reset_index(drop=True)
                  if len(thermo) and scene.measure.outlet is not None
                  else pd.DataFrame(columns=["time", "mass_out", "count_out"]))
-    return Result(meta=meta, thermo=thermo, discharge=discharge, timings=timings)
+    result = Result(meta=meta, thermo=thermo, discharge=discharge, timings=timings)
+    if interrupted:
+        result.write(run_dir)
+        raise KeyboardInterrupt
+    return result

@@ -1,5 +1,8 @@
 """A run directory has one writer: a second run of the same scene into the same folder,
-started while the first still runs, is refused and names the first; it wipes nothing."""
+started while the first still runs, is refused and names the first; it wipes nothing.
+And it says how its run ended: an interrupted run is recorded as failed, on either
+engine and under ``lgh compare --jobs`` too; one whose process was killed outright is
+shown as interrupted by ``lgh status``."""
 from __future__ import annotations
 
 import json
@@ -87,3 +90,55 @@ def test_a_run_waiting_for_its_slurm_job_is_not_run_locally(tmp_path):
     with pytest.raises(LghError, match="already submitted as Slurm job 4242 and not collected"):
         run_scene(scene, "liggghts", out=out)
     assert (run_dir / "in.lgh").read_text() == "# the job's deck\n"
+
+
+def _wait_stepping(run_dirs, proc, deadline_s=300):
+    # until every run has written two particle dumps: its engine is stepping (an interrupt
+    # while numba loads its kernels can be lost in llvmlite's callback: not what is tested)
+    deadline = time.monotonic() + deadline_s
+    while True:
+        dirs = run_dirs()
+        if dirs and all(len(list((d / "post").glob("*"))) >= 2 for d in dirs):
+            return
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, dirs
+        time.sleep(0.1)
+
+
+@pytest.mark.liggghts
+@pytest.mark.parametrize("jobs", [None, 2])
+def test_an_interrupted_run_is_recorded_as_failed(jobs, tmp_path):
+    # None: lgh run on the reference solver (which left run.json "running" before);
+    # 2: lgh compare --jobs 2, whose runs go in processes of their own: lgh hands the
+    # interrupt on to both, and the second seed's runs never start
+    case = tmp_path / "endless.toml"
+    data = endless_hopper()
+    data["measure"]["dump_interval"] = 0.005  # s: a dump every ~430 steps
+    case.write_text(to_toml(data))
+    out = tmp_path / "out"
+    if jobs is None:
+        cmd = ["run", str(case), "--engine", "reference", "--threads", "1", "--out", str(out)]
+        want = 1
+    else:
+        cmd = ["compare", str(case), "--seeds", "1,2", "--jobs", "2", "--out", str(out)]
+        want = 2
+        out = out / "runs"
+    proc = subprocess.Popen(lgh_command() + cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        def dirs():
+            found = sorted(d for d in out.glob("*") if d.is_dir()) if out.is_dir() else []
+            return found if len(found) == want else []
+        _wait_stepping(dirs, proc)
+        proc.send_signal(signal.SIGINT)  # to lgh alone, as `kill -INT` does
+        _, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "lgh: interrupted; the run is recorded as failed", err
+    metas = [json.loads((d / "run.json").read_text()) for d in sorted(out.iterdir()) if d.is_dir()]
+    assert len(metas) == want  # nothing started after the interrupt
+    for meta in metas:
+        assert meta["status"] == "failed", (meta["status"], meta.get("error"), err[-4000:])
+        assert meta["error"].startswith("interrupted by the user"), meta["error"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import warnings
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from .errors import LghError
 from .htmlpage import markdown_to_html, page
 from .locks import claimed
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
-from .result import write_csv_atomic
+from .result import Result, write_csv_atomic
 from .runs import reused_line, run_scene
 from .scene import Scene
 
@@ -102,34 +103,85 @@ def _bed_metrics(scene: Scene, r) -> dict:
 
 
 def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
-    """Yield ``(i, engine, Result)`` of every task, ``jobs`` runs at a time, each in a worker
-    process that dies with lgh; a line per finished run.  An error (say, a run directory
-    another process holds) stops the study once the runs under way have ended: finished
-    runs are kept, and a rerun skips them."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """Yield ``(i, engine, Result)`` of every task, ``jobs`` runs at a time, each run in a
+    spawned process of its own that dies with lgh; a line per finished run.
 
+    Ctrl-C or SIGTERM reaches every run under way (each is recorded as failed, as a run
+    one at a time is) and nothing more starts.  A run that cannot start (its run
+    directory held by another process, say) stops the study once the runs under way
+    have ended; finished runs are kept, and a rerun skips them."""
+    import multiprocessing
+    from multiprocessing.connection import wait
+
+    ctx = multiprocessing.get_context("spawn")
+    todo, live, stop = list(tasks), {}, None
+    try:
+        while live or (todo and stop is None):
+            while todo and stop is None and len(live) < jobs:
+                i, engine, sc = todo.pop(0)
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_one_run, args=(send, sc, engine, out, kw[engine], jobs))
+                proc.start()
+                send.close()
+                live[recv] = (proc, i, engine, sc)
+            for conn in wait(list(live)):
+                proc, i, engine, sc = live.pop(conn)
+                try:
+                    run_dir, skipped, error = conn.recv()
+                except EOFError:  # it died before it could say
+                    run_dir, skipped, error = None, False, f"its process ended ({proc.exitcode})"
+                proc.join()
+                if error:
+                    stop = stop or LghError(f"seed {sc.numerics.seed} {engine}: {error}")
+                    continue
+                res = Result.read(run_dir)
+                res.meta["skipped"] = skipped
+                try:
+                    what = f"{steady_rate(res.discharge).rate * 1e3:.2f} g/s" if res.ok else res.meta["status"]
+                except ValueError:
+                    what = "no steady rate"
+                when = "kept from before" if skipped else f"{res.meta.get('wall_s') or 0:.1f} s"
+                print(f"seed {sc.numerics.seed} {engine}: {what} ({when})", flush=True)
+                yield i, engine, res
+    except BaseException:
+        for proc, *_ in live.values():  # each records its run as failed, then ends
+            if proc.is_alive():
+                os.kill(proc.pid, signal.SIGINT)
+        for proc, *_ in live.values():
+            proc.join(60)
+            if proc.is_alive():
+                proc.kill()
+        raise
+    if stop is not None:
+        raise stop
+
+
+def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
+    """One run of ``lgh compare --jobs``, in its own process: says (run_dir, skipped, error)."""
     from .launch import die_with_parent
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=die_with_parent) as pool:
-        futures = {pool.submit(run_scene, sc, engine, out=out, progress=False, side_by_side=jobs,
-                               **kw[engine]): (i, engine, sc) for i, engine, sc in tasks}
-        try:
-            for fut in as_completed(futures):
-                i, engine, sc = futures[fut]
-                res = fut.result()
-                try:
-                    rate = f"{steady_rate(res.discharge).rate * 1e3:.2f} g/s"
-                except (ValueError, KeyError):
-                    rate = "no steady rate"
-                state = "kept from before" if res.meta.get("skipped") else f"{res.meta.get('wall_s') or 0:.1f} s"
-                what = res.meta.get("status") if not res.ok else rate
-                print(f"seed {sc.numerics.seed} {engine}: {what} ({state})", flush=True)
-                yield i, engine, res
-        except BaseException:
-            pool.shutdown(cancel_futures=True)
-            raise
+    die_with_parent()
+
+    def interrupt(signum, frame):
+        # once: Ctrl-C reaches it both from the terminal and from lgh, and the second must
+        # not cut short the recording of the first
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        res = run_scene(scene, engine, out=out, progress=False, side_by_side=jobs, **kw)
+        said = (res.meta["run_dir"], bool(res.meta.get("skipped")), None)
+    except KeyboardInterrupt:
+        said = (None, False, "interrupted; the run is recorded as failed")
+    except Exception as err:  # noqa: BLE001 -- whatever it was, the study must hear of it
+        said = (None, False, str(err) if isinstance(err, LghError) else f"{type(err).__name__}: {err}")
+    try:
+        send.send(said)
+    except OSError:
+        pass  # lgh itself is gone (killed): the run directory says what happened
 
 
 def _rate_or_none(r):

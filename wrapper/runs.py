@@ -134,22 +134,40 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
 def _run_scene_here(scene: Scene, engine: str, settings: dict, out: Path, *, np: int, threads: int,
                     strategy: str, timeout: float | None, progress: bool | None,
                     mpi_args: tuple[str, ...], extra: dict) -> Result:
-    run_dir, case_hash, meta = start_run_dir(scene, settings, out, extra=extra or None)
     if engine == "reference":
-        from reference_solver.runner import run_reference  # numba import only when needed
-
-        result = run_reference(scene, run_dir, threads=threads, strategy=strategy,
-                               meta=meta, progress=progress)
-    else:
-        deck = deckmod.render_deck(scene, case_hash)
-        deck.write(run_dir)
-        result = _run_liggghts(run_dir, deckmod.DECK_NAME, np=np, timeout=timeout, meta=meta,
-                               dt=scene.timestep, planned_steps=deck.planned_steps,
-                               progress=progress, expect_done=True,
-                               expect_discharge=scene.measure.outlet is not None,
-                               mpi_args=mpi_args)
+        # numba import only when needed, and before run.json says running: an interrupt
+        # from then on is recorded (run_reference catches it)
+        from reference_solver.runner import run_reference
+    run_dir, case_hash, meta = start_run_dir(scene, settings, out, extra=extra or None)
+    try:
+        if engine == "reference":
+            result = run_reference(scene, run_dir, threads=threads, strategy=strategy,
+                                   meta=meta, progress=progress)
+        else:
+            deck = deckmod.render_deck(scene, case_hash)
+            deck.write(run_dir)
+            result = _run_liggghts(run_dir, deckmod.DECK_NAME, np=np, timeout=timeout, meta=meta,
+                                   dt=scene.timestep, planned_steps=deck.planned_steps,
+                                   progress=progress, expect_done=True,
+                                   expect_discharge=scene.measure.outlet is not None,
+                                   mpi_args=mpi_args)
+    except KeyboardInterrupt:
+        _record_interrupt(run_dir, meta)
+        raise
     result.write(run_dir)
     return result
+
+
+def _record_interrupt(run_dir: Path, meta: dict) -> None:
+    """An interrupt that came before the engine's own handling of it (writing the deck, the
+    solver's set-up): run.json, still "running", says failed, as the engines' handlers do."""
+    try:
+        now = json.loads((run_dir / "run.json").read_text())
+    except (OSError, ValueError):
+        now = {}
+    if now.get("status", "running") == "running":
+        write_json_atomic(dict(meta, status="failed", error="interrupted by the user",
+                               exit_code=1, finished=now_iso()), run_dir / "run.json")
 
 
 def run_deck(deck_path: Path, *, out: Path = Path("runs"), np: int = 1, force: bool = False,
