@@ -123,8 +123,11 @@ def test_an_interrupted_run_is_recorded_as_failed(jobs, tmp_path):
         cmd = ["compare", str(case), "--seeds", "1,2", "--jobs", "2", "--out", str(out)]
         want = 2
         out = out / "runs"
+    # SIGINT as a terminal's lgh has it: a test run in the background (`make test &`, CI)
+    # inherits it ignored, and Python then never turns it into KeyboardInterrupt
     proc = subprocess.Popen(lgh_command() + cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                            text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         def dirs():
             found = sorted(d for d in out.glob("*") if d.is_dir()) if out.is_dir() else []
