@@ -38,14 +38,11 @@ def claimed(folder: Path, *, wait: bool = False, what: str = "this folder"):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
-        except OSError as err:
-            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
-                raise
-            holder = os.pread(fd, 300, 0).decode(errors="replace").strip() or "another process"
-            raise LghError(f"{folder}: {what} is being written by {holder}; wait for it to "
-                           "finish (it keeps its results), or use another --out") from None
+        if wait:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        elif (who := _held_by(fd, fcntl.LOCK_EX)) is not None:
+            raise LghError(f"{folder}: {what} is being written by {who}; wait for it to "
+                           "finish (it keeps its results), or use another --out")
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()} since {now_iso()}\n".encode(), 0)
         yield
@@ -61,12 +58,17 @@ def holder(folder: Path) -> str | None:
     except FileNotFoundError:
         return None
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
-                raise
-            return os.pread(fd, 300, 0).decode(errors="replace").strip() or "another process"
-        return None
+        return _held_by(fd, fcntl.LOCK_SH)  # a shared lock got here goes with the close
     finally:
         os.close(fd)
+
+
+def _held_by(fd: int, mode: int) -> str | None:
+    """Take ``mode`` on ``fd`` without waiting: None when taken, else the holder's line."""
+    try:
+        fcntl.flock(fd, mode | fcntl.LOCK_NB)
+    except OSError as err:
+        if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+            raise
+        return os.pread(fd, 300, 0).decode(errors="replace").strip() or "another process"
+    return None
