@@ -119,10 +119,10 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
     with claimed(run_dir, what="this run"):  # no second process wipes it while it runs
         if not force:
             refuse_if_submitted(run_dir, case_hash)
-        if not force and finished_ok(run_dir, case_hash):
-            res = Result.read(run_dir)
-            res.meta["skipped"] = True
-            return res
+            if finished_ok(run_dir, case_hash):
+                res = Result.read(run_dir)
+                res.meta["skipped"] = True
+                return res
         extra = {"mpi_args": list(mpi_args)} if mpi_args else {}
         if side_by_side > 1:
             extra["side_by_side"] = int(side_by_side)
@@ -136,7 +136,7 @@ def _run_scene_here(scene: Scene, engine: str, settings: dict, out: Path, *, np:
                     mpi_args: tuple[str, ...], extra: dict) -> Result:
     if engine == "reference":
         # numba import only when needed, and before run.json says running: an interrupt
-        # from then on is recorded (run_reference catches it)
+        # during it leaves no directory that claims to run
         from reference_solver.runner import run_reference
     run_dir, case_hash, meta = start_run_dir(scene, settings, out, extra=extra or None)
     try:
