@@ -14,6 +14,7 @@ import pytest
 
 from wrapper import load_scene, run_scene
 from wrapper.deck import render_deck
+from wrapper.hertz import effective_modulus
 from wrapper.scene import scene_from_dict
 
 from helpers import TEST_CASES, case_dict, lgh_command, to_toml
@@ -105,9 +106,9 @@ def test_cohesive_bed_discharges_on_the_same_trajectory_in_both_engines(tmp_path
     rel = ((early["ke_r"] - early["ke_l"]).abs() / early["ke_l"]).max()
     # 1e-6 over 2000 steps: measured 3.1e-8 (LIGGGHTS prints 8 digits) to step 2000, 4.6e-8
     # to 2500, 1.8e-7 to 3000; 1e-6 is first passed at step 3476, as the flow amplifies
-    # rounding.  Cohesion 10 %
-    # weaker in the reference gave 3e-2 at step 44, 1 % weaker 7e-4 at 44 and 2e-2 by
-    # step 440, none at all a factor 5: any difference in the rendered deck or the law shows.
+    # rounding.  Cohesion 10 % weaker in the reference gave 3e-2 at step 44, 1 % weaker 7e-4
+    # at 44 and 2e-2 by step 440, none at all a factor 5, wall cohesion alone 1 % weaker
+    # 5.5e-2: any difference in the rendered deck or the law shows.
     assert rel < 1e-6, rel
 
 
@@ -130,13 +131,9 @@ def test_rest_overlap_estimate_against_the_contact_law(tmp_path, ced):
     wall_f = getattr(sjkr_wall, "py_func", sjkr_wall)
     scene = load_scene(cohesive_hopper(tmp_path, ced))
     r = scene.min_radius
-    mats = scene.materials
-
-    def estar(a, b):
-        a, b = mats[a], mats[b]
-        return 1 / ((1 - a.poisson_ratio**2) / a.youngs_modulus + (1 - b.poisson_ratio**2) / b.youngs_modulus)
-
-    e_gg, e_gs = estar("glass", "glass"), estar("glass", "steel")
+    g, st = scene.materials["glass"], scene.materials["steel"]
+    e_gg = effective_modulus(g.youngs_modulus, g.poisson_ratio, g.youngs_modulus, g.poisson_ratio)
+    e_gs = effective_modulus(g.youngs_modulus, g.poisson_ratio, st.youngs_modulus, st.poisson_ratio)
     exact = {
         0: _rest_overlap(lambda d: 4 / 3 * e_gg * math.sqrt(r / 2) * d**1.5 + pair_f(2 * r - d, r, r, ced), r) / r,
         1: _rest_overlap(lambda d: 4 / 3 * e_gs * math.sqrt(r) * d**1.5 + wall_f(r - d, r, ced), r) / r,
