@@ -40,6 +40,13 @@ contact see exactly opposite forces (owner-computes strategy).
 * ``Ft = -kt s``; if ``kt |s| > mu |Fn|`` (Coulomb): ``Ft *= mu |Fn| / (kt |s|)``
   and (history update on) ``s = -Ft / kt``; no tangential damping while
   sliding.  Otherwise ``Ft -= gammat vtr``.
+* friction 0 (``mu = 0``): in a step that updates the history ``kt |s| > 0`` caps
+  ``Ft`` to ``Ft * 0`` (zero) and sets ``s`` to zero; only where ``s`` is exactly zero
+  is it not capped, and ``Ft = -gammat vtr``: in the setup evaluation (every contact of
+  a frictionless run: its history is zero) and, in a run step, where ``vtr dt`` lies
+  exactly along ``en`` (a rounding-level ``vtr``).  pair.py's frictionless run steps
+  (:func:`reference_solver.pair.compute_batch_normal`) use ``Ft = 0`` and the full law
+  for the setup.
 * forces: ``F_i = Fn en + Ft = -F_j``; torques ``T_i = -cr_i (en x Ft)``,
   ``T_j = -cr_j (en x Ft)`` (N m).
 * rolling friction CDT: ``wroll = w_i - w_j``; if ``|wroll| > 0``:
@@ -301,6 +308,19 @@ def hertz_history_wall(dist, wdx, wdy, wdz, ri, mi, vx, vy, vz, wx, wy, wz,
 
 
 @njit_always_inline
+def hertz_normal(meff, deltan, sqrtval, vn, c_kn, c_sn, c_gamma):
+    """The Hertz normal force ``Fn = -gamman vn + kn deltan`` (N) and the normal
+    stiffness ``kn`` (N/m) of a contact, in normal_model_hertz.h's operations
+    (``sqrtval = sqrt(reff deltan)`` is the caller's); the first part of
+    :func:`hertz_core_select`, and all of a frictionless run step's contact law
+    (:func:`reference_solver.pair.compute_batch_normal`)."""
+    sn = c_sn * sqrtval
+    kn = c_kn * sqrtval
+    gamman = c_gamma * math.sqrt(sn * meff)
+    return -gamman * vn + kn * deltan, kn
+
+
+@njit_always_inline
 def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
                       c_kn, c_sn, c_st, c_gamma, mu, s0, s1, s2, update, dt, coh=None, fc=0.0):
     """:func:`hertz_history_core` in branch-free form, for the SIMD batch loops.
@@ -316,13 +336,9 @@ def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz
     does not enter the Coulomb limit (``tangential_reduce off``, the default).
     Returns ``(Fx, Fy, Fz, (en x Ft)x, (en x Ft)y, (en x Ft)z, kn, s0, s1, s2)``.
     """
-    sn = c_sn * sqrtval
-    st = c_st * sqrtval
-    kn = c_kn * sqrtval
-    kt = st
-    gamman = c_gamma * math.sqrt(sn * meff)
-    gammat = c_gamma * math.sqrt(st * meff)
-    fn = -gamman * vn + kn * deltan
+    fn, kn = hertz_normal(meff, deltan, sqrtval, vn, c_kn, c_sn, c_gamma)
+    kt = c_st * sqrtval
+    gammat = c_gamma * math.sqrt(kt * meff)
     if update:
         s0 = s0 + vtr1 * dt
         s1 = s1 + vtr2 * dt

@@ -53,7 +53,13 @@ Both kernels take ``roll`` = the rolling-friction coefficient matrix or
 ``None`` and ``coh`` = the cohesion energy density matrix (SJKR) or ``None``;
 numba prunes the ``roll is not None`` / ``coh is not None`` branches at compile
 time, so a scene without rolling friction or cohesion runs kernels without any
-rolling or cohesion code.
+rolling or cohesion code.  ``fric`` = the friction coefficient matrix, or None
+where no contact has friction (and none rolling friction): then the steps that
+update the history evaluate the normal force alone (:func:`compute_batch_normal`:
+no angular velocities gathered, no tangential spring, no torques, the history
+kept zero), which gives the full law's forces (with friction 0 its tangential
+force is ``Ft * 0``, contact.py); the setup evaluation (no history update) keeps
+the full law, where LIGGGHTS damps the tangential slip of a contact without history.
 
 Units: positions m, velocities m/s, angular velocities rad/s, radii m,
 masses kg, gravity m/s^2, forces N, torques N m, history m.
@@ -67,7 +73,7 @@ import numpy as np
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ._jit import cycles, njit, njit_always_inline, njit_borrow, njit_parallel, prange
-from .contact import hertz_core_select, sjkr_pair
+from .contact import hertz_core_select, hertz_normal, sjkr_pair
 from .errors import OVERLAP_PAIR
 from .materials import C_COH, C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
 from .neighbor import touching
@@ -97,20 +103,10 @@ _B = BATCH
 
 
 @njit_always_inline
-def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff,
-                  coh, pcoh):
-    """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
-
-    The type-pair constants come from the scratch rows, or, when ``pc`` is not
-    None (all particles of one type), from the scalars ``pkn .. pmu``.  Radii
-    and masses likewise, or, when ``mono`` is not None (all particles of one
-    size and mass), the scalars ``mr, mm`` with the effective radius and mass
-    ``mreff, mmeff`` computed once (the same operations, so the same bits).
-    With ``coh`` not None the SJKR cohesion force joins the normal force (its
-    energy density from the scratch row, or ``pcoh`` with ``pc``).
-    Returns ``(kn, deltan, enx, eny, enz, ri, rj, reff)`` for the overlap check
-    and the rolling-friction term.
-    """
+def _normal_geometry(S, m, mono, mr, mm, mreff, mmeff):
+    """The pair's geometry and normal motion for scratch column ``m``:
+    ``(r, rinv, enx, eny, enz, meff, ri, rj, reff, deltan, vn)`` (see
+    :func:`_contact_math`; contact.hertz_history_pair's operations)."""
     B = _B
     ddx = S[R_DX * B + m]
     ddy = S[R_DY * B + m]
@@ -132,15 +128,35 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
         ri = mr
         rj = mr
         reff = mreff
-    radsum = ri + rj
-    vr1 = S[R_VR1 * B + m]
-    vr2 = S[R_VR2 * B + m]
-    vr3 = S[R_VR3 * B + m]
-    vn = vr1 * enx + vr2 * eny + vr3 * enz
-    vt1 = vr1 - vn * enx
-    vt2 = vr2 - vn * eny
-    vt3 = vr3 - vn * enz
-    deltan = radsum - r
+    vn = S[R_VR1 * B + m] * enx + S[R_VR2 * B + m] * eny + S[R_VR3 * B + m] * enz
+    deltan = (ri + rj) - r
+    return r, rinv, enx, eny, enz, meff, ri, rj, reff, deltan, vn
+
+
+@njit_always_inline
+def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mreff, mmeff,
+                  coh, pcoh):
+    """Hertz + tangential history for scratch column ``m`` (see contact.hertz_history_pair).
+
+    The type-pair constants come from the scratch rows, or, when ``pc`` is not
+    None (all particles of one type), from the scalars ``pkn .. pmu``.  Radii
+    and masses likewise, or, when ``mono`` is not None (all particles of one
+    size and mass), the scalars ``mr, mm`` with the effective radius and mass
+    ``mreff, mmeff`` computed once (the same operations, so the same bits).
+    With ``coh`` not None the SJKR cohesion force joins the normal force (its
+    energy density from the scratch row, or ``pcoh`` with ``pc``).
+    Returns ``(kn, deltan, enx, eny, enz, ri, rj, reff)`` for the overlap check
+    and the rolling-friction term.
+    """
+    B = _B
+    r, rinv, enx, eny, enz, meff, ri, rj, reff, deltan, vn = _normal_geometry(
+        S, m, mono, mr, mm, mreff, mmeff)
+    ddx = S[R_DX * B + m]
+    ddy = S[R_DY * B + m]
+    ddz = S[R_DZ * B + m]
+    vt1 = S[R_VR1 * B + m] - vn * enx
+    vt2 = S[R_VR2 * B + m] - vn * eny
+    vt3 = S[R_VR3 * B + m] - vn * enz
     cri = ri - 0.5 * deltan
     crj = rj - 0.5 * deltan
     wr1 = (cri * S[R_WIX * B + m] + crj * S[R_WJX * B + m]) * rinv
@@ -187,6 +203,35 @@ def _contact_math(S, m, dt, update, pc, pkn, psn, pst, pg, pmu, mono, mr, mm, mr
     S[R_N1 * B + m] = s1
     S[R_N2 * B + m] = s2
     return kn, deltan, enx, eny, enz, ri, rj, reff
+
+
+@njit_always_inline
+def _normal_math(S, m, pc, pkn, psn, pg, mono, mr, mm, mreff, mmeff, coh, pcoh):
+    """:func:`_contact_math` of a frictionless run step: the normal force (and SJKR
+    cohesion) alone, ``F = Fn en`` (``(Fn en + Fc en)``), no torque, no history.
+    The full law gives the same force there: its tangential force is ``Ft * 0``
+    (contact.py, friction 0), a signed zero added to ``Fn en``.  Returns
+    ``(deltan, ri, rj)`` for the overlap check."""
+    B = _B
+    r, rinv, enx, eny, enz, meff, ri, rj, reff, deltan, vn = _normal_geometry(
+        S, m, mono, mr, mm, mreff, mmeff)
+    sqrtval = math.sqrt(reff * deltan)
+    if pc is None:
+        fn, kn = hertz_normal(meff, deltan, sqrtval, vn, S[R_KN * B + m], S[R_SN * B + m],
+                              S[R_G * B + m])
+    else:
+        fn, kn = hertz_normal(meff, deltan, sqrtval, vn, pkn, psn, pg)
+    if coh is not None:
+        fc = sjkr_pair(r, ri, rj, S[R_COH * B + m] if pc is None else pcoh)
+        S[R_FX * B + m] = fn * enx + fc * enx
+        S[R_FY * B + m] = fn * eny + fc * eny
+        S[R_FZ * B + m] = fn * enz + fc * enz
+    else:
+        S[R_FX * B + m] = fn * enx
+        S[R_FY * B + m] = fn * eny
+        S[R_FZ * B + m] = fn * enz
+    S[R_DELTAN * B + m] = deltan
+    return deltan, ri, rj
 
 
 @njit_always_inline
@@ -290,6 +335,24 @@ def compute_batch_plain(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None, 
 
 
 @njit_borrow
+def compute_batch_normal(S, nb=0, frac=math.inf, pc=None, mono=None, coh=None):
+    """The contact law of a frictionless run step (:func:`_normal_math`) for all
+    BATCH columns; returns the overlap count as :func:`compute_batch_plain`.
+
+    Used where no contact has friction or rolling friction (``fric`` None, see
+    :func:`pair_forces_owner`) in steps that update the history; the setup
+    evaluation keeps the full law, whose tangential damping acts there."""
+    pkn, psn, pst, pg, pmu, prmu, pcoh = _constants(pc)
+    mr, mm, mreff, mmeff = _mono_values(mono)
+    nover = 0
+    for m in range(_B):
+        deltan, ri, rj = _normal_math(S, m, pc, pkn, psn, pg, mono, mr, mm, mreff, mmeff,
+                                      coh, pcoh)
+        nover += _overlapping(m, nb, deltan, ri, rj, frac)
+    return nover
+
+
+@njit_borrow
 def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None, coh=None):
     """Contact law plus CDT rolling-friction torque (rolling_model_cdt.h) for all columns.
 
@@ -331,9 +394,11 @@ def compute_batch_rolling(S, dt, update, nb=0, frac=math.inf, pc=None, mono=None
 
 @njit_always_inline
 def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, coh, pc, mono):
+            table, roll, coh, pc, mono, lean):
     """Copy the data of ``nb`` touching entries into ``S``: ``owner[k]`` is
     the first particle of the pair (it has the smaller id, see neighbor.py).
+    With ``lean`` (a frictionless run step, :func:`compute_batch_normal`) the
+    angular velocities, the tangential constants and the history are not copied.
     With ``pc`` (one particle type) the type-pair constants are not copied:
     five loads and stores fewer per contact, and five loads fewer in the
     contact loop.  With ``mono`` (one size and mass) radii and masses are not
@@ -359,6 +424,16 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
         S[R_VR1 * B + m] = v[p, 0] - v[q, 0]
         S[R_VR2 * B + m] = v[p, 1] - v[q, 1]
         S[R_VR3 * B + m] = v[p, 2] - v[q, 2]
+        if lean:
+            if pc is None:
+                tp = ptype[p]
+                tq = ptype[q]
+                S[R_KN * B + m] = table[tp, tq, C_KN]
+                S[R_SN * B + m] = table[tp, tq, C_SN]
+                S[R_G * B + m] = table[tp, tq, C_GAMMA]
+                if coh is not None:
+                    S[R_COH * B + m] = coh[tp, tq]
+            continue
         S[R_WIX * B + m] = omega[p, 0]
         S[R_WIY * B + m] = omega[p, 1]
         S[R_WIZ * B + m] = omega[p, 2]
@@ -384,9 +459,11 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
 
 
 @njit_always_inline
-def _compute(S, dt, update, roll, coh, nb, frac, pc, mono):
+def _compute(S, dt, update, roll, coh, lean, nb, frac, pc, mono):
     if roll is not None:
         return compute_batch_rolling(S, dt, update, nb, frac, pc, mono, coh)
+    if lean:
+        return compute_batch_normal(S, nb, frac, pc, mono, coh)
     return compute_batch_plain(S, dt, update, nb, frac, pc, mono, coh)
 
 
@@ -420,7 +497,7 @@ def _store_row(res, row, fx, fy, fz, tx, ty, tz):
 
 @njit_borrow
 def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                 hist, table, roll, coh, pc, mono, dt, update, f, torque, res, slot_of, lo,
+                 hist, table, roll, coh, fric, pc, mono, dt, update, f, torque, res, slot_of, lo,
                  overlap_fraction, err):
     """Evaluate a batch of the owner strategy, in list order: ``p = owner[k]``
     gets the contact's force F and its torque, ``q = nb_idx[k]`` -F and its
@@ -428,11 +505,13 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
     One of the two holds the entry and is in the chunk; the other may be in an
     earlier chunk (index below ``lo``): its share (force, torque) goes into row
     ``slot_of[k]`` of ``res``, the entry's place in that particle's reverse list
-    (:func:`reverse_list`), for :func:`boundary_sum`."""
+    (:func:`reverse_list`), for :func:`boundary_sum`.  A frictionless run step
+    (``fric`` None and ``update``) adds no torque and keeps the history zero."""
     B = _B
+    lean = fric is None and update
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, coh, pc, mono)
-    nover = _compute(S, dt, update, roll, coh, nb, overlap_fraction, pc, mono)
+            table, roll, coh, pc, mono, lean)
+    nover = _compute(S, dt, update, roll, coh, lean, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -440,6 +519,21 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
         fx = S[R_FX * B + m]
         fy = S[R_FY * B + m]
         fz = S[R_FZ * B + m]
+        if lean:
+            if p >= lo:
+                f[p, 0] += fx
+                f[p, 1] += fy
+                f[p, 2] += fz
+            else:
+                _store_row(res, slot_of[k], fx, fy, fz, 0.0, 0.0, 0.0)
+            if q >= lo:
+                f[q, 0] -= fx
+                f[q, 1] -= fy
+                f[q, 2] -= fz
+            else:
+                _store_row(res, slot_of[k], -fx, -fy, -fz, 0.0, 0.0, 0.0)
+            _zero_history(hist, k)
+            continue
         if p >= lo:
             f[p, 0] += fx
             f[p, 1] += fy
@@ -467,13 +561,23 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
         _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
 
 
+@njit_always_inline
+def _zero_history(hist, k):
+    """A frictionless contact's history: zero (the full law sets it to ``-Ft / kt`` with
+    ``Ft`` a signed zero), so that the setup's full law finds it so."""
+    hist[k, 0] = 0.0
+    hist[k, 1] = 0.0
+    hist[k, 2] = 0.0
+
+
 @njit_borrow
 def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx,
-                hist, table, roll, coh, pc, mono, dt, update, b, overlap_fraction, err):
+                hist, table, roll, coh, fric, pc, mono, dt, update, b, overlap_fraction, err):
     B = _B
+    lean = fric is None and update
     _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, hist,
-            table, roll, coh, pc, mono)
-    nover = _compute(S, dt, update, roll, coh, nb, overlap_fraction, pc, mono)
+            table, roll, coh, pc, mono, lean)
+    nover = _compute(S, dt, update, roll, coh, lean, nb, overlap_fraction, pc, mono)
     for m in range(nb):
         k = kk[m]
         p = owner[k]
@@ -487,6 +591,9 @@ def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb
         b[q, 0] -= fx
         b[q, 1] -= fy
         b[q, 2] -= fz
+        if lean:
+            _zero_history(hist, k)
+            continue
         b[p, 3] += S[R_TPX * B + m]
         b[p, 4] += S[R_TPY * B + m]
         b[p, 5] += S[R_TPZ * B + m]
@@ -581,7 +688,7 @@ def boundary_work(work, first, rev_start, weight):
 
 @njit_parallel
 def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
-                      nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono,
+                      nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono,
                       dt, update, gravity, f, torque, bounds,
                       overlap_fraction, err, scratch, res, slot_of, first):
     """Owner-sums pair forces; writes ``f`` and ``torque`` (no reduction, thread-count independent).
@@ -617,7 +724,10 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     ``tests/test_reference_liggghts.py::test_retouching_pair_matches_liggghts``).
     ``pc``: the contact constants (NCOL,) of the one particle type pair when
     all particles have the same type, else None; ``mono``: :func:`mono_values`
-    (numba compiles each case apart).
+    (numba compiles each case apart).  ``roll`` / ``coh`` / ``fric``: the rolling
+    friction, cohesion and friction coefficient matrices, or None where no type
+    pair has one (``fric`` None: no contact has friction and none rolling friction;
+    the steps that update the history then run :func:`compute_batch_normal`).
     ``bounds`` (nchunk+1,) splits particles into chunks, one per thread;
     ``scratch`` comes from :func:`make_scratch`.  ``err`` (nchunk, 3) receives
     ``(code, particle index, overlap/radius)`` of the first overlap beyond
@@ -628,13 +738,13 @@ def pair_forces_owner(x, v, omega, radius, mass, ptype, owner,
     for c in prange(nchunk):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         owner_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
-                    hist, touch, table, roll, coh, pc, mono, dt, update, gravity, f, torque, bounds,
+                    hist, touch, table, roll, coh, fric, pc, mono, dt, update, gravity, f, torque, bounds,
                     overlap_fraction, err, scratch, res, slot_of, first)
 
 
 @njit_borrow
 def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
-                table, roll, coh, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
+                table, roll, coh, fric, pc, mono, dt, update, gravity, f, torque, bounds, overlap_fraction,
                 err, scratch, res, slot_of, first):
     """Chunk c of :func:`pair_forces_owner` (also run by ``stepper.one_region``);
     ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
@@ -664,12 +774,12 @@ def owner_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx
                               kk, fresh, nb)
         if nb >= BATCH:
             _flush_slots(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                         owner, nb_idx, hist, table, roll, coh, pc, mono, dt, update, f, torque, res,
+                         owner, nb_idx, hist, table, roll, coh, fric, pc, mono, dt, update, f, torque, res,
                          slot_of, lo, overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                     nb_idx, hist, table, roll, coh, pc, mono, dt, update, f, torque, res, slot_of,
+                     nb_idx, hist, table, roll, coh, fric, pc, mono, dt, update, f, torque, res, slot_of,
                      lo, overlap_fraction, err)
     # gravity after the pair forces (boundary particles: in boundary_sum, after
     # their shares from later chunks)
@@ -722,7 +832,7 @@ def boundary_sum(i, r0, res, rev_start, mass, gx, gy, gz, f, torque):
 
 @njit_parallel
 def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
-                     nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono,
+                     nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono,
                      dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Pair-once forces from a half neighbour list into per-thread buffers.
 
@@ -736,13 +846,13 @@ def pair_forces_half(x, v, omega, radius, mass, ptype, owner,
     for c in prange(nchunk):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         half_chunk(np.uint64(c), t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
-                   hist, touch, table, roll, coh, pc, mono, dt, update, buf, bounds, overlap_fraction,
+                   hist, touch, table, roll, coh, fric, pc, mono, dt, update, buf, bounds, overlap_fraction,
                    err, scratch)
 
 
 @njit_borrow
 def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx, hist, touch,
-               table, roll, coh, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
+               table, roll, coh, fric, pc, mono, dt, update, buf, bounds, overlap_fraction, err, scratch):
     """Chunk c of :func:`pair_forces_half` (also run by ``stepper.one_region``);
     ``pcyc[c, 0]`` (``scratch[3]``) receives the cycles from ``t0`` to its end."""
     S_all, kk_all, fr_all, pcyc = scratch
@@ -757,12 +867,12 @@ def half_chunk(c, t0, x, v, omega, radius, mass, ptype, owner, nb_start, nb_idx,
                               kk, fresh, nb)
         if nb >= BATCH:
             _flush_half(np.int64(BATCH), c, kk, fresh, S, x, v, omega, radius, mass, ptype,
-                        owner, nb_idx, hist, table, roll, coh, pc, mono, dt, update, b,
+                        owner, nb_idx, hist, table, roll, coh, fric, pc, mono, dt, update, b,
                         overlap_fraction, err)
             nb = _carry_over(kk, fresh, nb)
     if nb:
         _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner,
-                    nb_idx, hist, table, roll, coh, pc, mono, dt, update, b, overlap_fraction,
+                    nb_idx, hist, table, roll, coh, fric, pc, mono, dt, update, b, overlap_fraction,
                     err)
     pcyc[c, 0] = cycles() - t0
 

@@ -46,7 +46,7 @@ from . import stepper, sync
 from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
-from .materials import C_COH, C_RMU, pair_table, sphere_mass
+from .materials import C_COH, C_MU, C_RMU, pair_table, sphere_mass
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -193,6 +193,10 @@ class Simulation:
             self.table[:, :, C_RMU].copy())
         self._coh = None if cohesion is None else np.ascontiguousarray(
             self.table[:, :, C_COH].copy())
+        # None: no contact has friction (nor rolling friction): the pair kernels' run
+        # steps skip the tangential law (pair.compute_batch_normal), with the same forces
+        self._fric = (None if self._roll is None and not np.any(self.table[:, :, C_MU])
+                      else np.ascontiguousarray(self.table[:, :, C_MU].copy()))
 
         chunks_per_thread = int(chunks_per_thread)
         if chunks_per_thread < 1:
@@ -728,7 +732,7 @@ class Simulation:
         return (owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
                 self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
                 self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll, self._coh,
-                self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
+                self._fric, self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
                 self._pair_scratch, prim, mesh, integ, self.dt, update, self.overlap_fraction,
                 self._err, self._fcyc, cyc, bal)
 
@@ -886,14 +890,16 @@ class Simulation:
         if self.strategy == "owner":
             pair_forces_owner(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                               self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                              self.table, self._roll, self._coh, self._pconst, self._mono, self.dt, update,
+                              self.table, self._roll, self._coh, self._fric, self._pconst,
+                              self._mono, self.dt, update,
                               self.gravity, self._f, self._torque, self._bounds_pair,
                               self.overlap_fraction, self._err, self._pair_scratch, self._res,
                               self._slot_of, self._first)
         else:
             pair_forces_half(self._x, self._v, self._omega, self._radius, self._mass, self._ptype,
                              self._nb_owner, self._nb_start, self._nb_idx, self._hist, self._touch,
-                             self.table, self._roll, self._coh, self._pconst, self._mono, self.dt, update,
+                             self.table, self._roll, self._coh, self._fric, self._pconst,
+                             self._mono, self.dt, update,
                              self._buf, self._bounds_pair, self.overlap_fraction, self._err,
                              self._pair_scratch)
         t1 = perf()
@@ -1240,13 +1246,14 @@ class Simulation:
     # ------------------------------------------------------------------ compilation
     def _features(self):
         """What decides which kernels a run compiles: their argument types (rolling
-        friction, cohesion, strategy, one particle type, one size: the pair kernels' ``pc`` and
-        ``mono``) and which kernels it calls (walls, meshes, an outlet, the region mode:
+        friction, cohesion, friction, strategy, one particle type, one size: the pair
+        kernels' ``pc`` and ``mono``) and which kernels it calls (walls, meshes, an outlet, the region mode:
         a run in two regions a step compiles the two-region kernels in its warm-up)."""
         return (self.ntypes, self._roll is not None, self._coh is not None, self.strategy, bool(self._pkind.size),
                 bool(self._tri.shape[0]), self._outlet[0] >= 0,
                 self._one_type_constants() is not None,
-                mono_values(self._radius, self._mass) is not None, self.step_regions == 1)
+                mono_values(self._radius, self._mass) is not None, self.step_regions == 1,
+                self._fric is not None)
 
     def _mixed_types(self):
         """Whether the particles have more than one type (the pair kernels then read

@@ -62,7 +62,7 @@ def _any_nonzero(a):
 
 @njit
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
-          nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono, gravity, bounds_pair,
+          nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono, gravity, bounds_pair,
           bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
           cyc, bal):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
@@ -101,12 +101,12 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         if owner_data is None:
             if buf is not None:
                 pair_forces_half(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
-                                 hist, touch, table, roll, coh, pc, mono, dt, update, buf, bounds_pair,
+                                 hist, touch, table, roll, coh, fric, pc, mono, dt, update, buf, bounds_pair,
                                  overlap_fraction, err, scratch)
         else:
             res, slot_of, _, _, first = owner_data
             pair_forces_owner(x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
-                              hist, touch, table, roll, coh, pc, mono, dt, update, gravity, f, torque,
+                              hist, touch, table, roll, coh, fric, pc, mono, dt, update, gravity, f, torque,
                               bounds_pair, overlap_fraction, err, scratch, res, slot_of, first)
         c2 = _cycles()
         cyc[C_PAIR] += c2 - c1
@@ -150,7 +150,7 @@ def _event(err, err_next, outlet, nexit):
 
 @njit_parallel
 def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass,
-               ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono, gravity,
+               ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono, gravity,
                bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
                overlap_fraction, err, fcyc, cyc, bal):
     """:func:`drive`'s steps in one parallel region: one ``prange`` iteration per chunk
@@ -187,14 +187,14 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         _chunk_steps(np.uint64(c), nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f,
                      torque, radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table,
-                     roll, coh, pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh,
+                     roll, coh, fric, pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh,
                      integ, dt, update, overlap_fraction, err, fcyc, cyc, bal)
     cyc[C_TOTAL] += _cycles() - start
 
 
 @njit_borrow
 def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
-                 mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, pc, mono,
+                 mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono,
                  gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
                  overlap_fraction, err, fcyc, cyc, bal):
     """Chunk c's part of :func:`one_region`: every step, between barriers."""
@@ -208,12 +208,12 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
         if owner_data is None:
             if buf is not None:
                 half_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start,
-                           nb_idx, hist, touch, table, roll, coh, pc, mono, dt, update, buf,
+                           nb_idx, hist, touch, table, roll, coh, fric, pc, mono, dt, update, buf,
                            bounds_pair, overlap_fraction, err, scratch)
         else:
             res, slot_of, _, _, first = owner_data
             owner_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start, nb_idx,
-                        hist, touch, table, roll, coh, pc, mono, dt, update, gravity, f, torque,
+                        hist, touch, table, roll, coh, fric, pc, mono, dt, update, gravity, f, torque,
                         bounds_pair, overlap_fraction, err, scratch, res, slot_of, first)
         last, gen = arrive(sync, nchunk)
         if last:

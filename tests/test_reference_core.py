@@ -45,9 +45,11 @@ def two_body(e=0.6, mu=0.5, dt=2e-7, v=(1.5, -0.4, 0.2), w1=(30.0, 0.0, -80.0),
     return sim
 
 
-def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_thread=1):
+def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_thread=1,
+             frictionless=False):
     """The settled polydisperse bed of tests/data/reference/bed.npz, stirred with random
-    velocities and spins so that contacts load, slide and open during the test."""
+    velocities and spins so that contacts load, slide and open during the test
+    (``frictionless``: every friction coefficient 0 and no rolling friction)."""
     data = np.load(BED)
     x, r = data["x"], data["radius"]
     lo, hi = data["box"]
@@ -56,11 +58,12 @@ def load_bed(strategy="owner", threads=1, rolling=True, seed=7, chunks_per_threa
     v = rng.normal(0.0, 0.2, (n, 3))
     w = rng.normal(0.0, 20.0, (n, 3))
     types = (np.arange(n) % 2).astype(np.int64)  # two particle materials, type 2 = walls
-    roll = [[0.05, 0.08, 0.1], [0.08, 0.05, 0.1], [0.1, 0.1, 0.1]] if rolling else None
+    roll = ([[0.05, 0.08, 0.1], [0.08, 0.05, 0.1], [0.1, 0.1, 0.1]]
+            if rolling and not frictionless else None)
+    mu = np.array([[0.5, 0.4, 0.3], [0.4, 0.6, 0.3], [0.3, 0.3, 0.3]]) * (not frictionless)
     sim = Simulation(5e-6, [0, 0, -9.81], lo - 0.002, hi + 0.002, 0.3e-3,
                      [5e6, 8e6, 1e8], [0.3, 0.25, 0.3],
-                     [[0.3, 0.4, 0.5], [0.4, 0.6, 0.5], [0.5, 0.5, 0.5]],
-                     [[0.5, 0.4, 0.3], [0.4, 0.6, 0.3], [0.3, 0.3, 0.3]],
+                     [[0.3, 0.4, 0.5], [0.4, 0.6, 0.5], [0.5, 0.5, 0.5]], mu,
                      rolling_friction=roll, strategy=strategy, threads=threads,
                      overlap_fraction=0.2, chunks_per_thread=chunks_per_thread)
     sim.add_particles(x, v, w, r, np.full(n, 2500.0), types)
@@ -990,6 +993,73 @@ def test_simd_batch_equals_scalar_contact_law(update):
     sq = np.sqrt(ri * rj / (ri + rj) * deltan)
     sliding = 1.5e7 * sq * np.linalg.norm(shear, axis=1) > S[row(P.R_MU)] * 1e7 * sq * deltan
     assert 0 < sliding.sum() < B - 8
+
+
+def test_frictionless_batch_gives_the_full_law_s_forces_in_run_steps():
+    """pair.compute_batch_normal (a frictionless run step: the normal force alone) gives
+    the forces and overlaps of the full law with friction 0 to the bit, for sliding
+    contacts, contacts with zero history and contacts with spin; and in the setup
+    evaluation (no history update) the full law differs on the zero-history contacts
+    (LIGGGHTS damps their tangential slip there), which is why the setup keeps it."""
+    from reference_solver import pair as P
+    rng = np.random.default_rng(17)
+    B = P.BATCH
+    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
+    S = np.zeros(P.NROW * B)
+    ri = rng.uniform(1e-3, 2e-3, B)
+    rj = rng.uniform(1e-3, 2e-3, B)
+    d = rng.normal(size=(B, 3))
+    d *= ((ri + rj) * rng.uniform(0.95, 0.9999, B) / np.linalg.norm(d, axis=1))[:, None]
+    S[row(P.R_DX)], S[row(P.R_DY)], S[row(P.R_DZ)] = d.T
+    S[row(P.R_RSQ)] = (d * d).sum(axis=1)
+    S[row(P.R_RI)], S[row(P.R_RJ)] = ri, rj
+    S[row(P.R_MI)], S[row(P.R_MJ)] = rng.uniform(1e-5, 1e-4, (2, B))
+    S[row(P.R_VR1)], S[row(P.R_VR2)], S[row(P.R_VR3)] = rng.normal(0, 0.5, (B, 3)).T
+    for r in (P.R_WIX, P.R_WIY, P.R_WIZ, P.R_WJX, P.R_WJY, P.R_WJZ):
+        S[row(r)] = rng.normal(0, 50, B)
+    S[row(P.R_KN)], S[row(P.R_SN)], S[row(P.R_ST)] = 1e7, 2e7, 1.5e7
+    S[row(P.R_G)] = rng.uniform(0.1, 0.5, B)  # damped: -2 sqrt(5/6) betaeff > 0
+    S[row(P.R_MU)] = 0.0
+    S[row(P.R_COH)] = rng.uniform(0.0, 1e5, B)
+    shear = rng.normal(0, 2e-5, (B, 3))
+    shear[:16] = 0.0  # zero history: a new contact
+    S[row(P.R_S0)], S[row(P.R_S1)], S[row(P.R_S2)] = shear.T
+    forces = (P.R_FX, P.R_FY, P.R_FZ)
+    for coh in (None, True):
+        lean = S.copy()
+        over = P.compute_batch_normal(lean, B, 0.05, None, None, coh)
+        assert 0 < over < B  # the overlap check sees some columns beyond 5 %
+        for update, same in ((True, B), (False, B - 16)):
+            full = S.copy()
+            assert P.compute_batch_plain(full, 1e-6, update, B, 0.05, None, None, coh) == over
+            equal = np.all([lean[row(r)] == full[row(r)] for r in forces], axis=0)
+            assert equal.sum() == same, (coh, update, np.flatnonzero(~equal))
+            assert np.array_equal(lean[row(P.R_DELTAN)], full[row(P.R_DELTAN)])
+            if update:  # the full law's tangential force and torques are (signed) zeros
+                assert not np.any(full[P.R_TPX * B:(P.R_TQZ + 1) * B])
+            else:
+                assert not np.any(equal[:16])
+
+
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_frictionless_run_steps_keep_the_full_law_s_bits(strategy):
+    """Where no contact has friction (nor rolling friction) the pair kernels' run steps
+    skip the tangential law (pair.compute_batch_normal: no spins gathered, no spring, no
+    torque, the history kept zero).  Six runs of the stirred, spinning frictionless bed
+    (six setups, each with LIGGGHTS' tangential damping of history-free contacts) on
+    those kernels and on the full law (``_fric`` forced to the zero matrix) must agree
+    to the bit, on two threads where there are two.  A version that used the normal
+    force alone in the setups too put every particle elsewhere, by up to 4e-5 m."""
+    threads = 2 if TWO_THREADS else 1
+    lean = load_bed(strategy, threads, frictionless=True)
+    full = load_bed(strategy, threads, frictionless=True)
+    assert lean._fric is None
+    full._fric = np.zeros((3, 3))  # the kernels' friction matrix: the full law, mu = 0
+    for _ in range(6):
+        for sim in (lean, full):
+            sim.run(40)
+    assert_same_bits(lean, full)
+    assert np.abs(lean.omegas).max() > 1.0  # the spins the setups' damping acts on
 
 
 @pytest.mark.parametrize("rolling", [False, True])

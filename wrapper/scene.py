@@ -746,8 +746,11 @@ class Scene(Strict):
         f["contact"] = "Hertz normal + tangential history (always)"
         mus = sorted({c.friction for c in self.contacts})
         if max(mus) == 0:
-            f["friction"] = ("off: every contact has friction = 0; both engines still evaluate the "
-                             "tangential history (no frictionless variant; lgh bench --models measures its cost)")
+            f["friction"] = ("off: every contact has friction = 0; LIGGGHTS still evaluates the "
+                             "tangential history (and caps it to zero); the reference solver's pair "
+                             "kernels skip it in run steps, with the same forces"
+                             + (" (not here: rolling friction needs the spins)" if self.rolling_friction
+                                else "; its wall kernels keep it"))
         else:
             f["friction"] = "Coulomb, mu = " + ", ".join(f"{c.friction:g} ({'-'.join(c.materials)})"
                                                          for c in self.contacts)
