@@ -424,38 +424,31 @@ def _gather(nb, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb_idx, h
         S[R_VR1 * B + m] = v[p, 0] - v[q, 0]
         S[R_VR2 * B + m] = v[p, 1] - v[q, 1]
         S[R_VR3 * B + m] = v[p, 2] - v[q, 2]
-        if lean:
-            if pc is None:
-                tp = ptype[p]
-                tq = ptype[q]
-                S[R_KN * B + m] = table[tp, tq, C_KN]
-                S[R_SN * B + m] = table[tp, tq, C_SN]
-                S[R_G * B + m] = table[tp, tq, C_GAMMA]
-                if coh is not None:
-                    S[R_COH * B + m] = coh[tp, tq]
-            continue
-        S[R_WIX * B + m] = omega[p, 0]
-        S[R_WIY * B + m] = omega[p, 1]
-        S[R_WIZ * B + m] = omega[p, 2]
-        S[R_WJX * B + m] = omega[q, 0]
-        S[R_WJY * B + m] = omega[q, 1]
-        S[R_WJZ * B + m] = omega[q, 2]
+        if not lean:
+            S[R_WIX * B + m] = omega[p, 0]
+            S[R_WIY * B + m] = omega[p, 1]
+            S[R_WIZ * B + m] = omega[p, 2]
+            S[R_WJX * B + m] = omega[q, 0]
+            S[R_WJY * B + m] = omega[q, 1]
+            S[R_WJZ * B + m] = omega[q, 2]
         if pc is None:
             tp = ptype[p]
             tq = ptype[q]
             S[R_KN * B + m] = table[tp, tq, C_KN]
             S[R_SN * B + m] = table[tp, tq, C_SN]
-            S[R_ST * B + m] = table[tp, tq, C_ST]
             S[R_G * B + m] = table[tp, tq, C_GAMMA]
-            S[R_MU * B + m] = table[tp, tq, C_MU]
+            if not lean:
+                S[R_ST * B + m] = table[tp, tq, C_ST]
+                S[R_MU * B + m] = table[tp, tq, C_MU]
             if roll is not None:
                 S[R_RMU * B + m] = roll[tp, tq]
             if coh is not None:
                 S[R_COH * B + m] = coh[tp, tq]
-        new = fresh[m] != 0
-        S[R_S0 * B + m] = 0.0 if new else hist[k, 0]
-        S[R_S1 * B + m] = 0.0 if new else hist[k, 1]
-        S[R_S2 * B + m] = 0.0 if new else hist[k, 2]
+        if not lean:
+            new = fresh[m] != 0
+            S[R_S0 * B + m] = 0.0 if new else hist[k, 0]
+            S[R_S1 * B + m] = 0.0 if new else hist[k, 1]
+            S[R_S2 * B + m] = 0.0 if new else hist[k, 2]
 
 
 @njit_always_inline
@@ -519,28 +512,16 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
         fx = S[R_FX * B + m]
         fy = S[R_FY * B + m]
         fz = S[R_FZ * B + m]
-        if lean:
-            if p >= lo:
-                f[p, 0] += fx
-                f[p, 1] += fy
-                f[p, 2] += fz
-            else:
-                _store_row(res, slot_of[k], fx, fy, fz, 0.0, 0.0, 0.0)
-            if q >= lo:
-                f[q, 0] -= fx
-                f[q, 1] -= fy
-                f[q, 2] -= fz
-            else:
-                _store_row(res, slot_of[k], -fx, -fy, -fz, 0.0, 0.0, 0.0)
-            _zero_history(hist, k)
-            continue
         if p >= lo:
             f[p, 0] += fx
             f[p, 1] += fy
             f[p, 2] += fz
-            torque[p, 0] += S[R_TPX * B + m]
-            torque[p, 1] += S[R_TPY * B + m]
-            torque[p, 2] += S[R_TPZ * B + m]
+            if not lean:
+                torque[p, 0] += S[R_TPX * B + m]
+                torque[p, 1] += S[R_TPY * B + m]
+                torque[p, 2] += S[R_TPZ * B + m]
+        elif lean:
+            _store_row(res, slot_of[k], fx, fy, fz, 0.0, 0.0, 0.0)
         else:
             _store_row(res, slot_of[k], fx, fy, fz, S[R_TPX * B + m], S[R_TPY * B + m],
                        S[R_TPZ * B + m])
@@ -548,26 +529,29 @@ def _flush_slots(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, n
             f[q, 0] -= fx
             f[q, 1] -= fy
             f[q, 2] -= fz
-            torque[q, 0] += S[R_TQX * B + m]
-            torque[q, 1] += S[R_TQY * B + m]
-            torque[q, 2] += S[R_TQZ * B + m]
+            if not lean:
+                torque[q, 0] += S[R_TQX * B + m]
+                torque[q, 1] += S[R_TQY * B + m]
+                torque[q, 2] += S[R_TQZ * B + m]
+        elif lean:
+            _store_row(res, slot_of[k], -fx, -fy, -fz, 0.0, 0.0, 0.0)
         else:
             _store_row(res, slot_of[k], -fx, -fy, -fz, S[R_TQX * B + m], S[R_TQY * B + m],
                        S[R_TQZ * B + m])
-        hist[k, 0] = S[R_N0 * B + m]
-        hist[k, 1] = S[R_N1 * B + m]
-        hist[k, 2] = S[R_N2 * B + m]
+        _store_history(hist, k, S, m, lean)
     if nover:
         _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
 
 
 @njit_always_inline
-def _zero_history(hist, k):
-    """A frictionless contact's history: zero (the full law sets it to ``-Ft / kt`` with
-    ``Ft`` a signed zero), so that the setup's full law finds it so."""
-    hist[k, 0] = 0.0
-    hist[k, 1] = 0.0
-    hist[k, 2] = 0.0
+def _store_history(hist, k, S, m, lean):
+    """Column ``m``'s new shear history into ``hist[k]``; in a frictionless run step
+    (``lean``) zero (the full law sets it to ``-Ft / kt`` with ``Ft`` a signed zero),
+    so that the next setup's full law finds it so."""
+    B = _B
+    hist[k, 0] = 0.0 if lean else S[R_N0 * B + m]
+    hist[k, 1] = 0.0 if lean else S[R_N1 * B + m]
+    hist[k, 2] = 0.0 if lean else S[R_N2 * B + m]
 
 
 @njit_borrow
@@ -591,18 +575,14 @@ def _flush_half(nb, c, kk, fresh, S, x, v, omega, radius, mass, ptype, owner, nb
         b[q, 0] -= fx
         b[q, 1] -= fy
         b[q, 2] -= fz
-        if lean:
-            _zero_history(hist, k)
-            continue
-        b[p, 3] += S[R_TPX * B + m]
-        b[p, 4] += S[R_TPY * B + m]
-        b[p, 5] += S[R_TPZ * B + m]
-        b[q, 3] += S[R_TQX * B + m]
-        b[q, 4] += S[R_TQY * B + m]
-        b[q, 5] += S[R_TQZ * B + m]
-        hist[k, 0] = S[R_N0 * B + m]
-        hist[k, 1] = S[R_N1 * B + m]
-        hist[k, 2] = S[R_N2 * B + m]
+        if not lean:
+            b[p, 3] += S[R_TPX * B + m]
+            b[p, 4] += S[R_TPY * B + m]
+            b[p, 5] += S[R_TPZ * B + m]
+            b[q, 3] += S[R_TQX * B + m]
+            b[q, 4] += S[R_TQY * B + m]
+            b[q, 5] += S[R_TQZ * B + m]
+        _store_history(hist, k, S, m, lean)
     if nover:
         _report_overlap(nb, c, kk, owner, S, mono, overlap_fraction, err)
 
