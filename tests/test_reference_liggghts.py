@@ -79,15 +79,19 @@ def state(sim):
                       sim.forces, sim.omegas])
 
 
-def compare_trajectory(sim, frames, nsteps):
+def compare_trajectory(sim, frames, nsteps, run_length=None):
     """Advance ``sim`` step by step against LIGGGHTS frames 0..nsteps.
 
+    ``run_length``: the deck's steps per ``run`` command where it has several (each
+    run starts with a setup: lists and forces again, no history update).
     Returns {quantity: max relative error} (error / largest magnitude of the
     quantity over the run) and asserts them below ``RTOL``.
     """
     sim.run(0)  # LIGGGHTS setup: lists and forces at step 0
     ours = [state(sim)]
-    for _ in range(nsteps):
+    for step in range(nsteps):
+        if run_length and step and step % run_length == 0:
+            sim.run(0)  # the next run's setup
         sim.run(1, setup=False)
         ours.append(state(sim))
     ours = np.array(ours)
@@ -241,6 +245,16 @@ def scene_restitution(strategy="owner", threads=1):
     return sim
 
 
+def scene_frictionless_runs(strategy="owner", threads=1):
+    sim = Simulation(1e-6, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
+                     [5e7, 2e8], [0.25, 0.35], [[0.5, 0.6], [0.6, 0.7]], np.zeros((2, 2)),
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[-0.0041, 0.0023, -0.0015], [0.0041, -0.0023, 0.0015]],
+                      [[0.02, 0.6, 0.3], [-0.01, -0.2, 0.1]], [[40.0, 0.0, -90.0], [0.0, 60.0, 0.0]],
+                      [0.0045, 0.0055], [2500, 7800], [0, 1])
+    return sim
+
+
 CASES = {
     "two_sphere_normal": ("in.two_sphere_normal", scene_two_sphere_normal, 400, ()),
     "two_sphere_oblique": ("in.two_sphere_oblique", scene_two_sphere_oblique, 1200, ()),
@@ -283,6 +297,28 @@ def test_trajectory_matches_liggghts_pair_strategy(case, tmp_path):
     deck, builder, nsteps, extra = CASES[case]
     frames = run_liggghts(deck, tmp_path, extra)
     compare_trajectory(builder(strategy="pair"), frames, nsteps)
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_frictionless_runs_match_liggghts(strategy, tmp_path):
+    """Friction 0 and damped (e 0.5-0.7): LIGGGHTS caps the tangential force to zero in
+    every step, but the setup of each ``run`` evaluates without a history update, and
+    there it damps the slip of the history-free contact (``-gammat vtr``): in this deck's
+    eight runs the spins change only at the six run starts in contact (0.12-0.16 rad/s
+    each, exactly 0 in between).  The reference solver's frictionless kernels (the normal
+    force alone in run steps, the full law at setups; ``_fric`` is None here) must follow
+    it step by step; a version that used the normal force alone at the setups too was
+    0.14 off in force (of the run's largest force)."""
+    frames = run_liggghts("in.frictionless_runs", tmp_path)
+    assert max(frames) == 320
+    ref_spin = np.array([frames[s][0, 10:13] for s in range(321)])
+    kicked = np.flatnonzero(np.abs(np.diff(ref_spin, axis=0)).max(axis=1) > 0)
+    assert list(kicked) == [0, 40, 80, 120, 160, 200]  # the deck's premise: setups in contact
+    sim = scene_frictionless_runs(strategy)
+    assert sim._fric is None  # the frictionless kernels run
+    compare_trajectory(sim, frames, 320, run_length=40)
 
 
 @pytest.mark.liggghts
