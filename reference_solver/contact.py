@@ -44,9 +44,10 @@ contact see exactly opposite forces (owner-computes strategy).
   ``Ft`` to ``Ft * 0`` (zero) and sets ``s`` to zero; only where ``s`` is exactly zero
   is it not capped, and ``Ft = -gammat vtr``: in the setup evaluation (every contact of
   a frictionless run: its history is zero) and, in a run step, where ``vtr dt`` lies
-  exactly along ``en`` (a rounding-level ``vtr``).  pair.py's frictionless run steps
-  (:func:`reference_solver.pair.compute_batch_normal`) use ``Ft = 0`` and the full law
-  for the setup.
+  exactly along ``en`` (a rounding-level ``vtr``).  The kernels' frictionless run steps
+  (:func:`reference_solver.pair.compute_batch_normal`,
+  :func:`reference_solver.walls.wall_batch_normal`) use ``Ft = 0`` and the full law for
+  the setup.
 * forces: ``F_i = Fn en + Ft = -F_j``; torques ``T_i = -cr_i (en x Ft)``,
   ``T_j = -cr_j (en x Ft)`` (N m).
 * rolling friction CDT: ``wroll = w_i - w_j``; if ``|wroll| > 0``:

@@ -43,7 +43,7 @@ NFCYC = 4
 
 @njit_parallel
 def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, table,
-                  roll, coh, gravity, dt, update, overlap_fraction, err, prim, mesh, integ, bounds,
+                  roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ, bounds,
                   fcyc):
     """Finish the forces of a step after the pair kernel, chunk by chunk (``bounds``).
 
@@ -64,7 +64,7 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     for c in prange(bounds.size - 1):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         finish_chunk(np.uint64(c), start, owner_fin, buf, x, x_old, v, omega, f, torque, radius,
-                     mass, ptype, table, roll, coh, gravity, dt, update, overlap_fraction, err, prim,
+                     mass, ptype, table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim,
                      mesh, integ, bounds, fcyc)
 
 
@@ -85,7 +85,7 @@ def _first_at_least(a, v):
 
 @njit_borrow
 def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
-                 table, roll, coh, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
+                 table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                  bounds, fcyc):
     """Chunk c of :func:`finish_forces` (also run by ``stepper.one_region``);
     ``fcyc[c, F_END]`` counts from ``start``."""
@@ -115,11 +115,12 @@ def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius
     if do_prim:
         primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wp_start,
                              wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, table,
-                             roll, coh, dt, update, f, torque, overlap_fraction, err, (prow, pslot))
+                             roll, coh, fric, dt, update, f, torque, overlap_fraction, err,
+                             (prow, pslot))
     if do_mesh:
         mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, wt_start, wt_code,
                         wt_hist, wt_touch, tri, tnorm, ttype, tmesh, copl0, copl1, table,
-                        roll, coh, dt, update, f, torque, scr_f, scr_i, overlap_fraction, err,
+                        roll, coh, fric, dt, update, f, torque, scr_f, scr_i, overlap_fraction, err,
                         tvel, tedge, tlen, (wrow, wslot))
     t2 = cycles()
     if do_integ:

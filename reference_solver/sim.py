@@ -906,7 +906,7 @@ class Simulation:
         owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
         finish_forces(owner_fin, buf, self._x, self._x_old, self._v, self._omega, self._f,
                       self._torque, self._radius, self._mass, self._ptype, self.table, self._roll, self._coh,
-                      self.gravity, self.dt, update, self.overlap_fraction, self._err, prim, mesh,
+                      self._fric, self.gravity, self.dt, update, self.overlap_fraction, self._err, prim, mesh,
                       integ, self._bounds_finish, self._fcyc)
         if timers is not None:
             t2 = perf()

@@ -112,7 +112,7 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         cyc[C_PAIR] += c2 - c1
         cyc[C_PAIR_REGION] += c2 - c1
         finish_forces(owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, table,
-                      roll, coh, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
+                      roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
                       bounds_finish, fcyc)
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
@@ -225,7 +225,7 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
         else:
             wait(sync, gen)
         finish_chunk(c, sync[T_PAIR], owner_data, buf, x, x_old, v, omega, f, torque, radius,
-                     mass, ptype, table, roll, coh, gravity, dt, update, overlap_fraction, err, prim,
+                     mass, ptype, table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim,
                      mesh, integ, bounds_finish, fcyc)
         last, gen = arrive(sync, nchunk)
         if last:

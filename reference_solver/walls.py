@@ -60,7 +60,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_borrow, njit_always_inline, njit_parallel, prange
-from .contact import hertz_core_select, sjkr_wall, wall_kinematics
+from .contact import hertz_core_select, hertz_normal, sjkr_wall, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 from .neighbor import walk_in_chunks
@@ -184,7 +184,7 @@ def fill_primitive_candidates(x, radius, dead, kind, axis, param, active, skin, 
 
 @njit_borrow
 def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code,
-                         hist, touch, kind, axis, param, wtype, table, roll, coh, dt, update, f,
+                         hist, touch, kind, axis, param, wtype, table, roll, coh, fric, dt, update, f,
                          torque, overlap_fraction, err, wscr):
     """Add primitive-wall forces and torques of candidate contacts to ``f``/``torque``,
     for particles ``i0 <= i < i1``, as chunk ``c`` (its scratch and its error row);
@@ -200,6 +200,7 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
     kernel took 97-100 -> 78-79 us (minima; the crossing guard below: 2 us of it).
     """
     WS = wscr[0][c]
+    lean = fric is None and update  # a frictionless run step: wall_batch_normal
     WI = wscr[1][c]
     nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     for i in range(i0, i1):
@@ -238,15 +239,15 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
                 # primitive walls do not move: the particle's own velocity
                 nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
                                           v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
-                                          wtype[w], roll, coh, hist)
+                                          wtype[w], roll, coh, lean, hist)
                 if nb == WBATCH:
-                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
+                    _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                                       overlap_fraction, err)
                     nb = np.int64(0)
             else:
                 touch[k] = 0
     if nb:
-        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                           overlap_fraction, err)
 
 
@@ -602,13 +603,42 @@ def wall_batch(S, dt, update, roll, coh=None):
         S[W_S2 * B + m] = s2
 
 
+@njit_borrow
+def wall_batch_normal(S, coh=None):
+    """:func:`wall_batch` of a frictionless run step (no contact has friction or rolling
+    friction, ``fric`` None, and the history is updated): the normal force (and the SJKR
+    cohesion force) alone, ``Fn en`` (``(Fn en + Fc en)``), no torque.  The full law gives
+    the same force there: its tangential force is ``Ft * 0`` (contact.py, friction 0)."""
+    B = WBATCH
+    for m in range(B):
+        ri = S[W_RI * B + m]
+        enx, eny, enz, vn, _v1, _v2, _v3, deltan, _cr, _w1, _w2, _w3, r = wall_kinematics(
+            S[W_D * B + m], S[W_DX * B + m], S[W_DY * B + m], S[W_DZ * B + m], ri,
+            S[W_VX * B + m], S[W_VY * B + m], S[W_VZ * B + m], 0.0, 0.0, 0.0)
+        sqrtval = math.sqrt(ri * deltan)
+        fn, kn = hertz_normal(S[W_MI * B + m], deltan, sqrtval, vn, S[W_KN * B + m],
+                              S[W_SN * B + m], S[W_G * B + m])
+        if coh is not None:
+            fc = sjkr_wall(r, ri, S[W_COH * B + m])
+            S[W_FX * B + m] = fn * enx + fc * enx
+            S[W_FY * B + m] = fn * eny + fc * eny
+            S[W_FZ * B + m] = fn * enz + fc * enz
+        else:
+            S[W_FX * B + m] = fn * enx
+            S[W_FY * B + m] = fn * eny
+            S[W_FZ * B + m] = fn * enz
+        S[W_DELTAN * B + m] = deltan
+
+
 @njit_always_inline
 def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, omega, table, ti,
-                         tw, roll, coh, hist):
+                         tw, roll, coh, lean, hist):
     """Put the contact of particle ``i`` (candidate entry ``k``) with a wall of type
     ``tw`` into column ``nb`` of a chunk's wall scratch; returns ``nb + 1``.
     ``d, dx, dy, dz``: distance (m) and vector to the closest wall point; ``v*``
-    the particle's velocity relative to the wall (m/s)."""
+    the particle's velocity relative to the wall (m/s).  With ``lean`` (a frictionless
+    run step, :func:`wall_batch_normal`) neither the spin, the tangential constants nor
+    the history are copied."""
     B = WBATCH
     WS[W_D * B + nb] = d
     WS[W_DX * B + nb] = dx
@@ -619,31 +649,38 @@ def _append_wall_contact(WS, WI, nb, i, k, d, dx, dy, dz, ri, mi, vx, vy, vz, om
     WS[W_VX * B + nb] = vx
     WS[W_VY * B + nb] = vy
     WS[W_VZ * B + nb] = vz
-    WS[W_WX * B + nb] = omega[i, 0]
-    WS[W_WY * B + nb] = omega[i, 1]
-    WS[W_WZ * B + nb] = omega[i, 2]
     WS[W_KN * B + nb] = table[ti, tw, C_KN]
     WS[W_SN * B + nb] = table[ti, tw, C_SN]
-    WS[W_ST * B + nb] = table[ti, tw, C_ST]
     WS[W_G * B + nb] = table[ti, tw, C_GAMMA]
-    WS[W_MU * B + nb] = table[ti, tw, C_MU]
     if roll is not None:
         WS[W_RMU * B + nb] = roll[ti, tw]
     if coh is not None:
         WS[W_COH * B + nb] = coh[ti, tw]
-    WS[W_S0 * B + nb] = hist[k, 0]
-    WS[W_S1 * B + nb] = hist[k, 1]
-    WS[W_S2 * B + nb] = hist[k, 2]
+    if not lean:
+        WS[W_WX * B + nb] = omega[i, 0]
+        WS[W_WY * B + nb] = omega[i, 1]
+        WS[W_WZ * B + nb] = omega[i, 2]
+        WS[W_ST * B + nb] = table[ti, tw, C_ST]
+        WS[W_MU * B + nb] = table[ti, tw, C_MU]
+        WS[W_S0 * B + nb] = hist[k, 0]
+        WS[W_S1 * B + nb] = hist[k, 1]
+        WS[W_S2 * B + nb] = hist[k, 2]
     WI[nb, 0] = i
     WI[nb, 1] = k
     return nb + 1
 
 
 @njit_borrow
-def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, f, torque, hist, overlap_fraction, err):
-    """Evaluate a chunk's batch of ``nb`` mesh contacts; add forces and torques to the
-    particles in batch order, store the new histories, check the overlaps."""
-    wall_batch(S, dt, update, roll, coh)
+def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, lean, f, torque, hist,
+                      overlap_fraction, err):
+    """Evaluate a chunk's batch of ``nb`` wall contacts; add forces and torques to the
+    particles in batch order, store the new histories, check the overlaps.  A
+    frictionless run step (``lean``, :func:`wall_batch_normal`) adds no torque and
+    writes zero histories (the full law's, to the sign of zero)."""
+    if lean:
+        wall_batch_normal(S, coh)
+    else:
+        wall_batch(S, dt, update, roll, coh)
     B = WBATCH
     for m in range(nb):
         i = I[m, 0]
@@ -651,12 +688,13 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, f, torque, hist, overl
         f[i, 0] += S[W_FX * B + m]
         f[i, 1] += S[W_FY * B + m]
         f[i, 2] += S[W_FZ * B + m]
-        torque[i, 0] += S[W_TX * B + m]
-        torque[i, 1] += S[W_TY * B + m]
-        torque[i, 2] += S[W_TZ * B + m]
-        hist[k, 0] = S[W_S0 * B + m]
-        hist[k, 1] = S[W_S1 * B + m]
-        hist[k, 2] = S[W_S2 * B + m]
+        if not lean:
+            torque[i, 0] += S[W_TX * B + m]
+            torque[i, 1] += S[W_TY * B + m]
+            torque[i, 2] += S[W_TZ * B + m]
+        hist[k, 0] = 0.0 if lean else S[W_S0 * B + m]
+        hist[k, 1] = 0.0 if lean else S[W_S1 * B + m]
+        hist[k, 2] = 0.0 if lean else S[W_S2 * B + m]
         ri = S[W_RI * B + m]
         dn = S[W_DELTAN * B + m]
         if dn > overlap_fraction * ri and err[c, 0] == 0.0:
@@ -667,7 +705,7 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, f, torque, hist, overl
 
 @njit_borrow
 def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code, hist,
-                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll, coh,
+                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll, coh, fric,
                     dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
                     tlen, wscr):
     """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts),
@@ -686,6 +724,7 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
     sf = scr_f[c]
     si = scr_i[c]
     WS = wscr[0][c]
+    lean = fric is None and update  # a frictionless run step: wall_batch_normal
     WI = wscr[1][c]
     nb = np.int64(0)  # not a literal 0: see _jit.py, one compile a signature
     for i in range(i0, i1):
@@ -840,11 +879,11 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
             nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
                                       sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
                                       v[i, 2] - vwz, omega, table, ti, tri_type[t], roll, coh,
-                                      hist)
+                                      lean, hist)
             if nb == WBATCH:
-                _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
+                _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                                   overlap_fraction, err)
                 nb = np.int64(0)
     if nb:
-        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, f, torque, hist,
+        _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                           overlap_fraction, err)

@@ -1041,6 +1041,45 @@ def test_frictionless_batch_gives_the_full_law_s_forces_in_run_steps():
                 assert not np.any(equal[:16])
 
 
+def test_frictionless_wall_batch_gives_the_full_law_s_forces_in_run_steps():
+    """walls.wall_batch_normal against walls.wall_batch at friction 0, as the pair test
+    above: the same forces and overlaps in run steps (with and without cohesion), other
+    forces in the setup form on the zero-history contacts."""
+    from reference_solver import walls as W
+    rng = np.random.default_rng(23)
+    B = W.WBATCH
+    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
+    S = np.zeros(W.NWROW * B)
+    ri = rng.uniform(1e-3, 2e-3, B)
+    dist = ri * rng.uniform(0.95, 0.9999, B)
+    d = rng.normal(size=(B, 3))
+    d *= (dist / np.linalg.norm(d, axis=1))[:, None]
+    S[row(W.W_D)], S[row(W.W_RI)], S[row(W.W_MI)] = dist, ri, rng.uniform(1e-5, 1e-4, B)
+    S[row(W.W_DX)], S[row(W.W_DY)], S[row(W.W_DZ)] = d.T
+    S[row(W.W_VX)], S[row(W.W_VY)], S[row(W.W_VZ)] = rng.normal(0, 0.5, (B, 3)).T
+    S[row(W.W_WX)], S[row(W.W_WY)], S[row(W.W_WZ)] = rng.normal(0, 50, (B, 3)).T
+    S[row(W.W_KN)], S[row(W.W_SN)], S[row(W.W_ST)] = 1e7, 2e7, 1.5e7
+    S[row(W.W_G)] = rng.uniform(0.1, 0.5, B)
+    S[row(W.W_COH)] = rng.uniform(0.0, 1e5, B)
+    shear = rng.normal(0, 2e-5, (B, 3))
+    shear[:8] = 0.0  # zero history: a new contact
+    S[row(W.W_S0)], S[row(W.W_S1)], S[row(W.W_S2)] = shear.T
+    forces = (W.W_FX, W.W_FY, W.W_FZ)
+    for coh in (None, True):
+        lean = S.copy()
+        W.wall_batch_normal(lean, coh)
+        for update, same in ((True, B), (False, B - 8)):
+            full = S.copy()
+            W.wall_batch(full, 1e-6, update, None, coh)
+            equal = np.all([lean[row(r)] == full[row(r)] for r in forces], axis=0)
+            assert equal.sum() == same, (coh, update, np.flatnonzero(~equal))
+            assert np.array_equal(lean[row(W.W_DELTAN)], full[row(W.W_DELTAN)])
+            if update:
+                assert not np.any(full[W.W_TX * B:(W.W_TZ + 1) * B])
+            else:
+                assert not np.any(equal[:8])
+
+
 @pytest.mark.parametrize("strategy", ["owner", "pair"])
 def test_frictionless_run_steps_keep_the_full_law_s_bits(strategy):
     """Where no contact has friction (nor rolling friction) the pair kernels' run steps

@@ -247,11 +247,14 @@ def scene_restitution(strategy="owner", threads=1):
 
 def scene_frictionless_runs(strategy="owner", threads=1):
     sim = Simulation(1e-6, [0, 0, 0], [-0.05] * 3, [0.05] * 3, 0.001,
-                     [5e7, 2e8], [0.25, 0.35], [[0.5, 0.6], [0.6, 0.7]], np.zeros((2, 2)),
+                     [5e7, 2e8, 1e8], [0.25, 0.35, 0.3],
+                     [[0.5, 0.6, 0.5], [0.6, 0.7, 0.6], [0.5, 0.6, 0.5]], np.zeros((3, 3)),
                      strategy=strategy, threads=threads)
-    sim.add_particles([[-0.0041, 0.0023, -0.0015], [0.0041, -0.0023, 0.0015]],
-                      [[0.02, 0.6, 0.3], [-0.01, -0.2, 0.1]], [[40.0, 0.0, -90.0], [0.0, 60.0, 0.0]],
-                      [0.0045, 0.0055], [2500, 7800], [0, 1])
+    sim.add_particles([[-0.0041, 0.0023, -0.0015], [0.0041, -0.0023, 0.0015], [0.02, 0.0, -0.0161]],
+                      [[0.02, 0.6, 0.3], [-0.01, -0.2, 0.1], [0.5, 0.2, -0.05]],
+                      [[40.0, 0.0, -90.0], [0.0, 60.0, 0.0], [20.0, -30.0, 10.0]],
+                      [0.0045, 0.0055, 0.004], [2500, 7800, 2500], [0, 1, 0])
+    sim.add_plane([0, 0, -0.02], [0, 0, 1], 2)
     return sim
 
 
@@ -313,9 +316,11 @@ def test_frictionless_runs_match_liggghts(strategy, tmp_path):
     0.14 off in force (of the run's largest force)."""
     frames = run_liggghts("in.frictionless_runs", tmp_path)
     assert max(frames) == 320
-    ref_spin = np.array([frames[s][0, 10:13] for s in range(321)])
-    kicked = np.flatnonzero(np.abs(np.diff(ref_spin, axis=0)).max(axis=1) > 0)
-    assert list(kicked) == [0, 40, 80, 120, 160, 200]  # the deck's premise: setups in contact
+    # the pair's six setups in contact, and the wall contact's eight
+    for atom, runs in ((0, list(range(0, 201, 40))), (2, list(range(0, 281, 40)))):
+        spin = np.array([frames[s][atom, 10:13] for s in range(321)])
+        kicked = np.flatnonzero(np.abs(np.diff(spin, axis=0)).max(axis=1) > 0)
+        assert list(kicked) == runs  # the deck's premise
     sim = scene_frictionless_runs(strategy)
     assert sim._fric is None  # the frictionless kernels run
     compare_trajectory(sim, frames, 320, run_length=40)

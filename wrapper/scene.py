@@ -748,9 +748,9 @@ class Scene(Strict):
         if max(mus) == 0:
             f["friction"] = ("off: every contact has friction = 0; LIGGGHTS still evaluates the "
                              "tangential history (and caps it to zero); the reference solver's pair "
-                             "kernels skip it in run steps, with the same forces"
+                             "and wall kernels skip it in run steps, with the same forces"
                              + (" (not here: rolling friction needs the spins)" if self.rolling_friction
-                                else "; its wall kernels keep it"))
+                                else ""))
         else:
             f["friction"] = "Coulomb, mu = " + ", ".join(f"{c.friction:g} ({'-'.join(c.materials)})"
                                                          for c in self.contacts)
