@@ -322,6 +322,17 @@ def hertz_normal(meff, deltan, sqrtval, vn, c_kn, c_sn, c_gamma):
 
 
 @njit_always_inline
+def normal_force_vector(fn, enx, eny, enz, coh=None, fc=0.0):
+    """``Fn en`` (N), or with cohesion (``coh`` not None) ``(Fn en + Fc en)``: the
+    normal part of a contact force in LIGGGHTS' order of summation, to which
+    :func:`hertz_core_select` adds ``Ft`` (and which is all of a frictionless run
+    step's force)."""
+    if coh is None:
+        return fn * enx, fn * eny, fn * enz
+    return fn * enx + fc * enx, fn * eny + fc * eny, fn * enz + fc * enz
+
+
+@njit_always_inline
 def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz,
                       c_kn, c_sn, c_st, c_gamma, mu, s0, s1, s2, update, dt, coh=None, fc=0.0):
     """:func:`hertz_history_core` in branch-free form, for the SIMD batch loops.
@@ -373,10 +384,8 @@ def hertz_core_select(meff, deltan, sqrtval, vn, vtr1, vtr2, vtr3, enx, eny, enz
     tor1 = eny * ft3 - enz * ft2
     tor2 = enz * ft1 - enx * ft3
     tor3 = enx * ft2 - eny * ft1
-    if coh is None:
-        return (fn * enx + ft1, fn * eny + ft2, fn * enz + ft3, tor1, tor2, tor3, kn, s0, s1, s2)
-    return ((fn * enx + fc * enx) + ft1, (fn * eny + fc * eny) + ft2, (fn * enz + fc * enz) + ft3,
-            tor1, tor2, tor3, kn, s0, s1, s2)
+    nx, ny, nz = normal_force_vector(fn, enx, eny, enz, coh, fc)
+    return nx + ft1, ny + ft2, nz + ft3, tor1, tor2, tor3, kn, s0, s1, s2
 
 
 @njit_always_inline

@@ -43,8 +43,8 @@ NFCYC = 4
 
 @njit_parallel
 def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, table,
-                  roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ, bounds,
-                  fcyc):
+                  roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
+                  bounds, fcyc):
     """Finish the forces of a step after the pair kernel, chunk by chunk (``bounds``).
 
     ``owner_fin`` = ``(res, slot_of, rev_start, boundary, first)`` for the owner
@@ -64,8 +64,8 @@ def finish_forces(owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, p
     for c in prange(bounds.size - 1):
         # unsigned while the caller is typed too: one compile, not two (see _jit.py)
         finish_chunk(np.uint64(c), start, owner_fin, buf, x, x_old, v, omega, f, torque, radius,
-                     mass, ptype, table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim,
-                     mesh, integ, bounds, fcyc)
+                     mass, ptype, table, roll, coh, fric, gravity, dt, update, overlap_fraction,
+                     err, prim, mesh, integ, bounds, fcyc)
 
 
 @njit_borrow
@@ -85,8 +85,8 @@ def _first_at_least(a, v):
 
 @njit_borrow
 def finish_chunk(c, start, owner_fin, buf, x, x_old, v, omega, f, torque, radius, mass, ptype,
-                 table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh, integ,
-                 bounds, fcyc):
+                 table, roll, coh, fric, gravity, dt, update, overlap_fraction, err, prim, mesh,
+                 integ, bounds, fcyc):
     """Chunk c of :func:`finish_forces` (also run by ``stepper.one_region``);
     ``fcyc[c, F_END]`` counts from ``start``."""
     (do_prim, wp_start, wp_code, wp_hist, wp_touch, pkind, paxis, pparam, pwtype, prow,

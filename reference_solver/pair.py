@@ -73,7 +73,7 @@ import numpy as np
 from numba.cpython.unsafe.numbers import trailing_zeros
 
 from ._jit import cycles, njit, njit_always_inline, njit_borrow, njit_parallel, prange
-from .contact import hertz_core_select, hertz_normal, sjkr_pair
+from .contact import hertz_core_select, hertz_normal, normal_force_vector, sjkr_pair
 from .errors import OVERLAP_PAIR
 from .materials import C_COH, C_GAMMA, C_KN, C_MU, C_RMU, C_SN, C_ST
 from .neighbor import touching
@@ -221,15 +221,9 @@ def _normal_math(S, m, pc, pkn, psn, pg, mono, mr, mm, mreff, mmeff, coh, pcoh):
                               S[R_G * B + m])
     else:
         fn, kn = hertz_normal(meff, deltan, sqrtval, vn, pkn, psn, pg)
-    if coh is not None:
-        fc = sjkr_pair(r, ri, rj, S[R_COH * B + m] if pc is None else pcoh)
-        S[R_FX * B + m] = fn * enx + fc * enx
-        S[R_FY * B + m] = fn * eny + fc * eny
-        S[R_FZ * B + m] = fn * enz + fc * enz
-    else:
-        S[R_FX * B + m] = fn * enx
-        S[R_FY * B + m] = fn * eny
-        S[R_FZ * B + m] = fn * enz
+    fc = sjkr_pair(r, ri, rj, S[R_COH * B + m] if pc is None else pcoh) if coh is not None else 0.0
+    S[R_FX * B + m], S[R_FY * B + m], S[R_FZ * B + m] = normal_force_vector(
+        fn, enx, eny, enz, coh, fc)
     S[R_DELTAN * B + m] = deltan
     return deltan, ri, rj
 

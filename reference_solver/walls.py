@@ -60,7 +60,7 @@ import math
 import numpy as np
 
 from ._jit import njit, njit_borrow, njit_always_inline, njit_parallel, prange
-from .contact import hertz_core_select, hertz_normal, sjkr_wall, wall_kinematics
+from .contact import hertz_core_select, hertz_normal, normal_force_vector, sjkr_wall, wall_kinematics
 from .errors import CROSSED_WALL, OVERLAP_WALL
 from .materials import C_GAMMA, C_KN, C_MU, C_SN, C_ST
 from .neighbor import walk_in_chunks
@@ -618,15 +618,9 @@ def wall_batch_normal(S, coh=None):
         sqrtval = math.sqrt(ri * deltan)
         fn, kn = hertz_normal(S[W_MI * B + m], deltan, sqrtval, vn, S[W_KN * B + m],
                               S[W_SN * B + m], S[W_G * B + m])
-        if coh is not None:
-            fc = sjkr_wall(r, ri, S[W_COH * B + m])
-            S[W_FX * B + m] = fn * enx + fc * enx
-            S[W_FY * B + m] = fn * eny + fc * eny
-            S[W_FZ * B + m] = fn * enz + fc * enz
-        else:
-            S[W_FX * B + m] = fn * enx
-            S[W_FY * B + m] = fn * eny
-            S[W_FZ * B + m] = fn * enz
+        fc = sjkr_wall(r, ri, S[W_COH * B + m]) if coh is not None else 0.0
+        S[W_FX * B + m], S[W_FY * B + m], S[W_FZ * B + m] = normal_force_vector(
+            fn, enx, eny, enz, coh, fc)
         S[W_DELTAN * B + m] = deltan
 
 
@@ -705,8 +699,8 @@ def _flush_wall_batch(nb, c, S, I, dt, update, roll, coh, lean, f, torque, hist,
 
 @njit_borrow
 def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, code, hist,
-                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll, coh, fric,
-                    dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
+                    touch, tri, normals, tri_type, tri_mesh, copl_start, copl_idx, table, roll, coh,
+                    fric, dt, update, f, torque, scr_f, scr_i, overlap_fraction, err, tvel, tedge,
                     tlen, wscr):
     """Add triangle-mesh forces and torques to ``f``/``torque`` (deduplicated contacts),
     for particles ``i0 <= i < i1``, as chunk ``c``; run per chunk by

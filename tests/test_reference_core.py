@@ -1041,12 +1041,10 @@ def test_frictionless_batch_gives_the_full_law_s_forces_in_run_steps():
                 assert not np.any(equal[:16])
 
 
-def test_frictionless_wall_batch_gives_the_full_law_s_forces_in_run_steps():
-    """walls.wall_batch_normal against walls.wall_batch at friction 0, as the pair test
-    above: the same forces and overlaps in run steps (with and without cohesion), other
-    forces in the setup form on the zero-history contacts."""
+def wall_contacts(rng):
+    """A wall scratch (walls.WBATCH columns) of touching contacts with random overlaps,
+    normals, masses and velocities: ``(S, row, ri, dist, d)``, ``row(r)`` the slice of row r."""
     from reference_solver import walls as W
-    rng = np.random.default_rng(23)
     B = W.WBATCH
     row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
     S = np.zeros(W.NWROW * B)
@@ -1057,6 +1055,17 @@ def test_frictionless_wall_batch_gives_the_full_law_s_forces_in_run_steps():
     S[row(W.W_D)], S[row(W.W_RI)], S[row(W.W_MI)] = dist, ri, rng.uniform(1e-5, 1e-4, B)
     S[row(W.W_DX)], S[row(W.W_DY)], S[row(W.W_DZ)] = d.T
     S[row(W.W_VX)], S[row(W.W_VY)], S[row(W.W_VZ)] = rng.normal(0, 0.5, (B, 3)).T
+    return S, row, ri, dist, d
+
+
+def test_frictionless_wall_batch_gives_the_full_law_s_forces_in_run_steps():
+    """walls.wall_batch_normal against walls.wall_batch at friction 0, as the pair test
+    above: the same forces and overlaps in run steps (with and without cohesion), other
+    forces in the setup form on the zero-history contacts."""
+    from reference_solver import walls as W
+    rng = np.random.default_rng(23)
+    S, row = wall_contacts(rng)[:2]
+    B = W.WBATCH
     S[row(W.W_WX)], S[row(W.W_WY)], S[row(W.W_WZ)] = rng.normal(0, 50, (B, 3)).T
     S[row(W.W_KN)], S[row(W.W_SN)], S[row(W.W_ST)] = 1e7, 2e7, 1.5e7
     S[row(W.W_G)] = rng.uniform(0.1, 0.5, B)
@@ -1151,16 +1160,8 @@ def test_simd_wall_batch_equals_scalar_wall_law(update):
     from reference_solver import walls as W
     from reference_solver.contact import hertz_history_wall
     rng = np.random.default_rng(7)
+    S, row, ri, dist, d = wall_contacts(rng)
     B = W.WBATCH
-    row = lambda r: slice(r * B, (r + 1) * B)  # noqa: E731
-    S = np.zeros(W.NWROW * B)
-    ri = rng.uniform(1e-3, 2e-3, B)
-    dist = ri * rng.uniform(0.95, 0.9999, B)
-    d = rng.normal(size=(B, 3))
-    d *= (dist / np.linalg.norm(d, axis=1))[:, None]
-    S[row(W.W_D)], S[row(W.W_RI)], S[row(W.W_MI)] = dist, ri, rng.uniform(1e-5, 1e-4, B)
-    S[row(W.W_DX)], S[row(W.W_DY)], S[row(W.W_DZ)] = d.T
-    S[row(W.W_VX)], S[row(W.W_VY)], S[row(W.W_VZ)] = rng.normal(0, 0.5, (B, 3)).T
     w = rng.normal(0, 50, (B, 3))
     w[:8] = 0.0  # no spin: the rolling torque must vanish exactly
     S[row(W.W_WX)], S[row(W.W_WY)], S[row(W.W_WZ)] = w.T
