@@ -193,8 +193,9 @@ class Simulation:
             self.table[:, :, C_RMU].copy())
         self._coh = None if cohesion is None else np.ascontiguousarray(
             self.table[:, :, C_COH].copy())
-        # None: no contact has friction (nor rolling friction): the pair kernels' run
-        # steps skip the tangential law (pair.compute_batch_normal), with the same forces
+        # None: no contact has friction (nor rolling friction): the pair and wall kernels'
+        # run steps skip the tangential law (pair.compute_batch_normal,
+        # walls.wall_batch_normal), with the same forces; only its None-ness is read
         self._fric = (None if self._roll is None and not np.any(self.table[:, :, C_MU])
                       else np.ascontiguousarray(self.table[:, :, C_MU].copy()))
 
