@@ -995,6 +995,33 @@ def test_simd_batch_equals_scalar_contact_law(update):
     assert 0 < sliding.sum() < B - 8
 
 
+def assert_normal_law_is_the_full_law_s(S, row, forces, deltan, torques, nzero, lean, full):
+    """The frictionless batch law ``lean(T, coh)`` against the full law ``full(T, update,
+    coh)`` at friction 0 on copies of the scratch ``S`` (whose first ``nzero`` columns have
+    zero history), with and without cohesion: with the history updated the same forces
+    (rows ``forces``) and overlaps (row ``deltan``) in every column, and the full law's
+    torques (the ``torques`` slice) signed zeros; in the setup form (no update) other
+    forces exactly on the zero-history columns.  Returns what ``lean`` returned, per
+    cohesion case (the pair law's overlap counts, which ``full`` must return too)."""
+    said = []
+    for coh in (None, True):
+        lean_s = S.copy()
+        counted = lean(lean_s, coh)
+        said.append(counted)
+        ncol = lean_s[row(deltan)].size
+        for update, same in ((True, ncol), (False, ncol - nzero)):
+            full_s = S.copy()
+            assert full(full_s, update, coh) == counted
+            equal = np.all([lean_s[row(r)] == full_s[row(r)] for r in forces], axis=0)
+            assert equal.sum() == same, (coh, update, np.flatnonzero(~equal))
+            assert np.array_equal(lean_s[row(deltan)], full_s[row(deltan)])
+            if update:  # the full law's tangential force and torques are (signed) zeros
+                assert not np.any(full_s[torques])
+            else:
+                assert not np.any(equal[:nzero])
+    return said
+
+
 def test_frictionless_batch_gives_the_full_law_s_forces_in_run_steps():
     """pair.compute_batch_normal (a frictionless run step: the normal force alone) gives
     the forces and overlaps of the full law with friction 0 to the bit, for sliding
@@ -1024,21 +1051,11 @@ def test_frictionless_batch_gives_the_full_law_s_forces_in_run_steps():
     shear = rng.normal(0, 2e-5, (B, 3))
     shear[:16] = 0.0  # zero history: a new contact
     S[row(P.R_S0)], S[row(P.R_S1)], S[row(P.R_S2)] = shear.T
-    forces = (P.R_FX, P.R_FY, P.R_FZ)
-    for coh in (None, True):
-        lean = S.copy()
-        over = P.compute_batch_normal(lean, B, 0.05, None, None, coh)
-        assert 0 < over < B  # the overlap check sees some columns beyond 5 %
-        for update, same in ((True, B), (False, B - 16)):
-            full = S.copy()
-            assert P.compute_batch_plain(full, 1e-6, update, B, 0.05, None, None, coh) == over
-            equal = np.all([lean[row(r)] == full[row(r)] for r in forces], axis=0)
-            assert equal.sum() == same, (coh, update, np.flatnonzero(~equal))
-            assert np.array_equal(lean[row(P.R_DELTAN)], full[row(P.R_DELTAN)])
-            if update:  # the full law's tangential force and torques are (signed) zeros
-                assert not np.any(full[P.R_TPX * B:(P.R_TQZ + 1) * B])
-            else:
-                assert not np.any(equal[:16])
+    overlaps = assert_normal_law_is_the_full_law_s(
+        S, row, (P.R_FX, P.R_FY, P.R_FZ), P.R_DELTAN, slice(P.R_TPX * B, (P.R_TQZ + 1) * B), 16,
+        lambda T, coh: P.compute_batch_normal(T, B, 0.05, None, None, coh),
+        lambda T, update, coh: P.compute_batch_plain(T, 1e-6, update, B, 0.05, None, None, coh))
+    assert all(0 < over < B for over in overlaps)  # the overlap check sees some columns beyond 5 %
 
 
 def wall_contacts(rng):
@@ -1073,20 +1090,9 @@ def test_frictionless_wall_batch_gives_the_full_law_s_forces_in_run_steps():
     shear = rng.normal(0, 2e-5, (B, 3))
     shear[:8] = 0.0  # zero history: a new contact
     S[row(W.W_S0)], S[row(W.W_S1)], S[row(W.W_S2)] = shear.T
-    forces = (W.W_FX, W.W_FY, W.W_FZ)
-    for coh in (None, True):
-        lean = S.copy()
-        W.wall_batch_normal(lean, coh)
-        for update, same in ((True, B), (False, B - 8)):
-            full = S.copy()
-            W.wall_batch(full, 1e-6, update, None, coh)
-            equal = np.all([lean[row(r)] == full[row(r)] for r in forces], axis=0)
-            assert equal.sum() == same, (coh, update, np.flatnonzero(~equal))
-            assert np.array_equal(lean[row(W.W_DELTAN)], full[row(W.W_DELTAN)])
-            if update:
-                assert not np.any(full[W.W_TX * B:(W.W_TZ + 1) * B])
-            else:
-                assert not np.any(equal[:8])
+    assert_normal_law_is_the_full_law_s(
+        S, row, (W.W_FX, W.W_FY, W.W_FZ), W.W_DELTAN, slice(W.W_TX * B, (W.W_TZ + 1) * B), 8,
+        W.wall_batch_normal, lambda T, update, coh: W.wall_batch(T, 1e-6, update, None, coh))
 
 
 @pytest.mark.parametrize("strategy", ["owner", "pair"])
