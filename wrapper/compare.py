@@ -136,10 +136,9 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
                     continue
                 res = Result.read(run_dir)
                 res.meta["skipped"] = skipped
-                try:
-                    what = f"{steady_rate(res.discharge).rate * 1e3:.2f} g/s" if res.ok else res.meta["status"]
-                except ValueError:
-                    what = "no steady rate"
+                rate = _rate_or_none(res)
+                what = (f"{rate * 1e3:.2f} g/s" if rate is not None
+                        else "no steady rate" if res.ok else res.meta["status"])
                 when = "kept from before" if skipped else f"{res.meta.get('wall_s') or 0:.1f} s"
                 print(f"seed {sc.numerics.seed} {engine}: {what} ({when})", flush=True)
                 yield i, engine, res
