@@ -47,6 +47,7 @@ from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_COH, C_MU, C_RMU, pair_table, sphere_mass
+from .motion import MeshMotion
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -240,13 +241,13 @@ class Simulation:
         self._tmesh = np.zeros(0, np.int64)
         self._tactive = np.zeros(0, np.uint8)
         self._copl = (np.zeros(1, np.int64), np.zeros(0, np.int64))
-        # moving meshes (fix move/mesh linear): per-triangle node velocity as LIGGGHTS'
-        # mesh property "v" holds it (m/s), edge vectors for the barycentric mix,
-        # node positions at the run's setup and at the last list build
-        self._tvel = np.zeros((0, 3))
+        # moving meshes (fix move/mesh linear or rotate): node velocities as LIGGGHTS'
+        # mesh property "v" holds them (m/s, (m,3,3)), edge vectors for the barycentric
+        # mix, node positions at the run's setup and at the last list build
+        self._tvel = np.zeros((0, 3, 3))
         self._tedge = np.zeros((0, 3, 3))
         self._tlen = np.zeros((0, 3))
-        self._movers = {}          # wall id -> [velocity (3,), time since setup s]
+        self._movers = {}          # wall id -> MeshMotion
         self._torig = np.zeros((0, 3, 3))
         self._tri_build = np.zeros((0, 3, 3))
         self._mesh_rebuild = False
@@ -463,7 +464,7 @@ class Simulation:
         edges, lengths = triangle_edges(tri)
         self._tedge = np.ascontiguousarray(np.concatenate([self._tedge, edges]))
         self._tlen = np.ascontiguousarray(np.concatenate([self._tlen, lengths]))
-        self._tvel = np.ascontiguousarray(np.concatenate([self._tvel, np.zeros((m, 3))]))
+        self._tvel = np.ascontiguousarray(np.concatenate([self._tvel, np.zeros((m, 3, 3))]))
         self._torig = self._tri.copy()
         self._tri_build = self._tri.copy()
         self._ttype = np.append(self._ttype, np.full(m, wtype, np.int64))
@@ -488,27 +489,68 @@ class Simulation:
         rebuilt at the next step (LIGGGHTS ``FixMesh::pre_force`` /
         ``decideRebuild``).
         """
+        motion = None
+        if velocity is not None:
+            vel = _vec3("velocity", velocity)
+            if np.any(vel != 0.0):
+                motion = MeshMotion(vel)
+        self._set_motion(wid, motion)
+
+    def set_mesh_rotation(self, wid, origin, axis, period):
+        """Rotate mesh wall ``wid`` about the line through ``origin`` (3,) m along
+        ``axis`` (3,), one turn in ``period`` s (right hand about ``axis``; a
+        negative period turns the other way), or stop it (``period=None``).
+
+        ``fix move/mesh mesh M rotate origin .. axis .. period T`` and its
+        ``unfix``, timed as :meth:`set_mesh_velocity`: from the setup of the next
+        run the nodes sit at ``p + R(omega t) (X0 - p)``, ``omega = 2 pi / T``,
+        and move at ``omega a x (X - p)``; the wall velocity at a contact mixes
+        the three node velocities with the contact point's barycentric
+        coordinates (``FixWallGran::post_force_mesh``).  The triangles' normals
+        and edge vectors follow the nodes every step (LIGGGHTS rotates them with
+        the mesh).
+        """
+        motion = None
+        if period is not None:
+            p = _vec3("origin", origin)
+            a = _vec3("axis", axis)
+            norm = math.sqrt(float(a @ a))
+            period = float(period)
+            if norm == 0.0 or not math.isfinite(norm):
+                raise ValueError("axis: must be a finite, nonzero vector")
+            if period == 0.0 or not math.isfinite(period):
+                raise ValueError("period: must be finite and nonzero (s)")
+            motion = MeshMotion(None, p, a / norm, 2.0 * math.pi / period)
+        self._set_motion(wid, motion)
+
+    def _set_motion(self, wid, motion):
         info = self._walls.get(wid)
         if info is None or not info["active"] or info["kind"] != "mesh":
             raise KeyError(f"no active mesh wall with id {wid}")
         sl = slice(info["first"], info["first"] + info["count"])
         self._movers.pop(wid, None)
         self._tvel[sl] = 0.0
-        if velocity is not None:
-            vel = _vec3("velocity", velocity)
-            if np.any(vel != 0.0):
-                self._movers[wid] = [vel, 0.0]
+        if motion is not None:
+            self._movers[wid] = motion
         self._dirty = True
 
     def _move_meshes(self):
         """Node positions and velocities of the moving meshes for the step just begun."""
-        for wid, mover in self._movers.items():
+        for wid, motion in self._movers.items():
             info = self._walls[wid]
             sl = slice(info["first"], info["first"] + info["count"])
-            mover[1] += self.dt
-            vel = mover[0]
-            self._tri[sl] = self._torig[sl] + vel * mover[1]
+            motion.t += self.dt
+            if motion.velocity is not None:
+                self._tri[sl] = self._torig[sl] + motion.velocity * motion.t
+                self._tvel[sl] = motion.velocity
+                continue
+            tri, vel = motion.rotated(self._torig[sl])
+            self._tri[sl] = tri
             self._tvel[sl] = vel
+            # normals and edge vectors from the turned nodes (LIGGGHTS turns its own
+            # by each step's turn: against the binary that read 4x further off)
+            self._tnorm[sl] = triangle_normals(tri)
+            self._tedge[sl], self._tlen[sl] = triangle_edges(tri)
 
     def _mesh_moved_far(self):
         """True when a moving mesh node moved more than skin/2 since the last list build."""
@@ -864,8 +906,8 @@ class Simulation:
 
     def _setup(self):
         numba.set_num_threads(self.threads)
-        for mover in self._movers.values():
-            mover[1] = 0.0  # FixMoveMesh::setup_pre_force: time since setup
+        for motion in self._movers.values():
+            motion.t = 0.0  # FixMoveMesh::setup_pre_force: time since setup
         if self._movers:
             self._torig = self._tri.copy()  # refreshOwned(setupFlag): node_orig
         self._rebuild()

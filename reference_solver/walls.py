@@ -31,14 +31,16 @@ node-neighbour triangle that was touched at the last step (LIGGGHTS
 ``checkCoplanarContactHistory``), so rolling across a flat tessellated floor
 keeps its history.
 
-Moving meshes (``fix move/mesh ... linear``): each triangle carries the velocity of
-its nodes, ``tvel`` (m/s; zero for a static mesh).  As in ``FixWallGran::post_force_mesh``
-the wall velocity at the contact is the barycentric mix of the node velocities,
-``v_wall = b0 v0 + b1 v1 + b2 v2``, and enters the contact as ``v_i - v_wall``
-(``surface_model_default.h``: ``vr = v_i - v_j``).  For a face contact the
-barycentric coordinates are LIGGGHTS' ``calcBaryTriCoords`` (edge unit vectors
-``tedge`` and lengths ``tlen``); for an edge or corner contact we use the node
-velocity itself, which for a translating mesh equals LIGGGHTS' mix to rounding.
+Moving meshes (``fix move/mesh ... linear`` or ``rotate``, see motion.py): each
+triangle carries the velocities of its three nodes, ``tvel`` (m/s; zero for a
+static mesh).  As in ``FixWallGran::post_force_mesh`` the wall velocity at the
+contact is the barycentric mix of the node velocities, ``v_wall = b0 v0 + b1 v1
++ b2 v2``, and enters the contact as ``v_i - v_wall`` (``surface_model_default.h``:
+``vr = v_i - v_j``).  For a face contact the barycentric coordinates are
+LIGGGHTS' ``calcBaryTriCoords`` (edge unit vectors ``tedge`` and lengths
+``tlen``); where the nodes share one velocity (translation) an edge or corner
+contact uses it unmixed, which equals LIGGGHTS' mix to rounding; on a rotating
+mesh the coordinates are those of the closest point (:func:`wall_velocity`).
 
 Leak detection: a particle centre whose step segment crosses a wall (plane,
 cylinder surface or triangle) raises ``CROSSED_WALL``.
@@ -496,22 +498,12 @@ SMALL_TRIMESH = 1e-10
 
 
 @njit_always_inline
-def wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen):
-    """Velocity (m/s) of triangle ``t`` at the contact of a sphere centred at (px,py,pz).
-
-    LIGGGHTS mixes the node velocities with the barycentric coordinates of the
-    contact (``calcBaryTriCoords``, operation order kept); all nodes of a
-    translating mesh share one velocity ``tvel[t]``.  A static triangle costs
-    three comparisons.
-    """
-    vx = tvel[t, 0]
-    vy = tvel[t, 1]
-    vz = tvel[t, 2]
-    if vx == 0.0 and vy == 0.0 and vz == 0.0:
-        return 0.0, 0.0, 0.0
-    apx = px - tri[t, 0, 0]
-    apy = py - tri[t, 0, 1]
-    apz = pz - tri[t, 0, 2]
+def bary_coords(qx, qy, qz, tri, t, tedge, tlen):
+    """Barycentric coordinates (b0, b1, b2) of the point (qx,qy,qz) in the plane of
+    triangle ``t`` (LIGGGHTS' ``calcBaryTriCoords``, operation order kept)."""
+    apx = qx - tri[t, 0, 0]
+    apy = qy - tri[t, 0, 1]
+    apz = qz - tri[t, 0, 2]
     a = apx * tedge[t, 0, 0] + apy * tedge[t, 0, 1] + apz * tedge[t, 0, 2]
     b = apx * tedge[t, 2, 0] + apy * tedge[t, 2, 1] + apz * tedge[t, 2, 2]
     c = (tedge[t, 0, 0] * tedge[t, 2, 0] + tedge[t, 0, 1] * tedge[t, 2, 1]
@@ -519,11 +511,39 @@ def wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen):
     one_min_csq = 1.0 - c * c
     b1 = (a - b * c) / (tlen[t, 0] * one_min_csq)
     b2 = (a * c - b) / (tlen[t, 2] * one_min_csq)
-    b0 = 1.0 - b1 - b2
-    if b0 > -SMALL_TRIMESH and b1 > -SMALL_TRIMESH and b2 > -SMALL_TRIMESH:
-        return (b0 * vx + b1 * vx + b2 * vx, b0 * vy + b1 * vy + b2 * vy,
-                b0 * vz + b1 * vz + b2 * vz)
-    return vx, vy, vz
+    return 1.0 - b1 - b2, b1, b2
+
+
+@njit_always_inline
+def wall_velocity(px, py, pz, cx, cy, cz, tri, t, tvel, tedge, tlen):
+    """Velocity (m/s) of triangle ``t`` at the contact of a sphere centred at
+    (px,py,pz) whose closest point on the triangle is (cx,cy,cz).
+
+    LIGGGHTS mixes the node velocities ``tvel[t]`` (3,3) with the barycentric
+    coordinates of the contact.  Where the three nodes share one velocity (a
+    static or a translating mesh) a face contact mixes it with the coordinates
+    of the centre, and an edge or corner contact takes it unmixed (LIGGGHTS'
+    mix of equal velocities, to rounding); a static triangle costs nine
+    comparisons.  Where they differ (a rotating mesh: the velocity field
+    ``omega x r`` is linear, so the mix is exact at any point of the plane) the
+    coordinates are those of the closest point, on the face, an edge or a corner.
+    """
+    vx = tvel[t, 0, 0]
+    vy = tvel[t, 0, 1]
+    vz = tvel[t, 0, 2]
+    if (vx == tvel[t, 1, 0] and vx == tvel[t, 2, 0] and vy == tvel[t, 1, 1]
+            and vy == tvel[t, 2, 1] and vz == tvel[t, 1, 2] and vz == tvel[t, 2, 2]):
+        if vx == 0.0 and vy == 0.0 and vz == 0.0:
+            return 0.0, 0.0, 0.0
+        b0, b1, b2 = bary_coords(px, py, pz, tri, t, tedge, tlen)
+        if b0 > -SMALL_TRIMESH and b1 > -SMALL_TRIMESH and b2 > -SMALL_TRIMESH:
+            return (b0 * vx + b1 * vx + b2 * vx, b0 * vy + b1 * vy + b2 * vy,
+                    b0 * vz + b1 * vz + b2 * vz)
+        return vx, vy, vz
+    b0, b1, b2 = bary_coords(cx, cy, cz, tri, t, tedge, tlen)
+    return (b0 * vx + b1 * tvel[t, 1, 0] + b2 * tvel[t, 2, 0],
+            b0 * vy + b1 * tvel[t, 1, 1] + b2 * tvel[t, 2, 1],
+            b0 * vz + b1 * tvel[t, 1, 2] + b2 * tvel[t, 2, 2])
 
 
 def triangle_edges(tri):
@@ -709,8 +729,8 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
     ``start``/``code``: candidate triangles per particle; ``hist``/``touch``:
     per-candidate history (m) and touch flag.  ``scr_f`` (nchunk, maxc, 4)
     and ``scr_i`` (nchunk, maxc, 2) are per-chunk scratch arrays
-    (``maxc`` = largest candidate count of a particle).  ``tvel`` (m,3): node
-    velocity of each triangle (m/s), ``tedge`` (m,3,3) unit edge vectors and
+    (``maxc`` = largest candidate count of a particle).  ``tvel`` (m,3,3): node
+    velocities of each triangle (m/s), ``tedge`` (m,3,3) unit edge vectors and
     ``tlen`` (m,3) edge lengths (m), for the wall velocity at the contact point.
     ``wscr``: :func:`make_wall_scratch`, where each chunk collects its accepted
     contacts for :func:`wall_batch` (in the order the scalar law would take them).
@@ -869,7 +889,8 @@ def mesh_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, start, c
                 hist[k, 2] = 0.0
                 touch[k] = 1
             t = code[k]
-            vwx, vwy, vwz = wall_velocity(px, py, pz, tri, t, tvel, tedge, tlen)
+            vwx, vwy, vwz = wall_velocity(px, py, pz, px + sf[a, 1], py + sf[a, 2], pz + sf[a, 3],
+                                          tri, t, tvel, tedge, tlen)
             nb = _append_wall_contact(WS, WI, nb, i, k, sf[a, 0], sf[a, 1], sf[a, 2],
                                       sf[a, 3], ri, mass[i], v[i, 0] - vwx, v[i, 1] - vwy,
                                       v[i, 2] - vwz, omega, table, ti, tri_type[t], roll, coh,

@@ -435,6 +435,96 @@ def test_moving_mesh_matches_liggghts(tmp_path):
         assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
 
 
+#: force tolerance of test_rotating_mesh_matches_liggghts: a contact's first step (see there)
+RTOL_ONSET = 1e-8
+
+
+def drum_mantle(radius=0.02, length=0.04, sides=24):
+    """(2 sides, 3, 3) triangles of a drum's mantle about the y axis: nodes at ``radius``
+    (m) and angles -90 - 7.5 + 15 k degrees, so that a face's middle is lowest."""
+    th = np.radians(-90.0 - 180.0 / sides + 360.0 / sides * np.arange(sides + 1))
+    ring = np.stack([radius * np.cos(th), np.zeros_like(th), radius * np.sin(th)], axis=1)
+    lo, hi = ring + [0, -length / 2, 0], ring + [0, length / 2, 0]
+    tris = []
+    for k in range(sides):
+        tris.append([lo[k], lo[k + 1], hi[k + 1]])
+        tris.append([lo[k], hi[k + 1], hi[k]])
+    return np.array(tris)
+
+
+def drum_spheres(radius=0.02, sides=24, r=0.004, overlap=5e-6):
+    """Centres (3, 3) of in.rotating_mesh's spheres: on the lowest face's middle, in the
+    crease at -67.5 degrees (touching both faces), and on the face centred at -120
+    degrees 2 mm towards its edge at -112.5."""
+    half = math.pi / sides
+    d = radius * math.cos(half)  # axis to a face
+    s2 = (d - r + overlap) / math.cos(half)
+    a3 = math.radians(-120.0)
+    n3 = np.array([-math.cos(a3), 0.0, -math.sin(a3)])  # inward normal of that face
+    t3 = np.array([-math.sin(a3), 0.0, math.cos(a3)])   # along it, towards -112.5
+    c3 = d * -n3 + 0.002 * t3 + (r - overlap) * n3
+    return np.array([[0.0, -0.01, -(d - r + overlap)],
+                     [s2 * math.cos(math.radians(-67.5)), 0.0, s2 * math.sin(math.radians(-67.5))],
+                     [c3[0], 0.01, c3[2]]])
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_rotating_mesh_matches_liggghts(strategy, tmp_path):
+    """Three spheres in a turning drum (fix move/mesh rotate): on a face, in a crease
+    (two contacts), near a face's edge; the drum turns (one turn in 0.5 s), is
+    re-fixed turning the other way about a line 0.58 mm off its axis, then stops.
+
+    Checks the node positions p + R(omega t)(X0 - p) from each run's setup, the node
+    velocities omega a x (X - p) mixed at the contact point (face, edge and crease
+    contacts: friction drags the spheres along the wall), normals that follow the
+    rotation, and the list rebuilds as the nodes move skin/2.  Tolerance RTOL as the
+    module says, except the force: ``RTOL_ONSET``.  Sphere 1 leaves the wall at
+    step 574 and lands again at 2861, with its position 5.6e-16 m off LIGGGHTS'
+    (rounding; positions agree to 1.1e-12 of their range over the run); that
+    step's overlap is below one step's approach (~2e-8 m) and its force is the
+    Coulomb cap mu Fn, so the rounding is 1e-7 of it, 3.4e-9 of the run's largest
+    force, in that one step (the next step 1.8e-10).  Measured: a wall velocity
+    taken at a triangle's first node (not mixed at the contact point) is off by
+    0.8 of the range in v and f; normals left as at the list build, by 0.7 in f.
+    """
+    c = drum_spheres()
+    frames = run_liggghts("in.rotating_mesh", tmp_path, (("drum.stl", write_ascii_stl(drum_mantle())),),
+                          [(f"{a}{i + 1}", repr(float(c[i, j]))) for i in range(3)
+                           for j, a in ((0, "x"), (2, "z"))])
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.04, -0.03, -0.04], [0.04, 0.03, 0.04], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.6], [0.6, 0.5]],
+                     strategy=strategy)
+    sim.add_particles(c, zeros(3), zeros(3), [0.004] * 3, [2500] * 3, [0] * 3)
+    drum = sim.add_mesh(drum_mantle(), 1)
+    ours = {}
+
+    def run(nsteps):  # one LIGGGHTS `run nsteps`, compared at every step
+        sim.run(0)
+        ours.setdefault(sim.step_count, state(sim))
+        for _ in range(nsteps):
+            sim.run(1, setup=False)
+            ours[sim.step_count] = state(sim)
+
+    sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.5)
+    run(5000)
+    sim.set_mesh_rotation(drum, [0.0005, 0, 0.0003], [0, -2, 0], 0.3)
+    run(2000)
+    sim.set_mesh_rotation(drum, None, None, None)
+    run(1000)
+    steps = sorted(frames)
+    assert steps == sorted(ours) and steps[-1] == 8000
+    a = np.array([ours[s] for s in steps])
+    b = np.array([frames[s] for s in steps])
+    # the drum really dragged the spheres: each turned about y (omega_y) and rose or sank
+    assert np.all(np.abs(b[5000, :, 11]) > 1.0), b[5000, :, 11]
+    for name, cols in QUANTITIES.items():
+        err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
+        tol = RTOL_ONSET if name == "f" else RTOL
+        assert err < tol, f"{name}: relative error {err:.3e} exceeds {tol}"
+
+
 # ----------------------------------------------------------------------------- contacts that end and start again
 
 def scene_retouch(vd, strategy="owner", threads=1):
