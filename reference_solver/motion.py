@@ -7,9 +7,17 @@ positions at that setup (``node_orig``), not moved step by step.
 * linear ``v``: ``X = X0 + v t``, every node moves at ``v``.
 * rotate (origin ``p``, unit axis ``a``, ``omega = 2 pi / period``):
   ``X = p + R(omega t) (X0 - p)`` with ``R`` the rotation by the quaternion
-  ``(cos(phi/2), a sin(phi/2))`` that ``MultiNodeMesh::rotate`` applies (as
-  ``q (0, v) q*``, in LIGGGHTS' order of operations), and each node moves at
-  ``omega a x (X - p)`` (``MeshMoverRotate``).
+  ``q = (cos(phi/2), a sin(phi/2))`` that ``MultiNodeMesh::rotate`` applies (as
+  ``q (0, v) q*``, term by term in the order of LIGGGHTS' ``vec_quat_rotate``; the
+  origin is taken off and put back only where it is not 0, as there), and each
+  node moves at ``omega a x (X - p)`` (``MeshMoverRotate``).
+
+The motions of a step are applied by one compiled kernel (:func:`move_meshes`), called
+from Python for single steps and from the compiled step loops (``stepper.py``) for
+the rest, so that both give the same bits.  The meshes' motions are packed into
+arrays (:func:`pack`): ``kind`` (LINEAR or ROTATE), ``par`` (the velocity, or the
+origin, unit axis and omega), ``t`` (time since the setup), and each mesh's first
+triangle and triangle count.
 
 Units: m, s, rad/s.
 """
@@ -19,54 +27,159 @@ import math
 
 import numpy as np
 
+from ._jit import njit_borrow
 
-def quat_rotate(vec, q):
-    """``vec`` (..., 3) rotated by the unit quaternion ``q`` = (w, x, y, z): the vector
-    part of ``q (0, vec) q*``, two Hamilton products written out term by term in the
-    order LIGGGHTS' ``vec_quat_rotate`` evaluates them (the same bits)."""
-    w, x, y, z = q
-    v0, v1, v2 = vec[..., 0], vec[..., 1], vec[..., 2]
-    # t = q (0, v)
-    t0 = w * 0.0 - x * v0 - y * v1 - z * v2
-    t1 = w * v0 + 0.0 * x + y * v2 - z * v1
-    t2 = w * v1 + 0.0 * y + z * v0 - x * v2
-    t3 = w * v2 + 0.0 * z + x * v1 - y * v0
-    # t q*, q* = (w, -x, -y, -z)
-    out = np.empty(np.shape(vec))
-    out[..., 0] = t0 * -x + w * t1 + t2 * -z - t3 * -y
-    out[..., 1] = t0 * -y + w * t2 + t3 * -x - t1 * -z
-    out[..., 2] = t0 * -z + w * t3 + t1 * -y - t2 * -x
-    return out
-
-
-def axis_quat(axis, phi):
-    """The unit quaternion of a turn by ``phi`` rad about the unit vector ``axis``."""
-    s = math.sin(phi * 0.5)
-    return (math.cos(phi * 0.5), float(axis[0]) * s, float(axis[1]) * s, float(axis[2]) * s)
+LINEAR, ROTATE = 0, 1
 
 
 class MeshMotion:
     """One ``fix move/mesh`` on one mesh: ``velocity`` (3,) m/s for ``linear``, else a
     rotation about the line through ``origin`` (3,) m along the unit ``axis`` (3,) at
-    ``omega`` rad/s.  ``t``: time (s) since the run's setup."""
+    ``omega`` rad/s."""
 
-    __slots__ = ("velocity", "origin", "axis", "omega", "t")
+    __slots__ = ("velocity", "origin", "axis", "omega")
 
     def __init__(self, velocity=None, origin=None, axis=None, omega=0.0):
         self.velocity = velocity
         self.origin = origin
         self.axis = axis
         self.omega = float(omega)
-        self.t = 0.0
 
-    def rotated(self, orig):
-        """Node positions (m,3,3) and velocities (m,3,3) at time ``t`` of nodes that sat
-        at ``orig`` (m,3,3) at the setup (``MultiNodeMesh::rotate`` from
-        ``node_orig``; the origin is taken off and put back only where it is not 0)."""
-        q = axis_quat(self.axis, self.omega * self.t)
-        shift = bool(np.any(self.origin != 0.0))
-        nodes = quat_rotate(orig - self.origin if shift else orig, q)
-        if shift:
-            nodes += self.origin
-        vel = np.cross(self.axis * self.omega, nodes - self.origin)
-        return np.ascontiguousarray(nodes), np.ascontiguousarray(vel)
+
+def pack(motions):
+    """``(kind, par, t, first, count)`` arrays of ``motions``: (first triangle, triangle
+    count, :class:`MeshMotion`) triples; ``t`` starts at 0 (a setup)."""
+    k = len(motions)
+    kind = np.zeros(k, np.int64)
+    par = np.zeros((k, 7))
+    t = np.zeros(k)
+    first = np.zeros(k, np.int64)
+    count = np.zeros(k, np.int64)
+    for i, (f0, n, m) in enumerate(motions):
+        first[i], count[i] = f0, n
+        if m.velocity is not None:
+            kind[i] = LINEAR
+            par[i, :3] = m.velocity
+        else:
+            kind[i] = ROTATE
+            par[i, :3] = m.origin
+            par[i, 3:6] = m.axis
+            par[i, 6] = m.omega
+    return kind, par, t, first, count
+
+
+@njit_borrow
+def move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen):
+    """Advance every motion by ``dt`` and place its mesh's nodes (from ``orig``, their
+    positions at the setup) and node velocities; a turning mesh's normals and edge
+    vectors and lengths follow from its nodes (a translating mesh's keep their
+    values: they are computed afresh at a list build)."""
+    for k in range(kind.size):
+        t[k] += dt
+        tk = t[k]
+        i0 = first[k]
+        i1 = i0 + count[k]
+        if kind[k] == LINEAR:
+            dx = par[k, 0] * tk
+            dy = par[k, 1] * tk
+            dz = par[k, 2] * tk
+            for i in range(i0, i1):
+                for j in range(3):
+                    tri[i, j, 0] = orig[i, j, 0] + dx
+                    tri[i, j, 1] = orig[i, j, 1] + dy
+                    tri[i, j, 2] = orig[i, j, 2] + dz
+                    tvel[i, j, 0] = par[k, 0]
+                    tvel[i, j, 1] = par[k, 1]
+                    tvel[i, j, 2] = par[k, 2]
+            continue
+        px = par[k, 0]
+        py = par[k, 1]
+        pz = par[k, 2]
+        om = par[k, 6]
+        phi = om * tk
+        sh = math.sin(phi * 0.5)
+        w = math.cos(phi * 0.5)
+        x = par[k, 3] * sh
+        y = par[k, 4] * sh
+        z = par[k, 5] * sh
+        ox = par[k, 3] * om  # omega a
+        oy = par[k, 4] * om
+        oz = par[k, 5] * om
+        shift = px != 0.0 or py != 0.0 or pz != 0.0
+        for i in range(i0, i1):
+            for j in range(3):
+                v0 = orig[i, j, 0]
+                v1 = orig[i, j, 1]
+                v2 = orig[i, j, 2]
+                if shift:
+                    v0 = v0 - px
+                    v1 = v1 - py
+                    v2 = v2 - pz
+                # q (0, v) q*, term by term
+                t0 = w * 0.0 - x * v0 - y * v1 - z * v2
+                t1 = w * v0 + 0.0 * x + y * v2 - z * v1
+                t2 = w * v1 + 0.0 * y + z * v0 - x * v2
+                t3 = w * v2 + 0.0 * z + x * v1 - y * v0
+                r0 = t0 * -x + w * t1 + t2 * -z - t3 * -y
+                r1 = t0 * -y + w * t2 + t3 * -x - t1 * -z
+                r2 = t0 * -z + w * t3 + t1 * -y - t2 * -x
+                if shift:
+                    r0 = r0 + px
+                    r1 = r1 + py
+                    r2 = r2 + pz
+                tri[i, j, 0] = r0
+                tri[i, j, 1] = r1
+                tri[i, j, 2] = r2
+                # omega a x (X - p)
+                a0 = r0 - px
+                a1 = r1 - py
+                a2 = r2 - pz
+                tvel[i, j, 0] = oy * a2 - oz * a1
+                tvel[i, j, 1] = oz * a0 - ox * a2
+                tvel[i, j, 2] = ox * a1 - oy * a0
+            _refresh_triangle(tri, i, tnorm, tedge, tlen)
+
+
+@njit_borrow
+def _refresh_triangle(tri, i, tnorm, tedge, tlen):
+    """Unit normal, unit edge vectors and edge lengths of triangle ``i`` from its nodes
+    (the formulas of ``walls.triangle_normals`` / ``walls.triangle_edges``)."""
+    e1x = tri[i, 1, 0] - tri[i, 0, 0]
+    e1y = tri[i, 1, 1] - tri[i, 0, 1]
+    e1z = tri[i, 1, 2] - tri[i, 0, 2]
+    e2x = tri[i, 2, 0] - tri[i, 0, 0]
+    e2y = tri[i, 2, 1] - tri[i, 0, 1]
+    e2z = tri[i, 2, 2] - tri[i, 0, 2]
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    tnorm[i, 0] = nx / nn
+    tnorm[i, 1] = ny / nn
+    tnorm[i, 2] = nz / nn
+    for j in range(3):
+        j1 = (j + 1) % 3
+        vx = tri[i, j1, 0] - tri[i, j, 0]
+        vy = tri[i, j1, 1] - tri[i, j, 1]
+        vz = tri[i, j1, 2] - tri[i, j, 2]
+        ln = math.sqrt(vx * vx + vy * vy + vz * vz)
+        tlen[i, j] = ln
+        tedge[i, j, 0] = vx / ln
+        tedge[i, j, 1] = vy / ln
+        tedge[i, j, 2] = vz / ln
+
+
+@njit_borrow
+def moved_far(first, count, tri, tri_build, halfsq):
+    """Whether a node of a moving mesh moved more than ``sqrt(halfsq)`` (skin/2) since
+    the last list build (LIGGGHTS ``decideRebuild``)."""
+    for k in range(first.size):
+        for i in range(first[k], first[k] + count[k]):
+            for j in range(3):
+                dx = tri[i, j, 0] - tri_build[i, j, 0]
+                dy = tri[i, j, 1] - tri_build[i, j, 1]
+                dz = tri[i, j, 2] - tri_build[i, j, 2]
+                if dx * dx + dy * dy + dz * dz > halfsq:
+                    return True
+    return False
+

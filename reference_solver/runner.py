@@ -28,6 +28,7 @@ from wrapper.scene import (
     FillStage,
     LoadStage,
     MoveStage,
+    RotateStage,
     OpenStage,
     SaveStage,
     PlaceStage,
@@ -255,6 +256,12 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
             sim.set_mesh_velocity(walls[s.wall], s.velocity)
             rec.advance(scene.steps(s.duration), name)
             sim.set_mesh_velocity(walls[s.wall], None)
+        elif isinstance(s, RotateStage):
+            # the deck's fix move/mesh rotate + run + unfix
+            origin, axis = scene.rotation(s)
+            sim.set_mesh_rotation(walls[s.wall], origin, axis, s.period)
+            rec.advance(scene.steps(s.duration), name)
+            sim.set_mesh_rotation(walls[s.wall], None, None, None)
         elif isinstance(s, SettleStage):
             chunk = scene.steps(s.check_interval)
             for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):

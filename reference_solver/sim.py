@@ -47,7 +47,7 @@ from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_COH, C_MU, C_RMU, pair_table, sphere_mass
-from .motion import MeshMotion
+from .motion import MeshMotion, move_meshes, moved_far, pack
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -75,6 +75,10 @@ _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
 # feature sets already compiled (or loaded from numba's cache) in this process
 _WARM_FEATURES: set = set()
+
+
+#: motion.pack of no motion (the Python path's single steps move the meshes themselves)
+_NO_MOTION = pack([])
 
 
 def _vec3(name, value):
@@ -248,6 +252,8 @@ class Simulation:
         self._tedge = np.zeros((0, 3, 3))
         self._tlen = np.zeros((0, 3))
         self._movers = {}          # wall id -> MeshMotion
+        self._mv = None            # motion.pack of them (None: nothing moves)
+        self._mv_flag = np.zeros(1, np.int64)  # set by the compiled steps: a mesh moved skin/2
         self._torig = np.zeros((0, 3, 3))
         self._tri_build = np.zeros((0, 3, 3))
         self._mesh_rebuild = False
@@ -514,7 +520,7 @@ class Simulation:
         if period is not None:
             p = _vec3("origin", origin)
             a = _vec3("axis", axis)
-            norm = math.sqrt(float(a @ a))
+            norm = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])  # as LIGGGHTS
             period = float(period)
             if norm == 0.0 or not math.isfinite(norm):
                 raise ValueError("axis: must be a finite, nonzero vector")
@@ -532,36 +538,22 @@ class Simulation:
         self._tvel[sl] = 0.0
         if motion is not None:
             self._movers[wid] = motion
+        self._pack_motions()
         self._dirty = True
+
+    def _pack_motions(self):
+        self._mv = pack([(self._walls[w]["first"], self._walls[w]["count"], m)
+                         for w, m in self._movers.items()]) if self._movers else None
 
     def _move_meshes(self):
         """Node positions and velocities of the moving meshes for the step just begun."""
-        for wid, motion in self._movers.items():
-            info = self._walls[wid]
-            sl = slice(info["first"], info["first"] + info["count"])
-            motion.t += self.dt
-            if motion.velocity is not None:
-                self._tri[sl] = self._torig[sl] + motion.velocity * motion.t
-                self._tvel[sl] = motion.velocity
-                continue
-            tri, vel = motion.rotated(self._torig[sl])
-            self._tri[sl] = tri
-            self._tvel[sl] = vel
-            # normals and edge vectors from the turned nodes (LIGGGHTS turns its own
-            # by each step's turn: against the binary that read 4x further off)
-            self._tnorm[sl] = triangle_normals(tri)
-            self._tedge[sl], self._tlen[sl] = triangle_edges(tri)
+        move_meshes(*self._mv, self.dt, self._torig, self._tri, self._tvel, self._tnorm,
+                    self._tedge, self._tlen)
 
     def _mesh_moved_far(self):
         """True when a moving mesh node moved more than skin/2 since the last list build."""
-        for wid in self._movers:
-            info = self._walls[wid]
-            sl = slice(info["first"], info["first"] + info["count"])
-            d = self._tri[sl] - self._tri_build[sl]
-            if np.max(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]) \
-                    > 0.25 * self.skin * self.skin:
-                return True
-        return False
+        return moved_far(self._mv[3], self._mv[4], self._tri, self._tri_build,
+                         0.25 * self.skin * self.skin)
 
     @property
     def mesh_triangles(self):
@@ -578,6 +570,7 @@ class Simulation:
             raise KeyError(f"no active wall with id {wid}")
         info["active"] = False
         self._movers.pop(wid, None)
+        self._pack_motions()
         if info["kind"] == "mesh":
             self._tactive[info["first"]:info["first"] + info["count"]] = 0
             self._bins_dirty = True
@@ -668,7 +661,7 @@ class Simulation:
         first = self.step_count  # the step count seen by iteration s is first + s
         s = 0
         while s < nsteps:
-            if not self._movers and not self._mesh_rebuild:
+            if not self._mesh_rebuild:
                 # plain steps (not the last, no callback due) run compiled, see stepper.py
                 k = nsteps - 1 - s
                 if callback is not None and every:
@@ -766,9 +759,13 @@ class Simulation:
                                        + cyc[stepper.C_INTEGRATE]) - pair)
         self.step_count += done
         self._bal_steps += done
+        if self._mv_flag[0]:
+            # a mesh moved skin/2 in the last step done: the lists at the next step
+            self._mv_flag[0] = 0
+            self._mesh_rebuild = True
         return done, why
 
-    def _step_args(self, update, integrate, cyc, bal):
+    def _step_args(self, update, integrate, cyc, bal, moving=True):
         """The arguments of :func:`stepper.drive` after ``nmax`` (and of
         :func:`stepper.one_region` after ``limit``)."""
         owner_fin, buf, prim, mesh, integ = self._finish_args(integrate)
@@ -776,8 +773,19 @@ class Simulation:
                 self._torque, self._radius, self._mass, self._ptype, self._nb_owner,
                 self._nb_start, self._nb_idx, self._hist, self._touch, self.table, self._roll, self._coh,
                 self._fric, self._pconst, self._mono, self.gravity, self._bounds_pair, self._bounds_finish,
-                self._pair_scratch, prim, mesh, integ, self.dt, update, self.overlap_fraction,
-                self._err, self._fcyc, cyc, bal)
+                self._pair_scratch, prim, mesh, integ, self._motion_args(moving), self.dt, update,
+                self.overlap_fraction, self._err, self._fcyc, cyc, bal)
+
+    def _motion_args(self, moving=True):
+        """The moving meshes for the compiled steps (:func:`stepper.move_step`): None
+        without meshes; else ``moving`` (the compiled steps) the meshes that move, or
+        (the Python path's single steps, which move them themselves) none.  Both are
+        arrays of the same types, so each kernel compiles once for a mesh scene."""
+        if not self._tri.shape[0]:
+            return None
+        mv = self._mv if moving and self._mv is not None else _NO_MOTION
+        return (*mv, self.dt, self._torig, self._tri, self._tvel, self._tnorm, self._tedge,
+                self._tlen, self._tri_build, self._mv_flag)
 
     def _one_region_call(self, nmax, args):
         """:func:`stepper.one_region`; False if its threads did not all start (nothing
@@ -906,9 +914,8 @@ class Simulation:
 
     def _setup(self):
         numba.set_num_threads(self.threads)
-        for motion in self._movers.values():
-            motion.t = 0.0  # FixMoveMesh::setup_pre_force: time since setup
         if self._movers:
+            self._mv[2][:] = 0.0  # FixMoveMesh::setup_pre_force: time since setup
             self._torig = self._tri.copy()  # refreshOwned(setupFlag): node_orig
         self._rebuild()
         self._forces(update=False)
@@ -925,7 +932,8 @@ class Simulation:
         if self._sync is not None:
             cyc = np.zeros(stepper.NCYC, np.int64)
             # its timings stay out of the splits' feedback (only compiled steps feed it)
-            if self._one_region_call(1, self._step_args(update, integrate, cyc, self._bal_py)):
+            if self._one_region_call(1, self._step_args(update, integrate, cyc, self._bal_py,
+                                                        moving=False)):
                 if timers is not None:
                     self._add_cycles(cyc, perf() - t0, timers)
                 return

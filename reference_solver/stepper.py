@@ -1,7 +1,7 @@
 """Compiled stepping: a run of plain time steps in one call, no Python between the kernels.
 
 A *plain* step is one on which nothing but the kernels happens: no neighbour
-list rebuild is due, no mesh moves, no output or callback, and no event
+list rebuild is due, no output or callback, and no event
 (error, particle through the outlet) comes out of it.  Between two such steps
 :meth:`Simulation.run` used to spend ~17 us in Python (argument checks of
 five kernel calls, numpy reductions, timers): 4-5 % of a 3000-bead step on
@@ -35,6 +35,7 @@ import numpy as np
 from ._jit import cycles as _cycles
 from ._jit import njit, njit_borrow, njit_parallel, prange
 from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
+from .motion import move_meshes, moved_far
 from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
 from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
 from .sync import release, wait
@@ -63,7 +64,7 @@ def _any_nonzero(a):
 @njit
 def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, ptype, nb_owner,
           nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono, gravity, bounds_pair,
-          bounds_finish, scratch, prim, mesh, integ, dt, update, overlap_fraction, err, fcyc,
+          bounds_finish, scratch, prim, mesh, integ, motion, dt, update, overlap_fraction, err, fcyc,
           cyc, bal):
     """Run up to ``nmax`` plain steps; returns ``(done, why)``.
 
@@ -77,7 +78,10 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     ``prim`` / ``mesh`` / ``integ``: the arguments of
     :func:`finish.finish_forces` (``integ``'s flag true), which runs the
     walls and the integration of each step in one parallel region after the
-    pair kernel.  ``update`` is True (a run step advances the shear history);
+    pair kernel.  ``motion``: None where no mesh moves, else the moving meshes
+    (:func:`move_step`), moved after each step's integration (the next step's
+    nodes); a node that moved skin/2 ends the call with :data:`REBUILD_DUE` after
+    that step, and sets ``motion``'s flag.  ``update`` is True (a run step advances the shear history);
     it is an argument, not a literal, so that the kernels called here are the
     ones compiled for the Python path (a literal ``True`` is another type:
     every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
@@ -117,11 +121,34 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
         c3 = _cycles()
         split_cycles(c3 - c2, fcyc, cyc)
         add_balance(bal, scratch[3], fcyc)
+        far = False
+        if motion is not None:
+            far = move_step(motion, halfsq)
+            cyc[C_INTEGRATE] += _cycles() - c3
         if _event(err, err_next, outlet, nexit):
             cyc[C_TOTAL] += _cycles() - start
             return s, EVENT
+        if far:
+            cyc[C_TOTAL] += _cycles() - start
+            return s + 1, REBUILD_DUE
     cyc[C_TOTAL] += _cycles() - start
     return nmax, DONE
+
+
+@njit_borrow
+def move_step(motion, halfsq):
+    """The moving meshes after a step: whether a node has moved more than skin/2 since
+    the list build (LIGGGHTS decides at this step and rebuilds at the next; sets
+    ``flag[0]``), then the nodes of the next step (:func:`motion.move_meshes`).
+    ``motion`` = ``(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge,
+    tlen, tri_build, flag)``; ``Simulation`` runs the same two for its own steps."""
+    (kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, tri_build,
+     flag) = motion
+    far = moved_far(first, count, tri, tri_build, halfsq)
+    if far:
+        flag[0] = 1
+    move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen)
+    return far
 
 
 @njit_borrow
@@ -151,7 +178,7 @@ def _event(err, err_next, outlet, nexit):
 @njit_parallel
 def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass,
                ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono, gravity,
-               bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
+               bounds_pair, bounds_finish, scratch, prim, mesh, integ, motion, dt, update,
                overlap_fraction, err, fcyc, cyc, bal):
     """:func:`drive`'s steps in one parallel region: one ``prange`` iteration per chunk
     (thread) runs every step, the threads meeting at a barrier (sync.py) after the
@@ -188,14 +215,14 @@ def one_region(nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque
         _chunk_steps(np.uint64(c), nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f,
                      torque, radius, mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table,
                      roll, coh, fric, pc, mono, gravity, bounds_pair, bounds_finish, scratch, prim, mesh,
-                     integ, dt, update, overlap_fraction, err, fcyc, cyc, bal)
+                     integ, motion, dt, update, overlap_fraction, err, fcyc, cyc, bal)
     cyc[C_TOTAL] += _cycles() - start
 
 
 @njit_borrow
 def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, torque, radius,
                  mass, ptype, nb_owner, nb_start, nb_idx, hist, touch, table, roll, coh, fric, pc, mono,
-                 gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, dt, update,
+                 gravity, bounds_pair, bounds_finish, scratch, prim, mesh, integ, motion, dt, update,
                  overlap_fraction, err, fcyc, cyc, bal):
     """Chunk c's part of :func:`one_region`: every step, between barriers."""
     (_, _, _, _, _, _, outlet, _, nexit, _, skin, maxdisp, err_next) = integ
@@ -230,7 +257,7 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
         last, gen = arrive(sync, nchunk)
         if last:
             _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc,
-                         scratch[3], cyc, bal)
+                         scratch[3], cyc, bal, motion)
             release(sync)
         else:
             wait(sync, gen)
@@ -238,13 +265,17 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
 
 @njit_borrow
 def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc, pcyc, cyc,
-                 bal):
+                 bal, motion):
     """The serial part of a step of :func:`one_region`, run by the last thread to
-    finish it, in :func:`drive`'s order: timers, balance, event, step count, the
-    next step's rebuild check."""
+    finish it, in :func:`drive`'s order: timers, balance, the moving meshes, event,
+    step count, the next step's rebuild check."""
     c3 = _cycles()
     split_cycles(c3 - sync[T_PAIR], fcyc, cyc)
     add_balance(bal, pcyc, fcyc)
+    far = False
+    if motion is not None:
+        far = move_step(motion, halfsq)
+        cyc[C_INTEGRATE] += _cycles() - c3
     if _event(err, err_next, outlet, nexit):
         sync[WHY] = EVENT
         sync[STOP] = 1
@@ -253,6 +284,10 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
     sync[STEPS] = done
     if done >= nmax:
         sync[WHY] = DONE
+        sync[STOP] = 1
+        return
+    if far:
+        sync[WHY] = REBUILD_DUE
         sync[STOP] = 1
         return
     c0 = _cycles()

@@ -67,7 +67,8 @@ def test_every_line_is_a_known_command():
                "processors", "region",
                "create_box", "neighbor", "neigh_modify", "fix", "pair_style", "pair_coeff",
                "timestep", "variable", "compute", "thermo_style", "thermo", "thermo_modify",
-               "compute_modify", "dump", "print", "run", "label", "if", "next", "jump", "unfix"}
+               "compute_modify", "dump", "dump_modify", "undump", "print", "run", "label", "if",
+               "next", "jump", "unfix"}
     for case in CASE_FILES:
         for line in render_deck(load_scene(case)).text.splitlines():
             if line and not line.startswith("#"):

@@ -754,6 +754,54 @@ def test_compiled_steps_equal_python_steps():
     assert runs[0].discharge_log == runs[1].discharge_log
 
 
+def turning_drum(strategy="owner", threads=1):
+    """Twelve spheres in a 24-sided drum mantle (radius 20 mm, about y) that turns one way
+    (one turn in 0.2 s), then the other about a line off its axis; a plate under the
+    drum slides +x.  The drum's nodes move skin/2 every ~160 steps."""
+    th = np.radians(-97.5 + 15.0 * np.arange(25))
+    ring = np.stack([0.02 * np.cos(th), np.zeros(25), 0.02 * np.sin(th)], axis=1)
+    lo, hi = ring + [0, -0.02, 0], ring + [0, 0.02, 0]
+    mantle = np.array([t for k in range(24) for t in ([lo[k], lo[k + 1], hi[k + 1]],
+                                                      [lo[k], hi[k + 1], hi[k]])])
+    plate = np.array([[[-0.03, -0.02, -0.025], [0.03, -0.02, -0.025], [0.03, 0.02, -0.025]],
+                      [[-0.03, -0.02, -0.025], [0.03, 0.02, -0.025], [-0.03, 0.02, -0.025]]])
+    sim = Simulation(5e-6, [0, 0, -9.81], [-0.04, -0.03, -0.04], [0.04, 0.03, 0.04], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.6], [0.6, 0.5]],
+                     strategy=strategy, threads=threads)
+    rng = np.random.default_rng(5)
+    x = np.column_stack([np.repeat([-0.003, 0.003], 6), np.tile(np.linspace(-0.015, 0.015, 6), 2),
+                         rng.uniform(-0.0165, -0.016, 12)])
+    sim.add_particles(x, zeros(12), zeros(12), [0.002] * 12, [2500] * 12, [0] * 12)
+    drum, slide = sim.add_mesh(mantle, 1), sim.add_mesh(plate, 1)
+    return sim, drum, slide
+
+
+@pytest.mark.parametrize("strategy, threads", [("owner", 1), ("pair", 1), ("owner", 2)])
+def test_compiled_steps_move_meshes_as_python_steps(strategy, threads):
+    """With meshes that turn and slide (fix move/mesh rotate and linear), the compiled
+    steps (stepper.drive / one_region, which move the meshes themselves) and the Python
+    path's single steps give the same bits, through the lists rebuilt as the nodes
+    move skin/2."""
+    sims = []
+    for every in (0, 1):
+        sim, drum, slide = turning_drum(strategy, threads)
+        cb = (lambda s: None) if every else None
+        sim.run(1500, callback=cb, every=every)  # the spheres fall in
+        sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.2)
+        sim.set_mesh_velocity(slide, [0.3, 0, 0])
+        sim.run(4000, callback=cb, every=every)
+        sim.set_mesh_rotation(drum, [0.001, 0, -0.0005], [0, -1, 0.2], 0.15)
+        sim.run(3000, callback=cb, every=every)
+        sims.append(sim)
+    a, b = sims
+    assert a.neigh_builds == b.neigh_builds >= 40
+    np.testing.assert_array_equal(a.mesh_triangles, b.mesh_triangles)
+    for name in ("positions", "velocities", "omegas", "forces"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # the drum dragged the spheres: they spin about y
+    assert np.abs(a.omegas[:, 1]).max() > 1.0
+
+
 def row_over_outlet(threads=1, one_region=True, stagger=0.0):
     """Seven spheres in a row on a plug (a plane; sphere i ``i * stagger`` m higher) and an
     outlet 5 cm below.  Returns the simulation, the plug's wall id and the particle ids."""

@@ -267,9 +267,29 @@ def _figures(scene, results, table, out: Path, *, pictures: bool,
     if cmp_png is not None:
         figs.append(("Relative differences", cmp_png,
                      "comparison.csv: relative difference of each metric with its tolerance"))
+    drum = _drum_figure(scene, results, out)
+    if drum:
+        figs.append(drum)
     if pictures and scene.measure.dump_interval is not None:
         figs.append(_montage(scene, results, out, progress))
     return figs
+
+
+def _drum_figure(scene, results, out: Path):
+    """The drum's cross-section with the fitted surface (both runs), when the scene is one."""
+    from .drum import drum_plot, drum_wall
+
+    runs = {k: Path(r.meta["run_dir"]) for k, r in results.items() if r.ok and r.meta.get("run_dir")}
+    if not drum_wall(scene) or not runs:
+        return None
+    try:
+        png = drum_plot(scene, runs, out / "drum.png")
+    except (LghError, OSError) as err:
+        return "Dynamic angle of repose", None, f"not drawn: {err}"
+    return ("Dynamic angle of repose", png,
+            "the last flowing state of each run: beads two diameters or more from the end caps, "
+            "each bin's surface (its third highest bead top) and the least-squares line through "
+            "the middle 60 % of the surface (wrapper/drum.py)")
 
 
 def _montage(scene, results, out: Path, progress) -> tuple[str, Path | None, str]:
@@ -327,6 +347,7 @@ def _metrics(results, rates, scene=None) -> list[dict]:
             "packing fraction x particle density (same tolerance)")
     if scene is not None:
         rows += _die_rows(scene, a, b, add)
+        _drum_rows(scene, a, b, add)
     ta, tb = open_time(a.thermo), open_time(b.thermo)
     if ba and bb:
         from .analysis import time_to_empty
@@ -383,6 +404,22 @@ def _die_rows(scene, a, b, add) -> list:
     add("die_density_spread", ma.density_cv, mb.density_cv, None,
         "informative: std / mean of the die's cell densities (cells of ~30 beads: noisy)")
     return []
+
+
+def _drum_rows(scene, a, b, add) -> None:
+    """The dynamic angle of repose of both runs (wrapper.drum), when the scene is a drum."""
+    from .drum import DRUM_REASON, DRUM_TOLERANCE, drum_wall, run_angle
+
+    if not drum_wall(scene) or not (a.ok and b.ok):
+        return
+    try:
+        ma = run_angle(scene, Path(a.meta["run_dir"]))
+        mb = run_angle(scene, Path(b.meta["run_dir"]))
+    except LghError:
+        return
+    add("repose_angle_deg", ma.angle_deg, mb.angle_deg, DRUM_TOLERANCE, DRUM_REASON)
+    add("repose_angle_spread_deg", ma.spread_deg, mb.spread_deg, None,
+        f"informative: std of the angle over the {len(ma.angles)} flowing states of a run")
 
 
 def _fmt(v):

@@ -22,6 +22,7 @@ from .scene import (
     FillStage,
     LoadStage,
     MoveStage,
+    RotateStage,
     OpenStage,
     PlaceStage,
     PlaneWall,
@@ -209,6 +210,15 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
             st["fix"] = f"mv_{name}"
             st["mesh"] = f"mesh_{s.wall}"
             st["velocity"] = fmt_vec(s.velocity)
+            st["steps"] = scene.steps(s.duration)
+        elif isinstance(s, RotateStage):
+            # as a move: one fix per stage, unfixed at its end (the mesh stays turned)
+            origin, axis = scene.rotation(s)
+            st["fix"] = f"rot_{name}"
+            st["mesh"] = f"mesh_{s.wall}"
+            st["origin"] = fmt_vec(origin)
+            st["axis"] = fmt_vec(axis)
+            st["period"] = fmt(s.period)
             st["steps"] = scene.steps(s.duration)
         elif isinstance(s, SettleStage):
             st["chunk_steps"] = scene.steps(s.check_interval)

@@ -11,7 +11,7 @@ from pathlib import Path
 import meshio
 import numpy as np
 
-from .scene import MESH_WALLS, DieTableWall, HopperWall, Scene, ShoeWall, StlWall
+from .scene import MESH_WALLS, DieTableWall, DrumWall, HopperWall, Scene, ShoeWall, StlWall
 
 UNIT_SCALE = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 
@@ -37,6 +37,42 @@ def hopper_triangles(w: HopperWall) -> np.ndarray:
             k1 = (k + 1) % n
             tris.append([lower[k], upper[k], lower[k1]])
             tris.append([lower[k1], upper[k], upper[k1]])
+    return np.asarray(tris, dtype=float)
+
+
+def drum_triangles(w: DrumWall) -> np.ndarray:
+    """(4 segments, 3, 3) triangles of a closed drum: the mantle (two triangles a side,
+    nodes on the radius) and two flat end caps (a fan about the axis each).
+
+    Normals point into the drum.  In the drum's own frame (u, v, axis), with (u, v,
+    axis) the cyclic order after the axis (x: y, z; y: z, x; z: x, y), the mantle's
+    nodes sit at angles 2 pi k / segments from u.
+    """
+    n = w.segments
+    a = "xyz".index(w.axis)
+    iu, iv = (a + 1) % 3, (a + 2) % 3
+    ang = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    c = np.asarray(w.center, dtype=float)
+
+    def ring(s):
+        pts = np.tile(c, (n, 1))
+        pts[:, iu] += w.radius * np.cos(ang)
+        pts[:, iv] += w.radius * np.sin(ang)
+        pts[:, a] += s
+        return pts
+
+    h = w.length / 2
+    lo, hi = ring(-h), ring(h)
+    end_lo, end_hi = c.copy(), c.copy()
+    end_lo[a] -= h
+    end_hi[a] += h
+    tris = []
+    for k in range(n):
+        k1 = (k + 1) % n
+        tris.append([lo[k], hi[k], lo[k1]])      # mantle, normal to the axis
+        tris.append([lo[k1], hi[k], hi[k1]])
+        tris.append([end_lo, lo[k], lo[k1]])     # cap at -length/2, normal +axis
+        tris.append([end_hi, hi[k1], hi[k]])     # cap at +length/2, normal -axis
     return np.asarray(tris, dtype=float)
 
 
@@ -130,6 +166,8 @@ def wall_triangles(scene: Scene, wall) -> np.ndarray:
         return die_table_triangles(wall)
     if isinstance(wall, ShoeWall):
         return shoe_triangles(wall)
+    if isinstance(wall, DrumWall):
+        return drum_triangles(wall)
     raise TypeError(f"wall {wall.name} is not a mesh")
 
 

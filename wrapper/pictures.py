@@ -319,15 +319,16 @@ def wall_cuts(run: RunView, y0: float) -> list[WallCut]:
     have = {c.name for c in cuts}
     for w in (run.scene or {}).get("walls", []):
         kind, name = w.get("kind"), w.get("name")
-        if kind in ("hopper", "die_table", "shoe") and name not in have:
+        if kind in ("hopper", "die_table", "shoe", "drum") and name not in have:
             # The reference solver writes no STL: rebuild the triangles from the scene
             # exactly as the deck does (a user STL wall has no such recipe).
             from . import geometry
-            from .scene import DieTableWall, HopperWall, ShoeWall
+            from .scene import DieTableWall, DrumWall, HopperWall, ShoeWall
 
             model, recipe = {"hopper": (HopperWall, geometry.hopper_triangles),
                              "die_table": (DieTableWall, geometry.die_table_triangles),
-                             "shoe": (ShoeWall, geometry.shoe_triangles)}[kind]
+                             "shoe": (ShoeWall, geometry.shoe_triangles),
+                             "drum": (DrumWall, geometry.drum_triangles)}[kind]
             segs = cut_triangles(recipe(model.model_validate(w)), y0)
             if len(segs):
                 cuts.append(WallCut(name, segs, removed.get(name), moves=moves.get(name, [])))

@@ -19,6 +19,8 @@ import warnings
 from pathlib import Path
 from typing import Annotated, Literal, Union
 
+import numpy as np
+
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -317,9 +319,31 @@ class ShoeWall(Strict):
         return self
 
 
-Wall = Annotated[Union[PlaneWall, CylinderWall, HopperWall, StlWall, DieTableWall, ShoeWall],
+class DrumWall(Strict):
+    """A closed drum: a cylinder of ``radius`` and ``length`` about an axis through
+    ``center`` (its middle), with both ends closed by flat caps.
+
+    Built as a triangle mesh (``segments`` sides, the mantle's nodes on the radius);
+    turned by ``rotate`` stages (about its own axis unless the stage says otherwise).
+    """
+
+    kind: Literal["drum"]
+    name: Name
+    material: Name
+    center: Vec3  # m
+    axis: Literal["x", "y", "z"]
+    radius: PositiveFloat  # m
+    length: PositiveFloat  # m
+    segments: Annotated[int, Field(ge=8, le=720)] = 48
+
+    @property
+    def axis_vector(self) -> Vec3:
+        return tuple(1.0 if a == self.axis else 0.0 for a in "xyz")
+
+
+Wall = Annotated[Union[PlaneWall, CylinderWall, HopperWall, StlWall, DieTableWall, ShoeWall, DrumWall],
                  Field(discriminator="kind")]
-MESH_WALLS = (HopperWall, StlWall, DieTableWall, ShoeWall)
+MESH_WALLS = (HopperWall, StlWall, DieTableWall, ShoeWall, DrumWall)
 
 
 class BoxRegion(Strict):
@@ -483,9 +507,39 @@ class MoveStage(Strict):
         return v
 
 
+class RotateStage(Strict):
+    """Turn a mesh wall at a constant rate for a time, then stop it where it got to.
+
+    LIGGGHTS: ``fix move/mesh ... rotate origin .. axis .. period ..``, ``run``,
+    ``unfix``; the reference solver turns the same triangles the same way.  One
+    turn every ``period`` seconds, right-handed about ``axis`` (reverse the axis to
+    turn the other way), about the line through ``origin``.  For a drum wall both
+    default to the drum's own axis.  The wall's velocity (omega x r) enters its
+    contacts.
+    """
+
+    kind: Literal["rotate"]
+    wall: Name
+    period: PositiveFloat  # s per turn
+    duration: PositiveFloat  # s
+    origin: Vec3 | None = None  # m, a point on the axis
+    axis: Vec3 | None = None
+
+    @field_validator("axis")
+    @classmethod
+    def _nonzero(cls, v):
+        if v is not None and not any(v):
+            raise ValueError("must not be the zero vector")
+        return v
+
+    @property
+    def rpm(self) -> float:
+        return 60.0 / self.period
+
+
 Stage = Annotated[
     Union[FillStage, PlaceStage, LoadStage, SaveStage, SettleStage, OpenStage, DischargeStage,
-          RunStage, MoveStage],
+          RunStage, MoveStage, RotateStage],
     Field(discriminator="kind"),
 ]
 
@@ -765,8 +819,15 @@ class Scene(Strict):
         meshes = [w.name for w in self.walls if isinstance(w, MESH_WALLS)]
         f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no mesh wall"
         moved = sorted({s.wall for s in self.stages if isinstance(s, MoveStage)})
-        f["moving walls"] = (("on: " + ", ".join(moved) + " (fix move/mesh linear)") if moved
-                             else "off: no move stage")
+        turned = {}
+        for s in self.stages:
+            if isinstance(s, RotateStage):
+                rate = f"{s.rpm:.4g} rpm"
+                if rate not in turned.setdefault(s.wall, []):
+                    turned[s.wall].append(rate)
+        on = [f"{w} (fix move/mesh linear)" for w in moved] + [
+            f"{w} (fix move/mesh rotate: {', '.join(r)})" for w, r in sorted(turned.items())]
+        f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move or rotate stage"
         prims = [w.name for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
         f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
@@ -859,6 +920,8 @@ class Scene(Strict):
                                         "be removed alone")
             if isinstance(s, MoveStage):
                 problems += self._move_problems(i, s)
+            if isinstance(s, RotateStage):
+                problems += self._rotate_problems(i, s)
             if isinstance(s, DischargeStage) and self.measure.outlet is None:
                 problems.append(f"stages[{i}]: a discharge stage needs measure.outlet")
             if isinstance(s, PlaceStage):
@@ -1004,6 +1067,63 @@ class Scene(Strict):
                     b + o > d for b, o, d in zip(hi, off, self.domain.hi)):
                 problems.append(f"stages[{i}]: moves '{s.wall}' out of the domain (LIGGGHTS deletes "
                                 "mesh elements outside it)")
+        return problems
+
+    def rotation(self, s: "RotateStage") -> tuple[Vec3, Vec3]:
+        """(origin m, axis) of rotate stage ``s``: its own, else its drum's (the axis as
+        given: both engines make it a unit vector)."""
+        w = self.wall(s.wall)
+        origin = s.origin if s.origin is not None else (w.center if isinstance(w, DrumWall) else None)
+        axis = s.axis if s.axis is not None else (w.axis_vector if isinstance(w, DrumWall) else None)
+        if origin is None or axis is None:
+            raise ValueError(f"rotate stage of '{s.wall}': origin and axis are needed (only a drum "
+                             "wall has its own)")
+        return tuple(float(o) for o in origin), tuple(float(a) for a in axis)
+
+    def _rotate_problems(self, i: int, s: "RotateStage") -> list[str]:
+        where = f"stages[{i}].wall"
+        try:
+            w = self.wall(s.wall)
+        except KeyError:
+            return [f"{where}: no wall named '{s.wall}'"]
+        if not isinstance(w, MESH_WALLS):
+            return [f"{where}: '{s.wall}' is a {w.kind} wall; only mesh walls (hopper, stl, "
+                    "die_table, shoe, drum) can turn (LIGGGHTS fix move/mesh)"]
+        for j, o in enumerate(self.stages[:i]):
+            if isinstance(o, OpenStage) and s.wall in o.remove:
+                return [f"{where}: '{s.wall}' was removed by stages[{j}]"]
+        missing = [k for k in ("origin", "axis") if getattr(s, k) is None]
+        if missing and not isinstance(w, DrumWall):
+            return [f"stages[{i}].{missing[0]}: needed to turn a {w.kind} wall (only a drum wall "
+                    "has its own axis)"]
+        from . import geometry
+
+        try:
+            tri = geometry.wall_triangles(self, w).reshape(-1, 3)
+        except Exception:  # an unreadable STL is reported by its own check
+            return []
+        origin, axis = self.rotation(s)
+        axis = np.asarray(axis) / math.sqrt(sum(a * a for a in axis))
+        rel = tri - origin
+        along = rel @ axis
+        radial = rel - along[:, None] * axis
+        reach = float(max(np.sqrt((radial * radial).sum(axis=1)).max(), 0.0))
+        problems = []
+        omega = 2.0 * math.pi / s.period
+        if omega * reach * self.timestep > 0.1 * self.skin:
+            problems.append(f"stages[{i}].period: {s.period:g} s turns the wall's farthest node "
+                            f"({reach:g} m from the axis) more than a tenth of the skin "
+                            f"({self.skin:g} m) per time step; turn slower or reduce the step")
+        # every node sweeps a circle about the axis: its box must stay in the domain
+        # (LIGGGHTS deletes mesh elements that leave it)
+        foot = origin + along[:, None] * axis
+        r = np.sqrt((radial * radial).sum(axis=1))
+        half = r[:, None] * np.sqrt(np.clip(1.0 - np.asarray(axis) ** 2, 0.0, None))
+        lo, hi = (foot - half).min(axis=0), (foot + half).max(axis=0)
+        if np.any(lo < self.domain.lo) or np.any(hi > self.domain.hi):
+            problems.append(f"stages[{i}]: turning '{s.wall}' sweeps its nodes out of the domain "
+                            f"(the swept box is {lo.round(6).tolist()} to {hi.round(6).tolist()} m; "
+                            "LIGGGHTS deletes mesh elements outside it)")
         return problems
 
     def _fill_solid_volume(self, s: FillStage) -> float:
