@@ -63,15 +63,22 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
                 # its figures, the speed too, are that run's: say so, as lgh run does
                 warnings.warn(f"{engine}: {reused_line(r.meta)}; its figures, particle_steps_per_s "
                               "too, are from then")
-    seed_rates = None
+    seed_rates = seed_angles = None
     if seeds and len(seeds) > 1:
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
         seed_rates["seeds"] = list(seeds)
+        from .drum import drum_wall
+
+        if drum_wall(scene):
+            seed_angles = {e: [_angle_or_none(scene, res[e]) for res in per_seed]
+                           for e in ("liggghts", "reference")}
+            seed_angles["seeds"] = list(seeds)
     # Two compares into one folder (say, of different seeds) run side by side, each run
     # directory claimed by its writer (runs.run_scene); their reports are written one
     # after the other, each whole, and each returns the table it wrote.
     with claimed(out, wait=True, what="its report"):
-        report = write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates)
+        report = write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates,
+                              seed_angles=seed_angles)
         return report, pd.read_csv(out / "comparison.csv")
 
 
@@ -138,7 +145,8 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
                 res.meta["skipped"] = skipped
                 rate = _rate_or_none(res)
                 what = (f"{rate * 1e3:.2f} g/s" if rate is not None
-                        else "no steady rate" if res.ok else res.meta["status"])
+                        else res.meta["status"] if not res.ok
+                        else "no steady rate" if sc.measure.outlet is not None else "ok")
                 when = "kept from before" if skipped else f"{res.meta.get('wall_s') or 0:.1f} s"
                 print(f"seed {sc.numerics.seed} {engine}: {what} ({when})", flush=True)
                 yield i, engine, res
@@ -183,6 +191,16 @@ def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
         pass  # lgh itself is gone (killed): the run directory says what happened
 
 
+def _angle_or_none(scene, r):
+    """A drum run's dynamic angle of repose (degrees), None where it has none."""
+    from .drum import run_angle
+
+    try:
+        return run_angle(scene, Path(r.meta["run_dir"])).angle_deg if r.ok else None
+    except LghError:
+        return None
+
+
 def _rate_or_none(r):
     try:
         return steady_rate(r.discharge).rate if r.ok and len(r.discharge) else None
@@ -190,8 +208,9 @@ def _rate_or_none(r):
         return None
 
 
-def seed_mean_row(seed_rates: dict) -> dict | None:
-    """Seed means of the two engines' rates; tolerance = 2 sigma of their difference."""
+def seed_mean_row(seed_rates: dict, metric: str = "discharge_rate_seed_mean_kg_s") -> dict | None:
+    """Seed means of the two engines' values (rates, or drum angles); tolerance = 2 sigma
+    of their difference."""
     a = [x for x in seed_rates["liggghts"] if x is not None]
     b = [x for x in seed_rates["reference"] if x is not None]
     if len(a) < 2 or len(b) < 2:
@@ -201,7 +220,7 @@ def seed_mean_row(seed_rates: dict) -> dict | None:
     vb = sum((x - mb) ** 2 for x in b) / (len(b) - 1)
     tol = 2 * math.sqrt(va / len(a) + vb / len(b)) / ma
     rel = abs(mb - ma) / ma
-    return dict(metric="discharge_rate_seed_mean_kg_s", engine_a="liggghts", engine_b="reference",
+    return dict(metric=metric, engine_a="liggghts", engine_b="reference",
                 value_a=ma, value_b=mb, rel_err=rel, tolerance=tol, passed=bool(rel <= tol),
                 reason=f"2 sigma of the difference of the seed means ({len(a)} and {len(b)} seeds); "
                        f"seed-to-seed spread {math.sqrt(va) / ma:.1%} (LIGGGHTS), "
@@ -209,7 +228,8 @@ def seed_mean_row(seed_rates: dict) -> dict | None:
 
 
 def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = True,
-                 progress: bool | None = None, seed_rates: dict | None = None) -> Path:
+                 progress: bool | None = None, seed_rates: dict | None = None,
+                 seed_angles: dict | None = None) -> Path:
     """Tables, figures and the report of ``results`` ({"liggghts": Result, "reference": Result})
     in ``out``; returns the report.html path.  Reads Results only, runs nothing."""
     out = Path(out)
@@ -225,6 +245,10 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
         row = seed_mean_row(seed_rates)
         if row:
             rows.insert(3, row)
+    if seed_angles:
+        row = seed_mean_row(seed_angles, "repose_angle_seed_mean_deg")
+        if row:
+            rows.insert(3, row)
     table = pd.DataFrame(rows)
     write_csv_atomic(table, out / "comparison.csv")
     png = None
@@ -233,7 +257,7 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
                               for k, r in results.items() if len(r.discharge)],
                              out / "discharge.png", f"{scene.name}: discharged mass")
     figures = _figures(scene, results, table, out, pictures=pictures, progress=progress)
-    md = _markdown(scene, results, rates, table, png, figures, out, seed_rates)
+    md = _markdown(scene, results, rates, table, png, figures, out, seed_rates, seed_angles)
     (out / "report.md").write_text(md)
     path = out / "report.html"
     path.write_text(page(f"{scene.name} report", markdown_to_html(md, out)))
@@ -430,7 +454,8 @@ def _fmt(v):
     return str(v)
 
 
-def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rates=None) -> str:
+def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rates=None,
+              seed_angles=None) -> str:
     lines = [f"# {scene.name}: LIGGGHTS against the reference solver", "", scene.description, ""]
     lines += ["| engine | status | workers | wall (s) | loop (s) | compile (s) | run directory |",
               "|---|---|---|---|---|---|---|"]
@@ -440,14 +465,21 @@ def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rate
                      f"{': ' + m['error'] if m.get('error') else ''} | {m.get('workers')} | "
                      f"{_fmt(m.get('wall_s'))} | {_fmt(m.get('loop_s'))} | {_fmt(m.get('compile_s'))} | "
                      f"`{m.get('run_dir')}` |")
-    lines += ["", "## Steady discharge", ""]
-    for k, rt in rates.items():
+    if scene.measure.outlet is not None:
+        lines += ["", "## Steady discharge", ""]
+    for k, rt in rates.items() if scene.measure.outlet is not None else ():
         if rt:
             lines.append(f"- {k}: {rt.rate * 1e3:.2f} ± {rt.stderr * 1e3:.2f} g/s over "
                          f"t = {rt.t_start:.3f}-{rt.t_end:.3f} s ({'emptied' if rt.emptied else 'still flowing'})")
         else:
             lines.append(f"- {k}: no steady window (run failed or nothing discharged)")
-    if seed_rates:
+    if seed_angles:
+        lines += ["", "Dynamic angle of repose per insertion seed (degrees):", "",
+                  "| seed | liggghts | reference |", "|---|---|---|"]
+        for i, seed in enumerate(seed_angles["seeds"]):
+            lines.append(f"| {seed} | {_fmt(seed_angles['liggghts'][i])} | "
+                         f"{_fmt(seed_angles['reference'][i])} |")
+    if seed_rates and scene.measure.outlet is not None:
         lines += ["", "Steady rate per insertion seed (g/s):", "", "| seed | liggghts | reference |", "|---|---|---|"]
         for i, seed in enumerate(seed_rates["seeds"]):
             a, b = seed_rates["liggghts"][i], seed_rates["reference"][i]

@@ -179,6 +179,11 @@ def drum_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
     return path
 
 
-#: relative tolerance of the engines' angles in `lgh compare` (see DRUM_REASON)
-DRUM_TOLERANCE = 0.10
-DRUM_REASON = "placeholder"
+#: relative tolerance of the engines' angles in `lgh compare`, one insertion seed each.
+#: Measured on cases/drum.toml (8 flowing states a run, 3 seeds per engine, session 35):
+#: LIGGGHTS 29.60 +- 0.64 deg, reference 29.53 +- 0.59 (seed-to-seed std): one run's angle
+#: scatters by ~2 %, the difference of two runs by ~3 %, so 8 % is ~3 sigma of it; a drum
+#: turned the other way, or one engine without rolling friction, is off by far more.
+DRUM_TOLERANCE = 0.08
+DRUM_REASON = ("two random beds, one per engine: seed-to-seed std 0.6 deg (2 %) per engine "
+               "(cases/drum.toml, 3 seeds each), so 8 % is ~3 sigma of a difference")

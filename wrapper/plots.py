@@ -138,6 +138,7 @@ def thermo_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:
     fig, (ax, ax_n) = plt.subplots(2, 1, figsize=(7, 5.6), dpi=120, sharex=True,
                                    gridspec_kw={"height_ratios": [2.2, 1]})
     tmax = 0.0
+    labels = []  # (stage, start) of the first run's stages after the first
     for k, (label, res) in enumerate(runs):
         th = res.thermo
         if not len(th):
@@ -159,8 +160,15 @@ def thermo_plot(runs: list[tuple[str, object]], path: Path, title: str) -> Path:
             for a in (ax, ax_n):
                 a.axvline(t0, color=color, ls=":", lw=1.0)
             if k == 0:
-                ax.annotate(stage, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
-                            textcoords="offset points", va="top", fontsize=8, color="0.25")
+                labels.append((stage, t0))
+    # name the stages of the first run; where stages follow each other closely (a drum's
+    # short rotate and save stages) only the first of a run of them, so names never overlap
+    last = None
+    for stage, t0 in labels:
+        if last is None or t0 - last >= 0.06 * (tmax or 1.0):
+            ax.annotate(stage, (t0, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -3),
+                        textcoords="offset points", va="top", fontsize=8, color="0.25")
+            last = t0
     ax.set_yscale("log")
     lo, hi = ax.get_ylim()
     # Seven decades below the peak show settling and flow; the first step after an
