@@ -261,7 +261,7 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
             origin, axis = scene.rotation(s)
             sim.set_mesh_rotation(walls[s.wall], origin, axis, s.period)
             rec.advance(scene.steps(s.duration), name)
-            sim.set_mesh_rotation(walls[s.wall], None, None, None)
+            sim.set_mesh_rotation(walls[s.wall])
         elif isinstance(s, SettleStage):
             chunk = scene.steps(s.check_interval)
             for _ in range(max(1, math.ceil(s.max_time / s.check_interval))):

@@ -502,10 +502,10 @@ class Simulation:
                 motion = MeshMotion(vel)
         self._set_motion(wid, motion)
 
-    def set_mesh_rotation(self, wid, origin, axis, period):
+    def set_mesh_rotation(self, wid, origin=None, axis=None, period=None):
         """Rotate mesh wall ``wid`` about the line through ``origin`` (3,) m along
         ``axis`` (3,), one turn in ``period`` s (right hand about ``axis``; a
-        negative period turns the other way), or stop it (``period=None``).
+        negative period turns the other way), or stop it (``period`` None).
 
         ``fix move/mesh mesh M rotate origin .. axis .. period T`` and its
         ``unfix``, timed as :meth:`set_mesh_velocity`: from the setup of the next

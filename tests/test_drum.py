@@ -38,6 +38,10 @@ BAD_ROTATES = [
     # about a line 15 mm off the drum's axis: the far side sweeps out of the domain
     ("stages.2.origin", [0.015, 0.0, 0.0], ["stages[2]", "out of the domain", "deletes mesh elements"]),
     ("stages.2.rpm", 60, ["stages.2.rotate.rpm", "Extra inputs"]),
+    # a fill region through the closed drum's mantle (its corners 21 mm from the axis)
+    ("stages.0.region.hi", [0.015, 0.0085, 0.015],
+     ["stages[0].region", "through the wall of the closed drum 'drum'", "0.019 m of its axis"]),
+    ("walls.0.radius", 0.025, ["walls[0]", "drum does not fit inside the domain"]),
 ]
 
 

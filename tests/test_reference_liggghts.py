@@ -511,7 +511,7 @@ def test_rotating_mesh_matches_liggghts(strategy, tmp_path):
     run(5000)
     sim.set_mesh_rotation(drum, [0.0005, 0, 0.0003], [0, -2, 0], 0.3)
     run(2000)
-    sim.set_mesh_rotation(drum, None, None, None)
+    sim.set_mesh_rotation(drum)
     run(1000)
     steps = sorted(frames)
     assert steps == sorted(ours) and steps[-1] == 8000

@@ -12,6 +12,7 @@ identifiers, because LIGGGHTS executes whatever a deck line says (``shell``).
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import tomllib
@@ -941,6 +942,18 @@ class Scene(Strict):
                 if any(a < d for a, d in zip(lo, self.domain.lo)) or any(
                         b > d for b, d in zip(hi, self.domain.hi)):
                     problems.append(f"stages[{i}].region: insertion region must lie inside the domain")
+                for w in self.walls:
+                    if isinstance(w, DrumWall):
+                        # a box whose corners are all inside is inside (a drum is convex);
+                        # one that meets the drum's bounding box otherwise reaches through it
+                        blo, bhi = self.wall_bounds(w)
+                        meets = all(a < d and c < b for a, b, c, d in zip(lo, hi, blo, bhi))
+                        if meets and not all(self._in_drum(w, c)
+                                             for c in itertools.product(*zip(lo, hi))):
+                            problems.append(
+                                f"stages[{i}].region: reaches through the wall of the closed drum "
+                                f"'{w.name}'; keep the insertion region inside it (within "
+                                f"{w.radius - self.max_radius:g} m of its axis and its caps)")
                 solid = self._fill_solid_volume(s)
                 frac = solid / s.region.volume
                 if frac > 0.40:
@@ -973,7 +986,7 @@ class Scene(Strict):
                     problems.append(f"walls[{i}]: hopper does not fit inside the domain")
             if isinstance(w, StlWall) and not self.stl_path(w).is_file():
                 problems.append(f"walls[{i}].file: no such file {self.stl_path(w)}")
-            if isinstance(w, (DieTableWall, ShoeWall)):
+            if isinstance(w, (DieTableWall, ShoeWall, DrumWall)):
                 lo, hi = self.wall_bounds(w)
                 if any(a < d for a, d in zip(lo, self.domain.lo)) or any(
                         b > d for b, d in zip(hi, self.domain.hi)):
@@ -1028,7 +1041,11 @@ class Scene(Strict):
         return self
 
     def wall_bounds(self, w) -> tuple[Vec3, Vec3]:
-        """Bounding box (m) of a die_table or shoe wall where the scene file puts it."""
+        """Bounding box (m) of a die_table, shoe or drum wall where the scene file puts it."""
+        if isinstance(w, DrumWall):
+            half = [w.length / 2 if a == w.axis else w.radius for a in "xyz"]
+            return (tuple(c - h for c, h in zip(w.center, half)),
+                    tuple(c + h for c, h in zip(w.center, half)))
         if isinstance(w, DieTableWall):
             return (w.lo[0], w.lo[1], w.z - w.die_depth), (w.hi[0], w.hi[1], w.z)
         return (w.lo[0], w.lo[1], w.z_bottom), (w.hi[0], w.hi[1], w.z_bottom + w.height)
@@ -1068,6 +1085,14 @@ class Scene(Strict):
                 problems.append(f"stages[{i}]: moves '{s.wall}' out of the domain (LIGGGHTS deletes "
                                 "mesh elements outside it)")
         return problems
+
+    def _in_drum(self, w: "DrumWall", p) -> bool:
+        """Whether a particle of the largest radius centred at ``p`` fits inside drum ``w``."""
+        a = "xyz".index(w.axis)
+        rel = [p[k] - w.center[k] for k in range(3)]
+        r = self.max_radius
+        radial = math.hypot(*(rel[k] for k in range(3) if k != a))
+        return radial <= w.radius - r and abs(rel[a]) <= w.length / 2 - r
 
     def rotation(self, s: "RotateStage") -> tuple[Vec3, Vec3]:
         """(origin m, axis) of rotate stage ``s``: its own, else its drum's (the axis as
