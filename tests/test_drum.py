@@ -16,6 +16,8 @@ from wrapper.compare import compare_scene
 from wrapper.deck import render_deck
 from wrapper.drum import flow_saves, run_angle, surface
 from wrapper.errors import LghError, SceneError
+from wrapper.runs import run_scene
+from wrapper.scaling import timed_scene
 from wrapper.scene import load_scene, scene_from_dict
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
@@ -184,3 +186,10 @@ def test_tiny_drum_on_both_engines(tmp_path):
     assert rows.loc["repose_angle_deg", "passed"]
     assert (tmp_path / "drum.png").stat().st_size > 5000
     assert "Dynamic angle of repose" in report.read_text()
+    # lgh scaling times a drum turning: from a saved state, its first rotate stage
+    timed = timed_scene(scene, runs[0] / "flow_3.dump", 400)
+    assert [s.kind for s in timed.stages] == ["load", "rotate"]
+    turn = timed.stages[1]
+    assert (turn.period, turn.wall, turn.duration) == (1.0, "drum", 400 * scene.timestep)
+    res = run_scene(timed, "reference", out=tmp_path / "timed", threads=1, progress=False)
+    assert res.ok and res.meta["steps"] == 400

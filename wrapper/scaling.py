@@ -37,7 +37,7 @@ from .machine_check import (ROUND, cpu_ticks, machine_check, outer_checks, repor
                             steal_note, steal_pct)
 from .result import write_csv_atomic
 from .runs import run_scene
-from .scene import DischargeStage, LoadStage, OpenStage, Scene, SettleStage, scene_from_dict
+from .scene import DischargeStage, LoadStage, OpenStage, RotateStage, Scene, SettleStage, scene_from_dict
 
 # Phases that run serially in each engine, from how each is parallelised:
 # LIGGGHTS (MPI domain decomposition) parallelises everything but its output;
@@ -82,7 +82,7 @@ def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
 
 def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> Scene:
     """The scene after its settle, started from ``bed``, running ``steps`` steps in all
-    (a :class:`SceneError` names ``source`` and the bed's problem: missing, unreadable,
+    (discharging, or turning its first turned wall; a :class:`SceneError` names ``source`` and the bed's problem: missing, unreadable,
     outside the domain, overlapping)."""
     data = scene.model_dump(mode="json")
     last = _last_settle(scene)
@@ -90,8 +90,14 @@ def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> 
     for s in scene.stages[last + 1:]:
         if isinstance(s, OpenStage):
             rest.append(s.model_dump(mode="json"))
-    rest.append({"kind": "discharge" if scene.measure.outlet else "run",
-                 "duration": steps * scene.timestep})
+    # a scene that turns a wall after its settle (a drum) is timed turning it: its first
+    # rotate stage, for the timed steps
+    turn = next((s for s in scene.stages[last + 1:] if isinstance(s, RotateStage)), None)
+    if turn is not None:
+        rest.append({**turn.model_dump(mode="json"), "duration": steps * scene.timestep})
+    else:
+        rest.append({"kind": "discharge" if scene.measure.outlet else "run",
+                     "duration": steps * scene.timestep})
     data["stages"] = [{"kind": "load", "file": str(Path(bed).resolve())}] + rest
     data["name"] = f"{scene.name}_timed"
     # Thermo output at its usual interval; no dumps in timed runs.
