@@ -74,11 +74,27 @@ def move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, t
     positions at the setup) and node velocities; a turning mesh's normals and edge
     vectors and lengths follow from its nodes (a translating mesh's keep their
     values: they are computed afresh at a list build)."""
-    for k in range(kind.size):
+    advance(t, dt)
+    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, 0, 1)
+
+
+@njit_borrow
+def advance(t, dt):
+    """Every motion's time since the setup, one step on."""
+    for k in range(t.size):
         t[k] += dt
+
+
+@njit_borrow
+def place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, part, nparts):
+    """:func:`move_meshes`' placement at the motions' times ``t``, for share ``part`` of
+    ``nparts`` of each moving mesh's triangles (a triangle's arithmetic does not depend
+    on the share it falls in: the same bits however the meshes are shared out)."""
+    for k in range(kind.size):
         tk = t[k]
-        i0 = first[k]
-        i1 = i0 + count[k]
+        n = count[k]
+        i0 = first[k] + n * part // nparts
+        i1 = first[k] + n * (part + 1) // nparts
         if kind[k] == LINEAR:
             dx = par[k, 0] * tk
             dy = par[k, 1] * tk

@@ -35,9 +35,9 @@ import numpy as np
 from ._jit import cycles as _cycles
 from ._jit import njit, njit_borrow, njit_parallel, prange
 from .finish import F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_chunk, finish_forces
-from .motion import move_meshes, moved_far
+from .motion import advance, moved_far, place_meshes
 from .pair import half_chunk, owner_chunk, pair_forces_half, pair_forces_owner
-from .sync import STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
+from .sync import MOVE, STEPS, STOP, T_PAIR, T_STEP, WHY, arrive, atomic_load, enter
 from .sync import release, wait
 
 #: slots of the cycle counters: neighbour check, pair, walls, integration, whole call;
@@ -142,12 +142,9 @@ def move_step(motion, halfsq):
     ``flag[0]``), then the nodes of the next step (:func:`motion.move_meshes`).
     ``motion`` = ``(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge,
     tlen, tri_build, flag)``; ``Simulation`` runs the same two for its own steps."""
-    (kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, tri_build,
-     flag) = motion
-    far = moved_far(first, count, tri, tri_build, halfsq)
-    if far:
-        flag[0] = 1
-    move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen)
+    far = _mesh_far(motion, halfsq)
+    advance(motion[2], motion[5])
+    _place(motion, 0, 1)
     return far
 
 
@@ -232,6 +229,10 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
         return
     while atomic_load(sync, STOP) == 0:
         t_step = sync[T_STEP]
+        if motion is not None and sync[MOVE] != 0:
+            # this step's mesh nodes, a share a chunk (the walls part reads them, after
+            # the barrier); their time counts in the pair part's
+            _place(motion, np.int64(c), nchunk)
         if owner_data is None:
             if buf is not None:
                 half_chunk(c, t_step, x, v, omega, radius, mass, ptype, nb_owner, nb_start,
@@ -267,38 +268,65 @@ def _chunk_steps(c, nmax, sync, limit, owner_data, buf, x, x_old, v, omega, f, t
 def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc, pcyc, cyc,
                  bal, motion):
     """The serial part of a step of :func:`one_region`, run by the last thread to
-    finish it, in :func:`drive`'s order: timers, balance, the moving meshes, event,
-    step count, the next step's rebuild check."""
+    finish it, in :func:`drive`'s order: timers, balance, the moving meshes' rebuild
+    decision and clock, event, step count, the next step's rebuild check.  Where the
+    steps go on, the meshes' nodes for the next step are placed by all the chunks
+    at its start (``sync[MOVE]``, :func:`_chunk_steps`: the pair part does not read
+    them); where they stop, here, so that the caller finds them placed."""
     c3 = _cycles()
     split_cycles(c3 - sync[T_PAIR], fcyc, cyc)
     add_balance(bal, pcyc, fcyc)
     far = False
     if motion is not None:
-        far = move_step(motion, halfsq)
-        cyc[C_INTEGRATE] += _cycles() - c3
+        far = _mesh_far(motion, halfsq)
+        advance(motion[2], motion[5])
+    sync[MOVE] = 0
+    why = -1
     if _event(err, err_next, outlet, nexit):
-        sync[WHY] = EVENT
+        why = EVENT
+    else:
+        done = sync[STEPS] + 1
+        sync[STEPS] = done
+        if done >= nmax:
+            why = DONE
+        elif far:
+            why = REBUILD_DUE
+        else:
+            c0 = _cycles()
+            due = _largest(maxdisp) > halfsq
+            c1 = _cycles()
+            cyc[C_NEIGH] += c1 - c0
+            if due:
+                why = REBUILD_DUE
+            else:
+                sync[T_STEP] = c1
+    if motion is not None:
+        c4 = _cycles()
+        if why >= 0:
+            _place(motion, 0, 1)
+        else:
+            sync[MOVE] = 1
+        cyc[C_INTEGRATE] += _cycles() - c4
+    if why >= 0:
+        sync[WHY] = why
         sync[STOP] = 1
-        return
-    done = sync[STEPS] + 1
-    sync[STEPS] = done
-    if done >= nmax:
-        sync[WHY] = DONE
-        sync[STOP] = 1
-        return
+
+
+@njit_borrow
+def _mesh_far(motion, halfsq):
+    """Whether a moving mesh's node moved skin/2 since the list build (sets the flag)."""
+    (_, _, _, first, count, _, _, tri, _, _, _, _, tri_build, flag) = motion
+    far = moved_far(first, count, tri, tri_build, halfsq)
     if far:
-        sync[WHY] = REBUILD_DUE
-        sync[STOP] = 1
-        return
-    c0 = _cycles()
-    due = _largest(maxdisp) > halfsq
-    c1 = _cycles()
-    cyc[C_NEIGH] += c1 - c0
-    if due:
-        sync[WHY] = REBUILD_DUE
-        sync[STOP] = 1
-        return
-    sync[T_STEP] = c1
+        flag[0] = 1
+    return far
+
+
+@njit_borrow
+def _place(motion, part, nparts):
+    """:func:`motion.place_meshes` of share ``part`` of ``nparts`` of the moving meshes."""
+    (kind, par, t, first, count, _, orig, tri, tvel, tnorm, tedge, tlen, _, _) = motion
+    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, part, nparts)
 
 
 @njit_borrow

@@ -41,7 +41,7 @@ from ._jit import cycles, njit_borrow
 #: slots of ``sync``: arrivals and generation of the barrier, arrivals and state of
 #: :func:`enter`, then results and time stamps (written by the last arriver only)
 COUNT, GEN, ENTERED, STATE = 0, 8, 16, 24
-STEPS, WHY, STOP, T_STEP, T_PAIR = 32, 33, 34, 35, 36
+STEPS, WHY, STOP, T_STEP, T_PAIR, MOVE = 32, 33, 34, 35, 36, 37
 NSYNC = 40
 #: values of ``sync[STATE]``
 WAITING, GO, ABORT = 0, 1, 2
