@@ -91,3 +91,27 @@ def to_toml(data: dict) -> str:
                 lines.append(f"[[{k}]]")
                 lines += [f"{a} = {val(b)}" for a, b in item.items()]
     return "\n".join(lines) + "\n"
+
+
+def write_case(tmp_path: Path, data: dict, name="bad.toml") -> Path:
+    """``data`` written as a case file ``name`` in ``tmp_path``; its path."""
+    p = tmp_path / name
+    p.write_text(to_toml(data))
+    return p
+
+
+def assert_refused_in_one_line(path: Path, expect) -> None:
+    """Loading the case file ``path`` raises one SceneError line that names the file and
+    holds every substring of ``expect``."""
+    import pytest
+
+    from wrapper.errors import SceneError
+    from wrapper.scene import load_scene
+
+    with pytest.raises(SceneError) as err:
+        load_scene(path)
+    msg = str(err.value)
+    assert msg.startswith(str(path) + ": ") and "\n" not in msg, msg
+    for s in expect:
+        assert s in msg, f"{s!r} not in {msg!r}"
+

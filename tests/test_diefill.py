@@ -9,7 +9,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from helpers import CASES, TEST_CASES, case_dict, mutate, to_toml
+from helpers import CASES, TEST_CASES, assert_refused_in_one_line, case_dict, mutate, write_case
 from wrapper import geometry
 from wrapper.deck import render_deck
 from wrapper.diefill import (critical_speed, die_fill_metrics, run_diefill, speed_scene,
@@ -18,12 +18,6 @@ from wrapper.errors import SceneError
 from wrapper.scene import load_scene
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
-
-
-def write_case(tmp_path, data, name="bad.toml"):
-    p = tmp_path / name
-    p.write_text(to_toml(data))
-    return p
 
 
 # ------------------------------------------------------------------ validation
@@ -39,13 +33,7 @@ BAD_MOVES = [
 
 @pytest.mark.parametrize("path,value,expect", BAD_MOVES, ids=[f"{b[0]}={b[1]}" for b in BAD_MOVES])
 def test_bad_move_stage_named_with_reason(tmp_path, path, value, expect):
-    p = write_case(tmp_path, mutate(case_dict("tiny_die"), path, value))
-    with pytest.raises(SceneError) as err:
-        load_scene(p)
-    msg = str(err.value)
-    assert msg.startswith(str(p) + ": ") and "\n" not in msg, msg
-    for s in expect:
-        assert s in msg, f"{s!r} not in {msg!r}"
+    assert_refused_in_one_line(write_case(tmp_path, mutate(case_dict("tiny_die"), path, value)), expect)
 
 
 def test_move_of_a_primitive_wall_refused(tmp_path):

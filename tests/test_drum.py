@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from helpers import CASES, TEST_CASES, case_dict, mutate, to_toml
+from helpers import CASES, TEST_CASES, assert_refused_in_one_line, case_dict, mutate, write_case
 from wrapper import geometry
 from wrapper.compare import compare_scene
 from wrapper.deck import render_deck
@@ -21,12 +21,6 @@ from wrapper.scaling import timed_scene
 from wrapper.scene import load_scene, scene_from_dict
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
-
-
-def write_case(tmp_path, data, name="bad.toml"):
-    p = tmp_path / name
-    p.write_text(to_toml(data))
-    return p
 
 
 # ------------------------------------------------------------------ validation
@@ -49,13 +43,7 @@ BAD_ROTATES = [
 
 @pytest.mark.parametrize("path,value,expect", BAD_ROTATES, ids=[f"{b[0]}={b[1]}" for b in BAD_ROTATES])
 def test_bad_rotate_stage_named_with_reason(tmp_path, path, value, expect):
-    p = write_case(tmp_path, mutate(case_dict("tiny_drum"), path, value))
-    with pytest.raises(SceneError) as err:
-        load_scene(p)
-    msg = str(err.value)
-    assert msg.startswith(str(p) + ": ") and "\n" not in msg, msg
-    for s in expect:
-        assert s in msg, f"{s!r} not in {msg!r}"
+    assert_refused_in_one_line(write_case(tmp_path, mutate(case_dict("tiny_drum"), path, value)), expect)
 
 
 def test_rotating_a_primitive_wall_or_an_axisless_mesh_refused(tmp_path):

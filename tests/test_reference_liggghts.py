@@ -110,6 +110,30 @@ def compare_trajectory(sim, frames, nsteps, run_length=None):
     return errors
 
 
+def run_recorded(sim, nsteps, ours):
+    """One LIGGGHTS ``run nsteps`` (its setup, then single steps): each step's state into
+    ``ours`` {step: state}."""
+    sim.run(0)
+    ours.setdefault(sim.step_count, state(sim))
+    for _ in range(nsteps):
+        sim.run(1, setup=False)
+        ours[sim.step_count] = state(sim)
+
+
+def assert_runs_match(ours, frames, tolerances=None):
+    """Every dumped step of ``frames`` against ``ours``: each quantity's largest error over
+    its largest magnitude below ``tolerances[name]`` (default RTOL); returns the arrays."""
+    steps = sorted(frames)
+    assert steps == sorted(ours)
+    a = np.array([ours[s] for s in steps])
+    b = np.array([frames[s] for s in steps])
+    for name, cols in QUANTITIES.items():
+        err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
+        tol = (tolerances or {}).get(name, RTOL)
+        assert err < tol, f"{name}: relative error {err:.3e} exceeds {tol}"
+    return a, b
+
+
 def write_ascii_stl(triangles, name="mesh"):
     """Plain ASCII STL text of (m,3,3) triangles, vertices printed exactly (%.17g)."""
     out = [f"solid {name}"]
@@ -407,11 +431,7 @@ def test_moving_mesh_matches_liggghts(tmp_path):
     ours = {}
 
     def run(nsteps):  # one LIGGGHTS `run nsteps`, compared at every step
-        sim.run(0)
-        ours.setdefault(sim.step_count, state(sim))
-        for _ in range(nsteps):
-            sim.run(1, setup=False)
-            ours[sim.step_count] = state(sim)
+        run_recorded(sim, nsteps, ours)
 
     sim.set_mesh_velocity(plate, [0.2, 0, 0])
     sim.set_mesh_velocity(pusher, [-0.5, 0, 0])
@@ -422,17 +442,12 @@ def test_moving_mesh_matches_liggghts(tmp_path):
     run(2500)
     sim.set_mesh_velocity(plate, None)
     run(1000)
-    steps = sorted(frames)
-    assert steps == sorted(ours) and steps[-1] == 7500
-    a = np.array([ours[s] for s in steps])
-    b = np.array([frames[s] for s in steps])
+    assert max(frames) == 7500
+    a, b = assert_runs_match(ours, frames)
     # the pusher really hit sphere 2, the plate really dragged sphere 1
     assert b[-1, 1, 4] < -0.5 and b[-1, 0, 1] > 0.0013
     np.testing.assert_allclose(sim.mesh_triangles[0], PLATE[0] + [0.2 * 4000e-6 - 0.1 * 2500e-6, 0, 0],
                                rtol=0, atol=1e-15)  # X0 + v t, rounding of the sums of dt only
-    for name, cols in QUANTITIES.items():
-        err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
-        assert err < RTOL, f"{name}: relative error {err:.3e} exceeds {RTOL}"
 
 
 #: force tolerance of test_rotating_mesh_matches_liggghts: a contact's first step (see there)
@@ -501,11 +516,7 @@ def test_rotating_mesh_matches_liggghts(strategy, tmp_path):
     ours = {}
 
     def run(nsteps):  # one LIGGGHTS `run nsteps`, compared at every step
-        sim.run(0)
-        ours.setdefault(sim.step_count, state(sim))
-        for _ in range(nsteps):
-            sim.run(1, setup=False)
-            ours[sim.step_count] = state(sim)
+        run_recorded(sim, nsteps, ours)
 
     sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.5)
     run(5000)
@@ -513,16 +524,10 @@ def test_rotating_mesh_matches_liggghts(strategy, tmp_path):
     run(2000)
     sim.set_mesh_rotation(drum)
     run(1000)
-    steps = sorted(frames)
-    assert steps == sorted(ours) and steps[-1] == 8000
-    a = np.array([ours[s] for s in steps])
-    b = np.array([frames[s] for s in steps])
-    # the drum really dragged the spheres: each turned about y (omega_y) and rose or sank
+    assert max(frames) == 8000
+    _, b = assert_runs_match(ours, frames, {"f": RTOL_ONSET})
+    # the drum really dragged the spheres: each turned about y (omega_y)
     assert np.all(np.abs(b[5000, :, 11]) > 1.0), b[5000, :, 11]
-    for name, cols in QUANTITIES.items():
-        err = np.max(np.abs(a[:, :, cols] - b[:, :, cols])) / np.max(np.abs(b[:, :, cols]))
-        tol = RTOL_ONSET if name == "f" else RTOL
-        assert err < tol, f"{name}: relative error {err:.3e} exceeds {tol}"
 
 
 # ----------------------------------------------------------------------------- contacts that end and start again

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import CASES, ROOT, TEST_CASES, case_dict, lgh_command, mutate, to_toml
+from helpers import CASES, ROOT, TEST_CASES, case_dict, lgh_command, mutate, write_case
 from wrapper.errors import SceneError
 from wrapper.scene import load_scene, scene_from_dict
 
@@ -24,12 +24,6 @@ def test_shipped_cases_validate(path):
 def test_required_cases_exist():
     for name in ("hopper_small", "silo_flat", "packing_box"):
         assert (CASES / f"{name}.toml").is_file()
-
-
-def write_case(tmp_path: Path, data: dict, name="bad.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(to_toml(data))
-    return p
 
 
 # (dotted path, bad value, substrings the one error line must contain)

@@ -1060,18 +1060,26 @@ class Scene(Strict):
                 d = [a + v * t for a, v in zip(d, s.velocity)]
         return tuple(d)
 
-    def _move_problems(self, i: int, s: "MoveStage") -> list[str]:
+    def _moved_wall(self, i: int, s, verb: str):
+        """The mesh wall that move or rotate stage ``i`` moves, and its problem (None or a
+        one-line reason: no such wall, not a mesh, removed before)."""
         where = f"stages[{i}].wall"
         try:
             w = self.wall(s.wall)
         except KeyError:
-            return [f"{where}: no wall named '{s.wall}'"]
+            return None, f"{where}: no wall named '{s.wall}'"
         if not isinstance(w, MESH_WALLS):
-            return [f"{where}: '{s.wall}' is a {w.kind} wall; only mesh walls (hopper, stl, "
-                    "die_table, shoe) can move (LIGGGHTS fix move/mesh)"]
+            return None, (f"{where}: '{s.wall}' is a {w.kind} wall; only mesh walls (hopper, stl, "
+                          f"die_table, shoe, drum) can {verb} (LIGGGHTS fix move/mesh)")
         for j, o in enumerate(self.stages[:i]):
             if isinstance(o, OpenStage) and s.wall in o.remove:
-                return [f"{where}: '{s.wall}' was removed by stages[{j}]"]
+                return None, f"{where}: '{s.wall}' was removed by stages[{j}]"
+        return w, None
+
+    def _move_problems(self, i: int, s: "MoveStage") -> list[str]:
+        w, why = self._moved_wall(i, s, "move")
+        if why:
+            return [why]
         problems = []
         speed = math.sqrt(sum(v * v for v in s.velocity))
         if speed * self.timestep > 0.1 * self.skin:
@@ -1106,17 +1114,9 @@ class Scene(Strict):
         return tuple(float(o) for o in origin), tuple(float(a) for a in axis)
 
     def _rotate_problems(self, i: int, s: "RotateStage") -> list[str]:
-        where = f"stages[{i}].wall"
-        try:
-            w = self.wall(s.wall)
-        except KeyError:
-            return [f"{where}: no wall named '{s.wall}'"]
-        if not isinstance(w, MESH_WALLS):
-            return [f"{where}: '{s.wall}' is a {w.kind} wall; only mesh walls (hopper, stl, "
-                    "die_table, shoe, drum) can turn (LIGGGHTS fix move/mesh)"]
-        for j, o in enumerate(self.stages[:i]):
-            if isinstance(o, OpenStage) and s.wall in o.remove:
-                return [f"{where}: '{s.wall}' was removed by stages[{j}]"]
+        w, why = self._moved_wall(i, s, "turn")
+        if why:
+            return [why]
         missing = [k for k in ("origin", "axis") if getattr(s, k) is None]
         if missing and not isinstance(w, DrumWall):
             return [f"stages[{i}].{missing[0]}: needed to turn a {w.kind} wall (only a drum wall "
