@@ -78,10 +78,10 @@ def drive(nmax, owner_data, buf, x, x_old, v, omega, f, torque, radius, mass, pt
     ``prim`` / ``mesh`` / ``integ``: the arguments of
     :func:`finish.finish_forces` (``integ``'s flag true), which runs the
     walls and the integration of each step in one parallel region after the
-    pair kernel.  ``motion``: None where no mesh moves, else the moving meshes
-    (:func:`move_step`), moved after each step's integration (the next step's
-    nodes); a node that moved skin/2 ends the call with :data:`REBUILD_DUE` after
-    that step, and sets ``motion``'s flag.  ``update`` is True (a run step advances the shear history);
+    pair kernel.  ``motion``: None in a scene without meshes, else its moving
+    meshes (none, or some: :func:`move_step`), moved after each step's integration
+    (the next step's nodes); a node that moved skin/2 ends the call with
+    :data:`REBUILD_DUE` after that step, and sets ``motion``'s flag.  ``update`` is True (a run step advances the shear history);
     it is an argument, not a literal, so that the kernels called here are the
     ones compiled for the Python path (a literal ``True`` is another type:
     every kernel compiled twice).  ``fcyc``: :func:`finish.finish_forces`'s
