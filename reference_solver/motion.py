@@ -75,7 +75,8 @@ def move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, t
     vectors and lengths follow from its nodes (a translating mesh's keep their
     values: they are computed afresh at a list build)."""
     advance(t, dt)
-    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, 0, 1)
+    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, np.int64(0),
+                 np.int64(1))
 
 
 @njit_borrow

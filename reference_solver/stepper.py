@@ -144,7 +144,7 @@ def move_step(motion, halfsq):
     tlen, tri_build, flag)``; ``Simulation`` runs the same two for its own steps."""
     far = _mesh_far(motion, halfsq)
     advance(motion[2], motion[5])
-    _place(motion, 0, 1)
+    _place(motion, np.int64(0), np.int64(1))
     return far
 
 
@@ -303,7 +303,7 @@ def _end_of_step(sync, nmax, halfsq, maxdisp, err, err_next, outlet, nexit, fcyc
     if motion is not None:
         c4 = _cycles()
         if why >= 0:
-            _place(motion, 0, 1)
+            _place(motion, np.int64(0), np.int64(1))
         else:
             sync[MOVE] = 1
         cyc[C_INTEGRATE] += _cycles() - c4

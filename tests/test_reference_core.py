@@ -1353,8 +1353,13 @@ def test_each_kernel_compiles_once_a_signature():
         for chunks in ((1, 8) if TWO_THREADS else (1,)):
             load_bed(strategy=strategy, threads=2 if TWO_THREADS else 1,
                      chunks_per_thread=chunks).run(30)
+        # and a turning mesh: the mesh motion's kernels, in the compiled steps and from Python
+        sim, drum, _ = turning_drum(strategy, threads=2 if TWO_THREADS else 1)
+        sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.2)
+        sim.run(400)
     twins = []
-    for name in ("contact", "finish", "integrate", "neighbor", "pair", "stepper", "sync", "walls"):
+    for name in ("contact", "finish", "integrate", "motion", "neighbor", "pair", "stepper", "sync",
+                 "walls"):
         module = importlib.import_module("reference_solver." + name)
         for fn_name, fn in vars(module).items():
             if not isinstance(fn, CPUDispatcher) or fn.__module__ != module.__name__:
