@@ -75,16 +75,23 @@ def _frame(scene: Scene, drum: DrumWall):
     return a, up, np.cross(a, up)
 
 
+def away_from_caps(drum: DrumWall, rel: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Mask of the particles (positions ``rel`` (n, 3) m about the drum's centre) at least
+    two largest diameters from both end caps: the ones the surface is measured on."""
+    d = 2.0 * float(radius.max())
+    return np.abs(rel @ np.asarray(drum.axis_vector, dtype=float)) + radius <= drum.length / 2 - 2 * d
+
+
 def surface(scene: Scene, x: np.ndarray, radius: np.ndarray) -> Surface:
     """The free surface and its angle of the particles at ``x`` (n, 3) m with ``radius``
     (n,) m, in the scene's drum (module docstring)."""
     drum = drum_wall(scene)
     if drum is None:
         raise LghError(f"{scene.name}: not a drum scene (one drum wall and a rotate stage)")
-    a, up, across = _frame(scene, drum)
+    _, up, across = _frame(scene, drum)
     d = 2.0 * float(radius.max())
     rel = np.asarray(x, dtype=float) - np.asarray(drum.center, dtype=float)
-    keep = np.abs(rel @ a) + radius <= drum.length / 2 - 2 * d
+    keep = away_from_caps(drum, rel, radius)
     if keep.sum() < 20:
         raise LghError(f"{scene.name}: {int(keep.sum())} particles away from the drum's end caps; "
                        "too few for a surface (a longer drum, or more particles)")
@@ -148,7 +155,7 @@ def drum_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
     from .bed import read_bed
 
     drum = drum_wall(scene)
-    a, up, across = _frame(scene, drum)
+    _, up, across = _frame(scene, drum)
     last = flow_saves(scene)[-1]
     fig, axes = plt.subplots(1, len(runs), figsize=(5.2 * len(runs), 5.0), squeeze=False)
     for ax, (engine, run_dir) in zip(axes[0], runs.items()):
@@ -156,7 +163,7 @@ def drum_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
         s = surface(scene, bed.x, bed.radius)
         rel = bed.x - np.asarray(drum.center)
         ax.add_patch(plt.Circle((0, 0), drum.radius * 1e3, fill=False, color="0.3"))
-        sel = np.abs(rel @ a) + bed.radius <= drum.length / 2 - 4 * bed.radius.max()
+        sel = away_from_caps(drum, rel, bed.radius)
         ax.scatter(rel[sel] @ across * 1e3, rel[sel] @ up * 1e3, s=6, color="tab:blue", alpha=0.5,
                    label="beads (away from the caps)")
         ax.plot(s.u * 1e3, s.top * 1e3, "o", color="tab:red", ms=4, label="surface (bins)")
