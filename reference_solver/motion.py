@@ -1,23 +1,36 @@
-"""Prescribed motion of a mesh wall (LIGGGHTS ``fix move/mesh``): ``linear`` and ``rotate``.
+"""Prescribed motion of a mesh wall (LIGGGHTS ``fix move/mesh``): ``linear``, ``wiggle``,
+``rotate`` and ``riggle``.
 
-Both are timed from the setup of the run, as ``FixMoveMesh`` does: ``t`` is the
-time since that setup, summed step by step, and the nodes are placed from their
-positions at that setup (``node_orig``), not moved step by step.
+As the Debian LIGGGHTS-PUBLIC 3.8.0 binary does (measured against its per-step
+dumps: tests/test_reference_liggghts.py), the translations and the riggle move
+the nodes step by step, and the rotate turns them from their positions at the
+setup of the run (``node_orig``).  ``t`` is the time since the motion's fix
+began (summed step by step; a rotate's is the time since the setup), ``dt`` the
+step:
 
-* linear ``v``: ``X = X0 + v t``, every node moves at ``v``.
+* linear ``v``: ``X += v dt``, every node moves at ``v``.
+* wiggle (amplitude ``A``, ``omega = 2 pi / period``): every node moves at
+  ``A omega cos(omega t)`` (``MeshMoverWiggle``: ``A * (omega * cos)``) and ``X +=``
+  that times ``dt``: ``X0 + A sin(omega t)`` to first order in ``omega dt`` (the
+  binary's nodes are this sum, not the sine: 2e-10 of the contact force apart in
+  the first step of a 250 Hz shaker).
 * rotate (origin ``p``, unit axis ``a``, ``omega = 2 pi / period``):
-  ``X = p + R(omega t) (X0 - p)`` with ``R`` the rotation by the quaternion
-  ``q = (cos(phi/2), a sin(phi/2))`` that ``MultiNodeMesh::rotate`` applies (as
-  ``q (0, v) q*``, term by term in the order of LIGGGHTS' ``vec_quat_rotate``; the
-  origin is taken off and put back only where it is not 0, as there), and each
-  node moves at ``omega a x (X - p)`` (``MeshMoverRotate``).
+  ``X = p + R(phi) (X0 - p)`` with ``phi = omega t`` and ``R`` the rotation by the
+  quaternion ``q = (cos(phi/2), a sin(phi/2))`` that ``MultiNodeMesh::rotate``
+  applies (as ``q (0, v) q*``, term by term in the order of LIGGGHTS'
+  ``vec_quat_rotate``; the origin is taken off and put back only where it is not
+  0, as there), and each node moves at ``omega a x (X - p)`` (``MeshMoverRotate``).
+* riggle (as rotate, and an amplitude ``alpha`` in rad): the nodes turn at the rate
+  ``w = omega alpha cos(omega t)`` (``MeshMoverRiggle``), each step by ``w dt`` from
+  where they are (the same quaternion rotation), and move at ``w a x (X - p)``.
 
 The motions of a step are applied by one compiled kernel (:func:`move_meshes`), called
 from Python for single steps and from the compiled step loops (``stepper.py``) for
 the rest, so that both give the same bits.  The meshes' motions are packed into
-arrays (:func:`pack`): ``kind`` (LINEAR or ROTATE), ``par`` (the velocity, or the
-origin, unit axis and omega), ``t`` (time since the setup), and each mesh's first
-triangle and triangle count.
+arrays (:func:`pack`): ``kind`` (LINEAR, WIGGLE, ROTATE or RIGGLE), ``par`` (the
+velocity or the amplitude vector; or the origin, unit axis, and the amplitude in
+rad; and omega), ``t`` (time since the setup), and each mesh's first triangle and
+triangle count.
 
 Units: m, s, rad/s.
 """
@@ -29,53 +42,64 @@ import numpy as np
 
 from ._jit import njit_borrow
 
-LINEAR, ROTATE = 0, 1
+LINEAR, WIGGLE, ROTATE, RIGGLE = 0, 1, 2, 3
+KINDS = {"linear": LINEAR, "wiggle": WIGGLE, "rotate": ROTATE, "riggle": RIGGLE}
 
 
 class MeshMotion:
-    """One ``fix move/mesh`` on one mesh: ``velocity`` (3,) m/s for ``linear``, else a
-    rotation about the line through ``origin`` (3,) m along the unit ``axis`` (3,) at
-    ``omega`` rad/s."""
+    """One ``fix move/mesh`` on one mesh, of ``kind`` "linear" (``velocity`` (3,) m/s),
+    "wiggle" (``amplitude`` (3,) m, ``omega`` rad/s), "rotate" (about the line through
+    ``origin`` (3,) m along the unit ``axis`` (3,) at ``omega`` rad/s) or "riggle" (as
+    rotate, swinging ``amplitude`` rad either way at ``omega`` rad/s)."""
 
-    __slots__ = ("velocity", "origin", "axis", "omega")
+    __slots__ = ("kind", "velocity", "origin", "axis", "omega", "amplitude")
 
-    def __init__(self, velocity=None, origin=None, axis=None, omega=0.0):
+    def __init__(self, kind, velocity=None, origin=None, axis=None, omega=0.0, amplitude=None):
+        if kind not in KINDS:
+            raise ValueError(f"unknown mesh motion {kind!r}")
+        self.kind = kind
         self.velocity = velocity
         self.origin = origin
         self.axis = axis
         self.omega = float(omega)
+        self.amplitude = amplitude
 
 
 def pack(motions):
     """``(kind, par, t, first, count)`` arrays of ``motions``: (first triangle, triangle
-    count, :class:`MeshMotion`) triples; ``t`` starts at 0 (a setup)."""
+    count, :class:`MeshMotion`) triples; ``t`` starts at 0 (a setup).  ``par``: the
+    velocity (linear) or amplitude vector (wiggle) in 0:3, else the origin in 0:3, the
+    axis in 3:6 and the amplitude in rad (riggle) in 7; omega in 6."""
     k = len(motions)
     kind = np.zeros(k, np.int64)
-    par = np.zeros((k, 7))
+    par = np.zeros((k, 8))
     t = np.zeros(k)
     first = np.zeros(k, np.int64)
     count = np.zeros(k, np.int64)
     for i, (f0, n, m) in enumerate(motions):
         first[i], count[i] = f0, n
-        if m.velocity is not None:
-            kind[i] = LINEAR
+        kind[i] = KINDS[m.kind]
+        par[i, 6] = m.omega
+        if m.kind == "linear":
             par[i, :3] = m.velocity
+        elif m.kind == "wiggle":
+            par[i, :3] = m.amplitude
         else:
-            kind[i] = ROTATE
             par[i, :3] = m.origin
             par[i, 3:6] = m.axis
-            par[i, 6] = m.omega
+            if m.kind == "riggle":
+                par[i, 7] = m.amplitude
     return kind, par, t, first, count
 
 
 @njit_borrow
 def move_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen):
-    """Advance every motion by ``dt`` and place its mesh's nodes (from ``orig``, their
-    positions at the setup) and node velocities; a turning mesh's normals and edge
-    vectors and lengths follow from its nodes (a translating mesh's keep their
-    values: they are computed afresh at a list build)."""
+    """Advance every motion by ``dt`` and place its mesh's nodes (``orig``: their
+    positions at the setup, the start of a rotate's turn) and node velocities; a
+    turning mesh's normals and edge vectors and lengths follow from its nodes (a
+    translating mesh's keep their values: they are computed afresh at a list build)."""
     advance(t, dt)
-    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, np.int64(0),
+    place_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, np.int64(0),
                  np.int64(1))
 
 
@@ -87,8 +111,9 @@ def advance(t, dt):
 
 
 @njit_borrow
-def place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, part, nparts):
-    """:func:`move_meshes`' placement at the motions' times ``t``, for share ``part`` of
+def place_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, part, nparts):
+    """:func:`move_meshes`' placement at the motions' times ``t`` (the step just
+    begun; ``dt`` its length, for the motions that move step by step), for share ``part`` of
     ``nparts`` of each moving mesh's triangles (a triangle's arithmetic does not depend
     on the share it falls in: the same bits however the meshes are shared out)."""
     for k in range(kind.size):
@@ -96,38 +121,57 @@ def place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen
         n = count[k]
         i0 = first[k] + n * part // nparts
         i1 = first[k] + n * (part + 1) // nparts
-        if kind[k] == LINEAR:
-            dx = par[k, 0] * tk
-            dy = par[k, 1] * tk
-            dz = par[k, 2] * tk
+        if kind[k] == LINEAR or kind[k] == WIGGLE:
+            # a step's displacement added to the nodes: node += v dt
+            if kind[k] == LINEAR:
+                vx = par[k, 0]
+                vy = par[k, 1]
+                vz = par[k, 2]
+            else:
+                cosine = par[k, 6] * math.cos(par[k, 6] * tk)
+                vx = par[k, 0] * cosine
+                vy = par[k, 1] * cosine
+                vz = par[k, 2] * cosine
+            dx = vx * dt
+            dy = vy * dt
+            dz = vz * dt
             for i in range(i0, i1):
                 for j in range(3):
-                    tri[i, j, 0] = orig[i, j, 0] + dx
-                    tri[i, j, 1] = orig[i, j, 1] + dy
-                    tri[i, j, 2] = orig[i, j, 2] + dz
-                    tvel[i, j, 0] = par[k, 0]
-                    tvel[i, j, 1] = par[k, 1]
-                    tvel[i, j, 2] = par[k, 2]
+                    tri[i, j, 0] = tri[i, j, 0] + dx
+                    tri[i, j, 1] = tri[i, j, 1] + dy
+                    tri[i, j, 2] = tri[i, j, 2] + dz
+                    tvel[i, j, 0] = vx
+                    tvel[i, j, 1] = vy
+                    tvel[i, j, 2] = vz
             continue
         px = par[k, 0]
         py = par[k, 1]
         pz = par[k, 2]
         om = par[k, 6]
-        phi = om * tk
+        if kind[k] == ROTATE:
+            # the whole turn since the setup, from the nodes at the setup
+            phi = om * tk
+            rate = om
+            src = orig
+        else:
+            # RIGGLE: this step's turn, from the nodes as they are
+            rate = om * par[k, 7] * math.cos(om * tk)
+            phi = rate * dt
+            src = tri
         sh = math.sin(phi * 0.5)
         w = math.cos(phi * 0.5)
         x = par[k, 3] * sh
         y = par[k, 4] * sh
         z = par[k, 5] * sh
-        ox = par[k, 3] * om  # omega a
-        oy = par[k, 4] * om
-        oz = par[k, 5] * om
+        ox = par[k, 3] * rate  # omega a
+        oy = par[k, 4] * rate
+        oz = par[k, 5] * rate
         shift = px != 0.0 or py != 0.0 or pz != 0.0
         for i in range(i0, i1):
             for j in range(3):
-                v0 = orig[i, j, 0]
-                v1 = orig[i, j, 1]
-                v2 = orig[i, j, 2]
+                v0 = src[i, j, 0]
+                v1 = src[i, j, 1]
+                v2 = src[i, j, 2]
                 if shift:
                     v0 = v0 - px
                     v1 = v1 - py

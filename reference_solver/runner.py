@@ -28,6 +28,7 @@ from wrapper.scene import (
     FillStage,
     LoadStage,
     MoveStage,
+    RiggleStage,
     RotateStage,
     OpenStage,
     SaveStage,
@@ -36,6 +37,7 @@ from wrapper.scene import (
     RunStage,
     Scene,
     SettleStage,
+    WiggleStage,
 )
 
 from . import _jit
@@ -256,10 +258,16 @@ def run_stages(scene: Scene, sim, walls: dict, rec: _Recorder, meta: dict) -> No
             sim.set_mesh_velocity(walls[s.wall], s.velocity)
             rec.advance(scene.steps(s.duration), name)
             sim.set_mesh_velocity(walls[s.wall], None)
-        elif isinstance(s, RotateStage):
-            # the deck's fix move/mesh rotate + run + unfix
+        elif isinstance(s, WiggleStage):
+            # the deck's fix move/mesh wiggle + run + unfix
+            sim.set_mesh_wiggle(walls[s.wall], s.amplitude, s.period)
+            rec.advance(scene.steps(s.duration), name)
+            sim.set_mesh_wiggle(walls[s.wall])
+        elif isinstance(s, (RotateStage, RiggleStage)):
+            # the deck's fix move/mesh rotate (riggle) + run + unfix
             origin, axis = scene.rotation(s)
-            sim.set_mesh_rotation(walls[s.wall], origin, axis, s.period)
+            sim.set_mesh_rotation(walls[s.wall], origin, axis, s.period,
+                                  s.amplitude_deg if isinstance(s, RiggleStage) else None)
             rec.advance(scene.steps(s.duration), name)
             sim.set_mesh_rotation(walls[s.wall])
         elif isinstance(s, SettleStage):

@@ -47,7 +47,7 @@ from .errors import SimulationError
 from .finish import NFCYC, F_END, F_INTEGRATE, F_PAIR, F_WALLS, finish_forces
 from .integrate import final_integrate, initial_integrate, integration_factors, kinetic_energy
 from .materials import C_COH, C_MU, C_RMU, pair_table, sphere_mass
-from .motion import MeshMotion, move_meshes, moved_far, pack
+from .motion import ROTATE, MeshMotion, move_meshes, moved_far, pack
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
@@ -245,7 +245,7 @@ class Simulation:
         self._tmesh = np.zeros(0, np.int64)
         self._tactive = np.zeros(0, np.uint8)
         self._copl = (np.zeros(1, np.int64), np.zeros(0, np.int64))
-        # moving meshes (fix move/mesh linear or rotate): node velocities as LIGGGHTS'
+        # moving meshes (fix move/mesh linear, wiggle, rotate, riggle): node velocities as LIGGGHTS'
         # mesh property "v" holds them (m/s, (m,3,3)), edge vectors for the barycentric
         # mix, node positions at the run's setup and at the last list build
         self._tvel = np.zeros((0, 3, 3))
@@ -253,6 +253,7 @@ class Simulation:
         self._tlen = np.zeros((0, 3))
         self._movers = {}          # wall id -> MeshMotion
         self._mv = None            # motion.pack of them (None: nothing moves)
+        self._mv_walls = []        # the wall ids of its motions, in order
         self._mv_flag = np.zeros(1, np.int64)  # set by the compiled steps: a mesh moved skin/2
         self._torig = np.zeros((0, 3, 3))
         self._tri_build = np.zeros((0, 3, 3))
@@ -499,22 +500,45 @@ class Simulation:
         if velocity is not None:
             vel = _vec3("velocity", velocity)
             if np.any(vel != 0.0):
-                motion = MeshMotion(vel)
+                motion = MeshMotion("linear", vel)
         self._set_motion(wid, motion)
 
-    def set_mesh_rotation(self, wid, origin=None, axis=None, period=None):
+    def set_mesh_wiggle(self, wid, amplitude=None, period=None):
+        """Oscillate mesh wall ``wid`` along ``amplitude`` (3,) m, one cycle in ``period``
+        s, or stop it (``period`` None).
+
+        ``fix move/mesh mesh M wiggle amplitude Ax Ay Az period T`` and its
+        ``unfix``, timed as :meth:`set_mesh_velocity`: from the setup of the next
+        run the nodes sit at ``X0 + A sin(omega t)``, ``omega = 2 pi / T``, and all
+        move at ``A omega cos(omega t)``.  Stopping leaves the mesh where it got to
+        (``A sin(omega t)`` off its start unless the run lasted whole periods).
+        """
+        motion = None
+        if period is not None:
+            amp = _vec3("amplitude", amplitude)
+            period = float(period)
+            if period == 0.0 or not math.isfinite(period):
+                raise ValueError("period: must be finite and nonzero (s)")
+            motion = MeshMotion("wiggle", amplitude=amp, omega=2.0 * math.pi / period)
+        self._set_motion(wid, motion)
+
+    def set_mesh_rotation(self, wid, origin=None, axis=None, period=None, amplitude=None):
         """Rotate mesh wall ``wid`` about the line through ``origin`` (3,) m along
         ``axis`` (3,), one turn in ``period`` s (right hand about ``axis``; a
-        negative period turns the other way), or stop it (``period`` None).
+        negative period turns the other way), or stop it (``period`` None).  With
+        ``amplitude`` (degrees) it swings to and fro instead, by ``amplitude``
+        either way, one cycle in ``period`` s (``riggle``).
 
-        ``fix move/mesh mesh M rotate origin .. axis .. period T`` and its
-        ``unfix``, timed as :meth:`set_mesh_velocity`: from the setup of the next
-        run the nodes sit at ``p + R(omega t) (X0 - p)``, ``omega = 2 pi / T``,
-        and move at ``omega a x (X - p)``; the wall velocity at a contact mixes
-        the three node velocities with the contact point's barycentric
-        coordinates (``FixWallGran::post_force_mesh``).  The triangles' normals
-        and edge vectors follow the nodes every step (LIGGGHTS rotates them with
-        the mesh).
+        ``fix move/mesh mesh M rotate origin .. axis .. period T`` (or ``riggle
+        origin .. axis .. period T amplitude A``) and its ``unfix``, timed as
+        :meth:`set_mesh_velocity`: from the setup of the next run the nodes sit at
+        ``p + R(phi) (X0 - p)``, ``phi = omega t`` (riggle: ``alpha sin(omega t)``,
+        ``alpha = A pi / 180``), ``omega = 2 pi / T``, and move at ``omega a x (X -
+        p)`` (riggle: ``alpha cos(omega t) omega a x (X - p)``); the wall velocity at
+        a contact mixes the three node velocities with the contact point's
+        barycentric coordinates (``FixWallGran::post_force_mesh``).  The triangles'
+        normals and edge vectors follow the nodes every step (LIGGGHTS rotates them
+        with the mesh).
         """
         motion = None
         if period is not None:
@@ -526,7 +550,15 @@ class Simulation:
                 raise ValueError("axis: must be a finite, nonzero vector")
             if period == 0.0 or not math.isfinite(period):
                 raise ValueError("period: must be finite and nonzero (s)")
-            motion = MeshMotion(None, p, a / norm, 2.0 * math.pi / period)
+            omega = 2.0 * math.pi / period
+            if amplitude is None:
+                motion = MeshMotion("rotate", origin=p, axis=a / norm, omega=omega)
+            else:
+                amplitude = float(amplitude)
+                if not math.isfinite(amplitude):
+                    raise ValueError("amplitude: must be finite (degrees)")
+                motion = MeshMotion("riggle", origin=p, axis=a / norm, omega=omega,
+                                    amplitude=amplitude * math.pi / 180.0)  # as LIGGGHTS
         self._set_motion(wid, motion)
 
     def _set_motion(self, wid, motion):
@@ -538,12 +570,21 @@ class Simulation:
         self._tvel[sl] = 0.0
         if motion is not None:
             self._movers[wid] = motion
-        self._pack_motions()
+        self._pack_motions(fresh=wid)
         self._dirty = True
 
-    def _pack_motions(self):
+    def _pack_motions(self, fresh=None):
+        """Pack the motions again; each keeps its clock (the time since its fix began)
+        but that of wall ``fresh``, whose motion starts now."""
+        clock = {}
+        if self._mv is not None:
+            clock = dict(zip(self._mv_walls, self._mv[2]))
+        clock.pop(fresh, None)
+        self._mv_walls = list(self._movers)
         self._mv = pack([(self._walls[w]["first"], self._walls[w]["count"], m)
                          for w, m in self._movers.items()]) if self._movers else None
+        for i, w in enumerate(self._mv_walls):
+            self._mv[2][i] = clock.get(w, 0.0)
 
     def _move_meshes(self):
         """Node positions and velocities of the moving meshes for the step just begun."""
@@ -915,8 +956,11 @@ class Simulation:
     def _setup(self):
         numba.set_num_threads(self.threads)
         if self._movers:
-            self._mv[2][:] = 0.0  # FixMoveMesh::setup_pre_force: time since setup
-            self._torig = self._tri.copy()  # refreshOwned(setupFlag): node_orig
+            # FixMoveMesh::setup_pre_force: a rotate turns from the nodes at this setup,
+            # timed from it (time since setup, node_orig); the others move step by step
+            # on the time since their fix began (wiggle's and riggle's phase goes on)
+            self._mv[2][self._mv[0] == ROTATE] = 0.0
+            self._torig = self._tri.copy()
         self._rebuild()
         self._forces(update=False)
         self._check_errors()

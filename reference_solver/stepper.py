@@ -325,8 +325,8 @@ def _mesh_far(motion, halfsq):
 @njit_borrow
 def _place(motion, part, nparts):
     """:func:`motion.place_meshes` of share ``part`` of ``nparts`` of the moving meshes."""
-    (kind, par, t, first, count, _, orig, tri, tvel, tnorm, tedge, tlen, _, _) = motion
-    place_meshes(kind, par, t, first, count, orig, tri, tvel, tnorm, tedge, tlen, part, nparts)
+    (kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, _, _) = motion
+    place_meshes(kind, par, t, first, count, dt, orig, tri, tvel, tnorm, tedge, tlen, part, nparts)
 
 
 @njit_borrow

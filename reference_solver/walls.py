@@ -31,7 +31,7 @@ node-neighbour triangle that was touched at the last step (LIGGGHTS
 ``checkCoplanarContactHistory``), so rolling across a flat tessellated floor
 keeps its history.
 
-Moving meshes (``fix move/mesh ... linear`` or ``rotate``, see motion.py): each
+Moving meshes (``fix move/mesh ... linear``, ``wiggle``, ``rotate``, ``riggle``, see motion.py): each
 triangle carries the velocities of its three nodes, ``tvel`` (m/s; zero for a
 static mesh).  As in ``FixWallGran::post_force_mesh`` the wall velocity at the
 contact is the barycentric mix of the node velocities, ``v_wall = b0 v0 + b1 v1
@@ -39,7 +39,7 @@ contact is the barycentric mix of the node velocities, ``v_wall = b0 v0 + b1 v1
 ``vr = v_i - v_j``).  For a face contact the barycentric coordinates are
 LIGGGHTS' ``calcBaryTriCoords`` (edge unit vectors ``tedge`` and lengths
 ``tlen``); where the nodes share one velocity (translation) an edge or corner
-contact uses it unmixed, which equals LIGGGHTS' mix to rounding; on a rotating
+contact uses it unmixed, which equals LIGGGHTS' mix to rounding; on a turning
 mesh the coordinates are those of the closest point (:func:`wall_velocity`).
 
 Leak detection: a particle centre whose step segment crosses a wall (plane,

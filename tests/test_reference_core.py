@@ -778,8 +778,8 @@ def turning_drum(strategy="owner", threads=1):
 
 @pytest.mark.parametrize("strategy, threads", [("owner", 1), ("pair", 1), ("owner", 2)])
 def test_compiled_steps_move_meshes_as_python_steps(strategy, threads):
-    """With meshes that turn and slide (fix move/mesh rotate and linear), the compiled
-    steps (stepper.drive / one_region, which move the meshes themselves) and the Python
+    """With meshes that turn and slide, then swing and shake (fix move/mesh rotate,
+    linear, riggle, wiggle), the compiled steps (stepper.drive / one_region, which move the meshes themselves) and the Python
     path's single steps give the same bits, through the lists rebuilt as the nodes
     move skin/2."""
     sims = []
@@ -792,6 +792,11 @@ def test_compiled_steps_move_meshes_as_python_steps(strategy, threads):
         sim.run(4000, callback=cb, every=every)
         sim.set_mesh_rotation(drum, [0.001, 0, -0.0005], [0, -1, 0.2], 0.15)
         sim.run(3000, callback=cb, every=every)
+        # then to and fro (riggle, wiggle), over two runs: the nodes move step by step
+        sim.set_mesh_rotation(drum, [0.001, 0, -0.0005], [0, 1, 0], 0.02, amplitude=10.0)
+        sim.set_mesh_wiggle(slide, [0.001, 0, 0.0005], 0.01)
+        sim.run(2000, callback=cb, every=every)
+        sim.run(1500, callback=cb, every=every)
         sims.append(sim)
     a, b = sims
     assert a.neigh_builds == b.neigh_builds >= 40

@@ -416,10 +416,10 @@ def test_moving_mesh_matches_liggghts(tmp_path):
     kicks sphere 2), node positions X0 + v t per run, the setup evaluation with the
     old (zero) mesh velocity, and the list rebuild when a mesh moved skin/2 (without
     it the pusher would pass through sphere 2: it is not a candidate at the start).
-    Tolerance RTOL as above: the first differences are one ulp of the force (from
-    step 5 on, LIGGGHTS recomputes edge vectors from moved nodes) and stay below
-    3e-10 of each quantity's range over the 7500 steps; a wrong wall velocity (e.g.
-    the wall velocity left out of the tangential slip) is off by O(1).
+    Tolerance RTOL as above: with the nodes moved step by step as the binary moves
+    them (``X += v dt``), positions agree to 1.4e-16 of their range, forces to 6.2e-15
+    (``X0 + v t``, what the manual says, read 2.4e-13 and 2.9e-10); a wrong wall
+    velocity (e.g. the wall velocity left out of the tangential slip) is off by O(1).
     """
     frames = run_liggghts("in.moving_mesh", tmp_path,
                           (("plate.stl", write_ascii_stl(PLATE)), ("pusher.stl", write_ascii_stl(PUSHER))))
@@ -446,8 +446,13 @@ def test_moving_mesh_matches_liggghts(tmp_path):
     a, b = assert_runs_match(ours, frames)
     # the pusher really hit sphere 2, the plate really dragged sphere 1
     assert b[-1, 1, 4] < -0.5 and b[-1, 0, 1] > 0.0013
-    np.testing.assert_allclose(sim.mesh_triangles[0], PLATE[0] + [0.2 * 4000e-6 - 0.1 * 2500e-6, 0, 0],
-                               rtol=0, atol=1e-15)  # X0 + v t, rounding of the sums of dt only
+    # the nodes move step by step (X += v dt), as the binary's: 1e-16 of the range of
+    # the positions against its dump, where X0 + v t read 2.4e-13
+    x = PLATE[0].copy()
+    for v, n in ((0.2, 4000), (-0.1, 2500)):
+        for _ in range(n):
+            x[:, 0] += v * 1e-6
+    np.testing.assert_array_equal(sim.mesh_triangles[0], x)
 
 
 #: force tolerance of test_rotating_mesh_matches_liggghts: a contact's first step (see there)
@@ -528,6 +533,61 @@ def test_rotating_mesh_matches_liggghts(strategy, tmp_path):
     _, b = assert_runs_match(ours, frames, {"f": RTOL_ONSET})
     # the drum really dragged the spheres: each turned about y (omega_y)
     assert np.all(np.abs(b[5000, :, 11]) > 1.0), b[5000, :, 11]
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+@pytest.mark.parametrize("strategy", ["owner", "pair"])
+def test_oscillating_meshes_match_liggghts(strategy, tmp_path):
+    """The drum of in.rotating_mesh swinging to and fro (fix move/mesh riggle) and a
+    plate shaking (fix move/mesh wiggle) under two spheres: first 2 degrees about the
+    axis and sideways, then re-fixed 1.5 degrees about a line off the axis the other
+    way round and straight up and down at 25 g (the spheres leave the plate), then
+    still.
+
+    Checks the nodes moved step by step, as the binary does (riggle: turned each step
+    by ``w dt``, ``w = omega alpha cos(omega t)``; wiggle: ``X += A omega cos(omega t)
+    dt``), their velocities ``w a x (X - p)`` and ``A omega cos(omega t)`` in the
+    contacts from a start at full speed, and the phase going on through a second
+    run's setup under the same fixes.  Tolerances as test_rotating_mesh_matches_liggghts
+    (``RTOL_ONSET`` for the forces: the largest error, 7.0e-10 of the run's largest
+    force, is sphere 1's first step back on the drum after a flight, step 6301; the
+    next step 2.4e-10).  Measured: positions 1.0e-14 of their range, velocities
+    9.6e-12, spins 3.2e-11; the shaken spheres to 4.5e-16.  Nodes placed at ``X0 + A
+    sin(omega t)`` (the formula of the manual) are 7.8e-6 off in x, the riggle
+    turned by ``alpha sin(omega t)`` from the setup 0.29 of the force's range, the
+    phase restarted at the second setup 3.4e-4 in x.
+    """
+    c = drum_spheres()
+    plate = PLATE + [0.09, 0.0, 0.0]
+    frames = run_liggghts("in.oscillating_mesh", tmp_path,
+                          (("drum.stl", write_ascii_stl(drum_mantle())), ("plate.stl", write_ascii_stl(plate))),
+                          [(f"{a}{i + 1}", repr(float(c[i, j]))) for i in range(3)
+                           for j, a in ((0, "x"), (2, "z"))])
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.04, -0.03, -0.04], [0.15, 0.03, 0.04], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.6], [0.6, 0.5]],
+                     strategy=strategy)
+    sim.add_particles(np.vstack([c, [[0.0913, 0.0021, 0.004995], [0.1151, -0.0017, 0.004995]]]),
+                      zeros(5), zeros(5), [0.004] * 3 + [0.005] * 2, [2500] * 5, [0] * 5)
+    drum, shaker = sim.add_mesh(drum_mantle(), 1), sim.add_mesh(plate, 1)
+    ours = {}
+    sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.01, amplitude=2.0)
+    sim.set_mesh_wiggle(shaker, [0.0002, 0, 0.000003], 0.004)
+    run_recorded(sim, 2500, ours)
+    run_recorded(sim, 1500, ours)  # the same fixes: a setup between, their phase goes on
+    sim.set_mesh_rotation(drum, [0.0005, 0, 0.0003], [0, -2, 0], 0.006, amplitude=1.5)
+    sim.set_mesh_wiggle(shaker, [0, 0, 0.0001], 0.004)
+    run_recorded(sim, 2500, ours)
+    sim.set_mesh_rotation(drum)
+    sim.set_mesh_wiggle(shaker)
+    run_recorded(sim, 1000, ours)
+    assert max(frames) == 7500
+    _, b = assert_runs_match(ours, frames, {"f": RTOL_ONSET})
+    # the drum really swung the spheres (each spun about y), the shaker dragged its
+    # spheres sideways and then threw them up
+    assert np.all(np.abs(b[:4000, :3, 11]).max(axis=0) > 1.0), np.abs(b[:4000, :3, 11]).max(axis=0)
+    assert np.all(np.abs(b[:4000, 3:, 4]).max(axis=0) > 0.02)  # 0.037 m/s
+    assert np.all(b[-1, 3:, 3] > 0.0052), b[-1, 3:, 3]
 
 
 # ----------------------------------------------------------------------------- contacts that end and start again

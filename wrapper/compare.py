@@ -63,22 +63,21 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
                 # its figures, the speed too, are that run's: say so, as lgh run does
                 warnings.warn(f"{engine}: {reused_line(r.meta)}; its figures, particle_steps_per_s "
                               "too, are from then")
-    seed_rates = seed_angles = None
+    seed_rates = seed_values = None
     if seeds and len(seeds) > 1:
         seed_rates = {e: [_rate_or_none(res[e]) for res in per_seed] for e in ("liggghts", "reference")}
         seed_rates["seeds"] = list(seeds)
-        from .drum import drum_wall
-
-        if drum_wall(scene):
-            seed_angles = {e: [_angle_or_none(scene, res[e]) for res in per_seed]
-                           for e in ("liggghts", "reference")}
-            seed_angles["seeds"] = list(seeds)
+        own = _seed_metric(scene)
+        if own:
+            metric, caption, value = own
+            seed_values = {e: [value(scene, res[e]) for res in per_seed] for e in ("liggghts", "reference")}
+            seed_values.update(seeds=list(seeds), metric=metric, caption=caption)
     # Two compares into one folder (say, of different seeds) run side by side, each run
     # directory claimed by its writer (runs.run_scene); their reports are written one
     # after the other, each whole, and each returns the table it wrote.
     with claimed(out, wait=True, what="its report"):
         report = write_report(scene, per_seed[0], out, progress=progress, seed_rates=seed_rates,
-                              seed_angles=seed_angles)
+                              seed_values=seed_values)
         return report, pd.read_csv(out / "comparison.csv")
 
 
@@ -191,12 +190,37 @@ def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
         pass  # lgh itself is gone (killed): the run directory says what happened
 
 
+def _seed_metric(scene):
+    """(metric, caption, value of a run or None) of the scene's own figure that ``--seeds``
+    averages: a drum's angle of repose, a shaken cup's Hausner ratio; None for others."""
+    from .compaction import cup_wall
+    from .drum import drum_wall
+
+    if drum_wall(scene):
+        return ("repose_angle_seed_mean_deg", "Dynamic angle of repose per insertion seed (degrees)",
+                _angle_or_none)
+    if cup_wall(scene):
+        return ("hausner_ratio_seed_mean", "Hausner ratio (shaken over poured packing) per insertion seed",
+                _hausner_or_none)
+    return None
+
+
 def _angle_or_none(scene, r):
     """A drum run's dynamic angle of repose (degrees), None where it has none."""
     from .drum import run_angle
 
     try:
         return run_angle(scene, Path(r.meta["run_dir"])).angle_deg if r.ok else None
+    except LghError:
+        return None
+
+
+def _hausner_or_none(scene, r):
+    """A compaction run's Hausner ratio, None where it has none."""
+    from .compaction import run_compaction
+
+    try:
+        return run_compaction(scene, Path(r.meta["run_dir"])).hausner if r.ok else None
     except LghError:
         return None
 
@@ -209,8 +233,8 @@ def _rate_or_none(r):
 
 
 def seed_mean_row(seed_rates: dict, metric: str = "discharge_rate_seed_mean_kg_s") -> dict | None:
-    """Seed means of the two engines' values (rates, or drum angles); tolerance = 2 sigma
-    of their difference."""
+    """Seed means of the two engines' values (rates, or a scene's own figure); tolerance =
+    2 sigma of their difference."""
     a = [x for x in seed_rates["liggghts"] if x is not None]
     b = [x for x in seed_rates["reference"] if x is not None]
     if len(a) < 2 or len(b) < 2:
@@ -229,7 +253,7 @@ def seed_mean_row(seed_rates: dict, metric: str = "discharge_rate_seed_mean_kg_s
 
 def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = True,
                  progress: bool | None = None, seed_rates: dict | None = None,
-                 seed_angles: dict | None = None) -> Path:
+                 seed_values: dict | None = None) -> Path:
     """Tables, figures and the report of ``results`` ({"liggghts": Result, "reference": Result})
     in ``out``; returns the report.html path.  Reads Results only, runs nothing."""
     out = Path(out)
@@ -245,8 +269,8 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
         row = seed_mean_row(seed_rates)
         if row:
             rows.insert(3, row)
-    if seed_angles:
-        row = seed_mean_row(seed_angles, "repose_angle_seed_mean_deg")
+    if seed_values:
+        row = seed_mean_row(seed_values, seed_values["metric"])
         if row:
             rows.insert(3, row)
     table = pd.DataFrame(rows)
@@ -257,7 +281,7 @@ def write_report(scene: Scene, results: dict, out: Path, *, pictures: bool = Tru
                               for k, r in results.items() if len(r.discharge)],
                              out / "discharge.png", f"{scene.name}: discharged mass")
     figures = _figures(scene, results, table, out, pictures=pictures, progress=progress)
-    md = _markdown(scene, results, rates, table, png, figures, out, seed_rates, seed_angles)
+    md = _markdown(scene, results, rates, table, png, figures, out, seed_rates, seed_values)
     (out / "report.md").write_text(md)
     path = out / "report.html"
     path.write_text(page(f"{scene.name} report", markdown_to_html(md, out)))
@@ -291,9 +315,9 @@ def _figures(scene, results, table, out: Path, *, pictures: bool,
     if cmp_png is not None:
         figs.append(("Relative differences", cmp_png,
                      "comparison.csv: relative difference of each metric with its tolerance"))
-    drum = _drum_figure(scene, results, out)
-    if drum:
-        figs.append(drum)
+    for own in (_drum_figure(scene, results, out), _compaction_figure(scene, results, out)):
+        if own:
+            figs.append(own)
     if pictures and scene.measure.dump_interval is not None:
         figs.append(_montage(scene, results, out, progress))
     return figs
@@ -314,6 +338,25 @@ def _drum_figure(scene, results, out: Path):
             "the last flowing state of each run: beads two diameters or more from the end caps, "
             "each bin's surface (its third highest bead top) and the least-squares line through "
             "the middle 60 % of the surface (wrapper/drum.py)")
+
+
+def _compaction_figure(scene, results, out: Path):
+    """The cup's solid-fraction profiles, poured and shaken (both runs), when the scene
+    shakes a cup."""
+    from .compaction import compaction_plot, cup_wall
+
+    runs = {k: Path(r.meta["run_dir"]) for k, r in results.items() if r.ok and r.meta.get("run_dir")}
+    if not cup_wall(scene) or not runs:
+        return None
+    try:
+        png = compaction_plot(scene, runs, out / "compaction.png")
+    except (LghError, OSError) as err:
+        return "Vibrated compaction", None, f"not drawn: {err}"
+    return ("Vibrated compaction", png,
+            "solid fraction against height over the cup's floor (each bead cut exactly by slabs "
+            "of a quarter diameter), the poured and the shaken bed of each run; the dotted lines "
+            "are the bed heights (the surface's half-solid point) the bulk packings use "
+            "(wrapper/compaction.py)")
 
 
 def _montage(scene, results, out: Path, progress) -> tuple[str, Path | None, str]:
@@ -372,6 +415,7 @@ def _metrics(results, rates, scene=None) -> list[dict]:
     if scene is not None:
         rows += _die_rows(scene, a, b, add)
         _drum_rows(scene, a, b, add)
+        _compaction_rows(scene, a, b, add)
     ta, tb = open_time(a.thermo), open_time(b.thermo)
     if ba and bb:
         from .analysis import time_to_empty
@@ -446,6 +490,28 @@ def _drum_rows(scene, a, b, add) -> None:
         f"informative: std of the angle over the {len(ma.angles)} flowing states of a run")
 
 
+def _compaction_rows(scene, a, b, add) -> None:
+    """Poured and shaken bulk packing and the Hausner ratio of both runs
+    (wrapper.compaction), when the scene shakes a cup."""
+    from .compaction import COMPACTION_REASON, COMPACTION_TOLERANCE, cup_wall, run_compaction
+
+    if not cup_wall(scene) or not (a.ok and b.ok):
+        return
+    try:
+        ma = run_compaction(scene, Path(a.meta["run_dir"]))
+        mb = run_compaction(scene, Path(b.meta["run_dir"]))
+    except LghError:
+        return
+    add("hausner_ratio", ma.hausner, mb.hausner, COMPACTION_TOLERANCE["hausner"],
+        COMPACTION_REASON["hausner"])
+    add("poured_packing", ma.poured.packing, mb.poured.packing, COMPACTION_TOLERANCE["packing"],
+        COMPACTION_REASON["packing"])
+    add("shaken_packing", ma.shaken.packing, mb.shaken.packing, COMPACTION_TOLERANCE["packing"],
+        COMPACTION_REASON["packing"])
+    add("beads_spilled", ma.shaken.spilled, mb.shaken.spilled, None,
+        "informative: beads outside the cup after the shaking")
+
+
 def _fmt(v):
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "–"
@@ -455,7 +521,7 @@ def _fmt(v):
 
 
 def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rates=None,
-              seed_angles=None) -> str:
+              seed_values=None) -> str:
     lines = [f"# {scene.name}: LIGGGHTS against the reference solver", "", scene.description, ""]
     lines += ["| engine | status | workers | wall (s) | loop (s) | compile (s) | run directory |",
               "|---|---|---|---|---|---|---|"]
@@ -473,12 +539,12 @@ def _markdown(scene, results, rates, table, png, figures=(), out=None, seed_rate
                          f"t = {rt.t_start:.3f}-{rt.t_end:.3f} s ({'emptied' if rt.emptied else 'still flowing'})")
         else:
             lines.append(f"- {k}: no steady window (run failed or nothing discharged)")
-    if seed_angles:
-        lines += ["", "Dynamic angle of repose per insertion seed (degrees):", "",
+    if seed_values:
+        lines += ["", f"{seed_values['caption']}:", "",
                   "| seed | liggghts | reference |", "|---|---|---|"]
-        for i, seed in enumerate(seed_angles["seeds"]):
-            lines.append(f"| {seed} | {_fmt(seed_angles['liggghts'][i])} | "
-                         f"{_fmt(seed_angles['reference'][i])} |")
+        for i, seed in enumerate(seed_values["seeds"]):
+            lines.append(f"| {seed} | {_fmt(seed_values['liggghts'][i])} | "
+                         f"{_fmt(seed_values['reference'][i])} |")
     if seed_rates and scene.measure.outlet is not None:
         lines += ["", "Steady rate per insertion seed (g/s):", "", "| seed | liggghts | reference |", "|---|---|---|"]
         for i, seed in enumerate(seed_rates["seeds"]):

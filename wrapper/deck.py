@@ -22,6 +22,7 @@ from .scene import (
     FillStage,
     LoadStage,
     MoveStage,
+    RiggleStage,
     RotateStage,
     OpenStage,
     PlaceStage,
@@ -30,6 +31,7 @@ from .scene import (
     SaveStage,
     Scene,
     SettleStage,
+    WiggleStage,
 )
 
 TEMPLATE_DIR = Path(__file__).resolve().parent.parent / "templates"
@@ -211,14 +213,23 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
             st["mesh"] = f"mesh_{s.wall}"
             st["velocity"] = fmt_vec(s.velocity)
             st["steps"] = scene.steps(s.duration)
-        elif isinstance(s, RotateStage):
+        elif isinstance(s, WiggleStage):
+            # as a move: one fix per stage, unfixed at its end (the mesh stays where it got to)
+            st["fix"] = f"wig_{name}"
+            st["mesh"] = f"mesh_{s.wall}"
+            st["amplitude"] = fmt_vec(s.amplitude)
+            st["period"] = fmt(s.period)
+            st["steps"] = scene.steps(s.duration)
+        elif isinstance(s, (RotateStage, RiggleStage)):
             # as a move: one fix per stage, unfixed at its end (the mesh stays turned)
             origin, axis = scene.rotation(s)
-            st["fix"] = f"rot_{name}"
+            st["fix"] = f"{'rot' if isinstance(s, RotateStage) else 'rig'}_{name}"
             st["mesh"] = f"mesh_{s.wall}"
             st["origin"] = fmt_vec(origin)
             st["axis"] = fmt_vec(axis)
             st["period"] = fmt(s.period)
+            if isinstance(s, RiggleStage):
+                st["amplitude"] = fmt(s.amplitude_deg)
             st["steps"] = scene.steps(s.duration)
         elif isinstance(s, SettleStage):
             st["chunk_steps"] = scene.steps(s.check_interval)

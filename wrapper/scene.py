@@ -508,20 +508,44 @@ class MoveStage(Strict):
         return v
 
 
-class RotateStage(Strict):
-    """Turn a mesh wall at a constant rate for a time, then stop it where it got to.
+class WiggleStage(Strict):
+    """Shake a mesh wall to and fro along a line for a time, then stop it where it got to.
 
-    LIGGGHTS: ``fix move/mesh ... rotate origin .. axis .. period ..``, ``run``,
-    ``unfix``; the reference solver turns the same triangles the same way.  One
-    turn every ``period`` seconds, right-handed about ``axis`` (reverse the axis to
-    turn the other way), about the line through ``origin``.  For a drum wall both
-    default to the drum's own axis.  The wall's velocity (omega x r) enters its
-    contacts.
+    LIGGGHTS: ``fix move/mesh ... wiggle amplitude Ax Ay Az period T``, ``run``,
+    ``unfix``; the reference solver moves the same triangles the same way.  The
+    wall moves at ``A omega cos(omega t)`` (``omega = 2 pi / period``, ``t`` from the
+    stage's start: it starts at full speed from where it is, and swings about
+    ``A sin(omega t)``); that velocity enters its contacts.  A whole number of
+    periods brings it back to its start (to first order in ``omega dt``).
     """
 
-    kind: Literal["rotate"]
+    kind: Literal["wiggle"]
     wall: Name
-    period: PositiveFloat  # s per turn
+    amplitude: Vec3  # m
+    period: PositiveFloat  # s per cycle
+    duration: PositiveFloat  # s
+
+    @field_validator("amplitude")
+    @classmethod
+    def _nonzero(cls, v):
+        if not any(v):
+            raise ValueError("must not be zero (use a run stage to wait)")
+        return v
+
+    @property
+    def omega(self) -> float:
+        return 2.0 * math.pi / self.period
+
+    def peak_acceleration(self) -> float:
+        """A omega^2 (m/s^2): the shaker's largest acceleration."""
+        return math.sqrt(sum(a * a for a in self.amplitude)) * self.omega ** 2
+
+
+class _TurnStage(Strict):
+    """A stage that turns a mesh wall about a line (rotate, riggle)."""
+
+    wall: Name
+    period: PositiveFloat  # s per turn, or per cycle
     duration: PositiveFloat  # s
     origin: Vec3 | None = None  # m, a point on the axis
     axis: Vec3 | None = None
@@ -533,16 +557,50 @@ class RotateStage(Strict):
             raise ValueError("must not be the zero vector")
         return v
 
+
+class RotateStage(_TurnStage):
+    """Turn a mesh wall at a constant rate for a time, then stop it where it got to.
+
+    LIGGGHTS: ``fix move/mesh ... rotate origin .. axis .. period ..``, ``run``,
+    ``unfix``; the reference solver turns the same triangles the same way.  One
+    turn every ``period`` seconds, right-handed about ``axis`` (reverse the axis to
+    turn the other way), about the line through ``origin``.  For a drum wall both
+    default to the drum's own axis.  The wall's velocity (omega x r) enters its
+    contacts.
+    """
+
+    kind: Literal["rotate"]
+
     @property
     def rpm(self) -> float:
         return 60.0 / self.period
 
 
+class RiggleStage(_TurnStage):
+    """Swing a mesh wall to and fro about a line for a time, then stop it where it got to.
+
+    LIGGGHTS: ``fix move/mesh ... riggle origin .. axis .. period T amplitude A``
+    (``A`` in degrees), ``run``, ``unfix``.  The wall turns at ``alpha omega
+    cos(omega t)`` (``alpha`` the amplitude in rad, ``omega = 2 pi / period``):
+    from where it is, at full speed, about ``alpha sin(omega t)`` either way.
+    Origin and axis as a rotate stage's (a drum's own by default).
+    """
+
+    kind: Literal["riggle"]
+    amplitude_deg: float = Field(gt=0.0, le=180.0)  # degrees either way
+
+
 Stage = Annotated[
     Union[FillStage, PlaceStage, LoadStage, SaveStage, SettleStage, OpenStage, DischargeStage,
-          RunStage, MoveStage, RotateStage],
+          RunStage, MoveStage, WiggleStage, RotateStage, RiggleStage],
     Field(discriminator="kind"),
 ]
+
+#: m/s^2, for a shaker's peak acceleration in g
+STANDARD_GRAVITY = 9.80665
+
+#: stages that move a mesh wall (one fix move/mesh each, run, unfix)
+MOTION_STAGES = (MoveStage, WiggleStage, RotateStage, RiggleStage)
 
 
 class Outlet(Strict):
@@ -741,7 +799,7 @@ class Scene(Strict):
         for s in self.stages:
             if isinstance(s, FillStage):
                 total += 1  # the insertion step
-            elif isinstance(s, (RunStage, MoveStage)) or (isinstance(s, DischargeStage)
+            elif isinstance(s, (RunStage, *MOTION_STAGES)) or (isinstance(s, DischargeStage)
                                                           and s.duration is not None):
                 total += self.steps(s.duration)
             elif isinstance(s, (SettleStage, DischargeStage)):
@@ -819,16 +877,23 @@ class Scene(Strict):
             f["rolling friction"] = "off: no contact sets rolling_friction"
         meshes = [w.name for w in self.walls if isinstance(w, MESH_WALLS)]
         f["mesh walls"] = ("on: " + ", ".join(meshes)) if meshes else "off: no mesh wall"
-        moved = sorted({s.wall for s in self.stages if isinstance(s, MoveStage)})
-        turned = {}
+        motions = {}  # (wall, kind) -> rates
         for s in self.stages:
-            if isinstance(s, RotateStage):
-                rate = f"{s.rpm:.4g} rpm"
-                if rate not in turned.setdefault(s.wall, []):
-                    turned[s.wall].append(rate)
-        on = [f"{w} (fix move/mesh linear)" for w in moved] + [
-            f"{w} (fix move/mesh rotate: {', '.join(r)})" for w, r in sorted(turned.items())]
-        f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move or rotate stage"
+            if isinstance(s, MOTION_STAGES):
+                rate = None  # a move's velocity is in the deck
+                if isinstance(s, WiggleStage):
+                    rate = f"{1 / s.period:.4g} Hz, {s.peak_acceleration() / STANDARD_GRAVITY:.3g} g"
+                elif isinstance(s, RotateStage):
+                    rate = f"{s.rpm:.4g} rpm"
+                elif isinstance(s, RiggleStage):
+                    rate = f"{s.amplitude_deg:g} deg at {1 / s.period:.4g} Hz"
+                rates = motions.setdefault((s.wall, s.kind), [])
+                if rate and rate not in rates:
+                    rates.append(rate)
+        order = [k.model_fields["kind"].annotation.__args__[0] for k in MOTION_STAGES]
+        on = [f"{w} (fix move/mesh {'linear' if k == 'move' else k}{': ' + ', '.join(r) if r else ''})"
+              for (w, k), r in sorted(motions.items(), key=lambda e: (order.index(e[0][1]), e[0][0]))]
+        f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move, wiggle, rotate or riggle stage"
         prims = [w.name for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
         f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
@@ -921,8 +986,10 @@ class Scene(Strict):
                                         "be removed alone")
             if isinstance(s, MoveStage):
                 problems += self._move_problems(i, s)
-            if isinstance(s, RotateStage):
-                problems += self._rotate_problems(i, s)
+            if isinstance(s, WiggleStage):
+                problems += self._wiggle_problems(i, s)
+            if isinstance(s, _TurnStage):
+                problems += self._turn_problems(i, s)
             if isinstance(s, DischargeStage) and self.measure.outlet is None:
                 problems.append(f"stages[{i}]: a discharge stage needs measure.outlet")
             if isinstance(s, PlaceStage):
@@ -1051,13 +1118,16 @@ class Scene(Strict):
         return (w.lo[0], w.lo[1], w.z_bottom), (w.hi[0], w.hi[1], w.z_bottom + w.height)
 
     def wall_offset(self, name: str, upto: int | None = None) -> Vec3:
-        """Displacement (m) of wall ``name`` by the move stages before stage ``upto``
-        (all stages when None): velocity x the stage's whole steps x time step."""
+        """Displacement (m) of wall ``name`` by the move and wiggle stages before stage
+        ``upto`` (all stages when None): velocity x the stage's whole steps x time step;
+        a wiggle's ``A sin(omega t)`` at its end (to first order in ``omega dt``)."""
         d = [0.0, 0.0, 0.0]
         for s in self.stages[:upto]:
-            if isinstance(s, MoveStage) and s.wall == name:
+            if isinstance(s, (MoveStage, WiggleStage)) and s.wall == name:
                 t = self.steps(s.duration) * self.timestep
-                d = [a + v * t for a, v in zip(d, s.velocity)]
+                step = (s.velocity if isinstance(s, MoveStage)
+                        else [a * math.sin(s.omega * t) / t for a in s.amplitude])
+                d = [a + v * t for a, v in zip(d, step)]
         return tuple(d)
 
     def _moved_wall(self, i: int, s, verb: str):
@@ -1094,6 +1164,44 @@ class Scene(Strict):
                                 "mesh elements outside it)")
         return problems
 
+    def _wiggle_problems(self, i: int, s: "WiggleStage") -> list[str]:
+        w, why = self._moved_wall(i, s, "wiggle")
+        if why:
+            return [why]
+        problems = []
+        amp = math.sqrt(sum(a * a for a in s.amplitude))
+        if amp * s.omega * self.timestep > 0.1 * self.skin:
+            problems.append(f"stages[{i}].period: {s.period:g} s shakes the wall at up to "
+                            f"{amp * s.omega:g} m/s, more than a tenth of the skin ({self.skin:g} m) "
+                            "per time step; shake slower or reduce the step")
+        tri = self._mesh_nodes(w)
+        if tri is not None:
+            # the nodes swing A sin(omega t) about where the stage finds them
+            off = np.asarray(self.wall_offset(s.wall, i))
+            reach = np.abs(np.asarray(s.amplitude, float))
+            lo, hi = tri.min(axis=0) + off - reach, tri.max(axis=0) + off + reach
+            problems += self._swept_out(i, s, lo, hi, "shaking")
+        return problems
+
+    def _mesh_nodes(self, w):
+        """(n, 3) node positions (m) of mesh wall ``w`` as the scene file puts it, or None
+        where its STL cannot be read (its own check reports that)."""
+        from . import geometry
+
+        try:
+            return geometry.wall_triangles(self, w).reshape(-1, 3)
+        except Exception:
+            return None
+
+    def _swept_out(self, i: int, s, lo, hi, verb: str) -> list[str]:
+        """The problem of stage ``i`` moving its wall's nodes through the box ``lo``..``hi``
+        (m) where that box leaves the domain."""
+        if np.any(lo < self.domain.lo) or np.any(hi > self.domain.hi):
+            return [f"stages[{i}]: {verb} '{s.wall}' sweeps its nodes out of the domain (the swept "
+                    f"box is {np.round(lo, 6).tolist()} to {np.round(hi, 6).tolist()} m; LIGGGHTS "
+                    "deletes mesh elements outside it)"]
+        return []
+
     def _in_drum(self, w: "DrumWall", p) -> bool:
         """Whether a particle of the largest radius centred at ``p`` fits inside drum ``w``."""
         a = "xyz".index(w.axis)
@@ -1102,18 +1210,18 @@ class Scene(Strict):
         radial = math.hypot(*(rel[k] for k in range(3) if k != a))
         return radial <= w.radius - r and abs(rel[a]) <= w.length / 2 - r
 
-    def rotation(self, s: "RotateStage") -> tuple[Vec3, Vec3]:
-        """(origin m, axis) of rotate stage ``s``: its own, else its drum's (the axis as
-        given: both engines make it a unit vector)."""
+    def rotation(self, s: "_TurnStage") -> tuple[Vec3, Vec3]:
+        """(origin m, axis) of rotate or riggle stage ``s``: its own, else its drum's (the
+        axis as given: both engines make it a unit vector)."""
         w = self.wall(s.wall)
         origin = s.origin if s.origin is not None else (w.center if isinstance(w, DrumWall) else None)
         axis = s.axis if s.axis is not None else (w.axis_vector if isinstance(w, DrumWall) else None)
         if origin is None or axis is None:
-            raise ValueError(f"rotate stage of '{s.wall}': origin and axis are needed (only a drum "
+            raise ValueError(f"{s.kind} stage of '{s.wall}': origin and axis are needed (only a drum "
                              "wall has its own)")
         return tuple(float(o) for o in origin), tuple(float(a) for a in axis)
 
-    def _rotate_problems(self, i: int, s: "RotateStage") -> list[str]:
+    def _turn_problems(self, i: int, s: "_TurnStage") -> list[str]:
         w, why = self._moved_wall(i, s, "turn")
         if why:
             return [why]
@@ -1121,34 +1229,40 @@ class Scene(Strict):
         if missing and not isinstance(w, DrumWall):
             return [f"stages[{i}].{missing[0]}: needed to turn a {w.kind} wall (only a drum wall "
                     "has its own axis)"]
-        from . import geometry
-
-        try:
-            tri = geometry.wall_triangles(self, w).reshape(-1, 3)
-        except Exception:  # an unreadable STL is reported by its own check
+        nodes = self._mesh_nodes(w)
+        if nodes is None:
             return []
         origin, axis = self.rotation(s)
         axis = np.asarray(axis) / math.sqrt(sum(a * a for a in axis))
-        rel = tri - origin
+        rel = nodes - origin
         along = rel @ axis
         radial = rel - along[:, None] * axis
-        reach = float(max(np.sqrt((radial * radial).sum(axis=1)).max(), 0.0))
+        r = np.sqrt((radial * radial).sum(axis=1))
+        reach = float(max(r.max(), 0.0))
         problems = []
         omega = 2.0 * math.pi / s.period
-        if omega * reach * self.timestep > 0.1 * self.skin:
+        swing = math.radians(s.amplitude_deg) if isinstance(s, RiggleStage) else None
+        rate = omega * swing if swing is not None else omega  # the largest rad/s
+        if rate * reach * self.timestep > 0.1 * self.skin:
             problems.append(f"stages[{i}].period: {s.period:g} s turns the wall's farthest node "
                             f"({reach:g} m from the axis) more than a tenth of the skin "
                             f"({self.skin:g} m) per time step; turn slower or reduce the step")
-        # every node sweeps a circle about the axis: its box must stay in the domain
-        # (LIGGGHTS deletes mesh elements that leave it)
         foot = origin + along[:, None] * axis
-        r = np.sqrt((radial * radial).sum(axis=1))
-        half = r[:, None] * np.sqrt(np.clip(1.0 - np.asarray(axis) ** 2, 0.0, None))
-        lo, hi = (foot - half).min(axis=0), (foot + half).max(axis=0)
-        if np.any(lo < self.domain.lo) or np.any(hi > self.domain.hi):
-            problems.append(f"stages[{i}]: turning '{s.wall}' sweeps its nodes out of the domain "
-                            f"(the swept box is {lo.round(6).tolist()} to {hi.round(6).tolist()} m; "
-                            "LIGGGHTS deletes mesh elements outside it)")
+        if swing is None or swing >= math.pi:
+            # every node sweeps a circle about the axis
+            half = r[:, None] * np.sqrt(np.clip(1.0 - axis ** 2, 0.0, None))
+            lo, hi = (foot - half).min(axis=0), (foot + half).max(axis=0)
+        else:
+            # an arc of +-swing: its nodes at 65 angles, and the most an arc bulges
+            # between two of them
+            e1 = np.where(r[:, None] > 0, radial / np.where(r > 0, r, 1.0)[:, None], 0.0)
+            e2 = np.cross(axis, e1)
+            angles = np.linspace(-swing, swing, 65)
+            pts = (foot[None] + r[None, :, None] * (np.cos(angles)[:, None, None] * e1[None]
+                                                    + np.sin(angles)[:, None, None] * e2[None]))
+            bulge = reach * (1.0 - math.cos((angles[1] - angles[0]) / 2))
+            lo, hi = pts.min(axis=(0, 1)) - bulge, pts.max(axis=(0, 1)) + bulge
+        problems += self._swept_out(i, s, lo, hi, "turning" if swing is None else "swinging")
         return problems
 
     def _fill_solid_volume(self, s: FillStage) -> float:
