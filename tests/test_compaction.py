@@ -13,6 +13,8 @@ from wrapper.compaction import bed_states, measure_bed, run_compaction, solid_pr
 from wrapper.compare import compare_scene
 from wrapper.deck import render_deck
 from wrapper.errors import LghError
+from wrapper.runs import run_scene
+from wrapper.scaling import timed_scene
 from wrapper.scene import load_scene, scene_from_dict
 
 HAVE_LIGGGHTS = shutil.which("liggghts") is not None
@@ -189,3 +191,9 @@ def test_tiny_cup_on_both_engines(tmp_path):
     assert rows.loc["hausner_ratio", "passed"] and rows.loc["shaken_packing", "passed"]
     assert (tmp_path / "compaction.png").stat().st_size > 5000
     assert "Vibrated compaction" in report.read_text()
+    # lgh scaling times a cup shaking: from the poured bed, its wiggle stage
+    timed = timed_scene(scene, runs["liggghts"] / "poured.dump", 400)
+    assert [s.kind for s in timed.stages] == ["load", "wiggle"]
+    assert (timed.stages[1].amplitude, timed.stages[1].duration) == ((0.0, 0.0, 0.0005), 400 * scene.timestep)
+    res = run_scene(timed, "reference", out=tmp_path / "timed", threads=1, progress=False)
+    assert res.ok and res.meta["steps"] == 400

@@ -37,7 +37,8 @@ from .machine_check import (ROUND, cpu_ticks, machine_check, outer_checks, repor
                             steal_note, steal_pct)
 from .result import write_csv_atomic
 from .runs import run_scene
-from .scene import DischargeStage, LoadStage, OpenStage, RotateStage, Scene, SettleStage, scene_from_dict
+from .scene import (DischargeStage, LoadStage, OpenStage, RiggleStage, RotateStage, Scene, SettleStage,
+                    WiggleStage, scene_from_dict)
 
 # Phases that run serially in each engine, from how each is parallelised:
 # LIGGGHTS (MPI domain decomposition) parallelises everything but its output;
@@ -57,13 +58,22 @@ class Point:
     workers: int
 
 
+#: stages that a study times where the scene has one after a settle (a drum turning, a
+#: cup shaking): the first of them, from the bed settled just before it
+TIMED_MOTIONS = (WiggleStage, RotateStage, RiggleStage)
+
+
 def _last_settle(scene: Scene) -> int:
-    """The index of the scene's last settle stage (the timed runs start after it)."""
-    last = max((i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)), default=None)
-    if last is None:
+    """The index of the settle stage the timed runs start after: the last one before the
+    scene's first wiggle, rotate or riggle stage that follows a settle, else its last."""
+    settles = [i for i, s in enumerate(scene.stages) if isinstance(s, SettleStage)]
+    if not settles:
         raise SceneError(f"{scene.name}: stages: scaling needs a settle stage (the timed runs "
                          "start from the settled bed)")
-    return last
+    for i, s in enumerate(scene.stages):
+        if isinstance(s, TIMED_MOTIONS) and settles[0] < i:
+            return max(j for j in settles if j < i)
+    return settles[-1]
 
 
 def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
@@ -82,7 +92,7 @@ def settled_bed(scene: Scene, out: Path, progress=None) -> Path:
 
 def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> Scene:
     """The scene after its settle, started from ``bed``, running ``steps`` steps in all
-    (discharging, or turning its first turned wall; a :class:`SceneError` names ``source`` and the bed's problem: missing, unreadable,
+    (discharging, or turning or shaking its first turned or shaken wall; a :class:`SceneError` names ``source`` and the bed's problem: missing, unreadable,
     outside the domain, overlapping)."""
     data = scene.model_dump(mode="json")
     last = _last_settle(scene)
@@ -90,9 +100,9 @@ def timed_scene(scene: Scene, bed: Path, steps: int, source: str = "<dict>") -> 
     for s in scene.stages[last + 1:]:
         if isinstance(s, OpenStage):
             rest.append(s.model_dump(mode="json"))
-    # a scene that turns a wall after its settle (a drum) is timed turning it: its first
-    # rotate stage, for the timed steps
-    turn = next((s for s in scene.stages[last + 1:] if isinstance(s, RotateStage)), None)
+    # a scene that turns or shakes a wall after its settle (a drum, a cup) is timed doing
+    # it: its first such stage, for the timed steps
+    turn = next((s for s in scene.stages[last + 1:] if isinstance(s, TIMED_MOTIONS)), None)
     if turn is not None:
         rest.append({**turn.model_dump(mode="json"), "duration": steps * scene.timestep})
     else:
