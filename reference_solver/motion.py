@@ -11,9 +11,9 @@ step:
 * linear ``v``: ``X += v dt``, every node moves at ``v``.
 * wiggle (amplitude ``A``, ``omega = 2 pi / period``): every node moves at
   ``A omega cos(omega t)`` (``MeshMoverWiggle``: ``A * (omega * cos)``) and ``X +=``
-  that times ``dt``: ``X0 + A sin(omega t)`` to first order in ``omega dt`` (the
-  binary's nodes are this sum, not the sine: 2e-10 of the contact force apart in
-  the first step of a 250 Hz shaker).
+  that times ``dt``: ``X0 + A sin(omega t)`` within ``A omega dt`` (the binary's
+  nodes are this sum, not the sine: 2e-10 of the contact force apart in the first
+  step of a 250 Hz shaker).
 * rotate (origin ``p``, unit axis ``a``, ``omega = 2 pi / period``):
   ``X = p + R(phi) (X0 - p)`` with ``phi = omega t`` and ``R`` the rotation by the
   quaternion ``q = (cos(phi/2), a sin(phi/2))`` that ``MultiNodeMesh::rotate``

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .dumpparse import read_dump
+from .errors import LghError
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,15 @@ def read_bed(path: str | Path) -> Bed:
 
     return Bed(x=cols(["x", "y", "z"]), v=cols(["vx", "vy", "vz"]),
                omega=cols(["omegax", "omegay", "omegaz"]), radius=df["radius"].to_numpy(float))
+
+
+def saved_bed(run_dir: str | Path, name: str, hint: str = "") -> Bed:
+    """The bed a ``save`` stage named ``name`` wrote in a run directory (``name.dump``); an
+    :class:`LghError` naming the directory and the file (and ``hint``) where it is missing."""
+    path = Path(run_dir) / f"{name}.dump"
+    if not path.is_file():
+        raise LghError(f"{run_dir}: no {path.name}{' ' + hint if hint else ''}")
+    return read_bed(path)
 
 
 def write_data_file(bed: Bed, path: Path, *, ntypes: int, lo, hi, density: float) -> None:

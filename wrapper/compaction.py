@@ -139,7 +139,7 @@ class Compaction:
 
 def run_compaction(scene: Scene, run_dir: Path) -> Compaction:
     """The poured and shaken beds of a finished run directory."""
-    from .bed import read_bed
+    from .bed import saved_bed
 
     states = bed_states(scene)
     if states is None:
@@ -147,10 +147,7 @@ def run_compaction(scene: Scene, run_dir: Path) -> Compaction:
                        "its cup's wiggle stages")
     beds = []
     for i in states:
-        path = Path(run_dir) / f"{scene.stages[i].name}.dump"
-        if not path.is_file():
-            raise LghError(f"{run_dir}: no {path.name}")
-        b = read_bed(path)
+        b = saved_bed(run_dir, scene.stages[i].name)
         beds.append(measure_bed(scene, i, b.x, b.radius))
     return Compaction(*beds)
 

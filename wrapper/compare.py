@@ -315,48 +315,39 @@ def _figures(scene, results, table, out: Path, *, pictures: bool,
     if cmp_png is not None:
         figs.append(("Relative differences", cmp_png,
                      "comparison.csv: relative difference of each metric with its tolerance"))
-    for own in (_drum_figure(scene, results, out), _compaction_figure(scene, results, out)):
-        if own:
-            figs.append(own)
+    figs += _own_figures(scene, results, out)
     if pictures and scene.measure.dump_interval is not None:
         figs.append(_montage(scene, results, out, progress))
     return figs
 
 
-def _drum_figure(scene, results, out: Path):
-    """The drum's cross-section with the fitted surface (both runs), when the scene is one."""
+def _own_figures(scene, results, out: Path) -> list:
+    """The scene's own figure, when it is a drum (its cross-section with the fitted
+    surface) or a shaken cup (its solid-fraction profiles), of both runs."""
+    from .compaction import compaction_plot, cup_wall
     from .drum import drum_plot, drum_wall
 
     runs = {k: Path(r.meta["run_dir"]) for k, r in results.items() if r.ok and r.meta.get("run_dir")}
-    if not drum_wall(scene) or not runs:
-        return None
-    try:
-        png = drum_plot(scene, runs, out / "drum.png")
-    except (LghError, OSError) as err:
-        return "Dynamic angle of repose", None, f"not drawn: {err}"
-    return ("Dynamic angle of repose", png,
-            "the last flowing state of each run: beads two diameters or more from the end caps, "
-            "each bin's surface (its third highest bead top) and the least-squares line through "
-            "the middle 60 % of the surface (wrapper/drum.py)")
-
-
-def _compaction_figure(scene, results, out: Path):
-    """The cup's solid-fraction profiles, poured and shaken (both runs), when the scene
-    shakes a cup."""
-    from .compaction import compaction_plot, cup_wall
-
-    runs = {k: Path(r.meta["run_dir"]) for k, r in results.items() if r.ok and r.meta.get("run_dir")}
-    if not cup_wall(scene) or not runs:
-        return None
-    try:
-        png = compaction_plot(scene, runs, out / "compaction.png")
-    except (LghError, OSError) as err:
-        return "Vibrated compaction", None, f"not drawn: {err}"
-    return ("Vibrated compaction", png,
-            "solid fraction against height over the cup's floor (each bead cut exactly by slabs "
-            "of a quarter diameter), the poured and the shaken bed of each run; the dotted lines "
-            "are the bed heights (the surface's half-solid point) the bulk packings use "
-            "(wrapper/compaction.py)")
+    kinds = [
+        (drum_wall, drum_plot, "drum.png", "Dynamic angle of repose",
+         "the last flowing state of each run: beads two diameters or more from the end caps, "
+         "each bin's surface (its third highest bead top) and the least-squares line through "
+         "the middle 60 % of the surface (wrapper/drum.py)"),
+        (cup_wall, compaction_plot, "compaction.png", "Vibrated compaction",
+         "solid fraction against height over the cup's floor (each bead cut exactly by slabs "
+         "of a quarter diameter), the poured and the shaken bed of each run; the dotted lines "
+         "are the bed heights (the surface's half-solid point) the bulk packings use "
+         "(wrapper/compaction.py)"),
+    ]
+    figs = []
+    for is_one, plot, name, heading, caption in kinds:
+        if not is_one(scene) or not runs:
+            continue
+        try:
+            figs.append((heading, plot(scene, runs, out / name), caption))
+        except (LghError, OSError) as err:
+            figs.append((heading, None, f"not drawn: {err}"))
+    return figs
 
 
 def _montage(scene, results, out: Path, progress) -> tuple[str, Path | None, str]:

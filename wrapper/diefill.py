@@ -222,14 +222,10 @@ def die_fill_metrics(scene: Scene, bed_x, bed_r, final_x, final_r, cells=DEFAULT
 
 def run_metrics(scene: Scene, run_dir: Path, cells=DEFAULT_CELLS) -> DieFill:
     """Die-fill metrics of a finished run directory (its bed.dump and final.dump)."""
-    from .bed import read_bed
+    from .bed import saved_bed
 
-    run_dir = Path(run_dir)
-    paths = [run_dir / "bed.dump", run_dir / f"{FINAL_NAME}.dump"]
-    for p in paths:
-        if not p.is_file():
-            raise LghError(f"{run_dir}: no {p.name} (run the scene through with_die_saves)")
-    bed, final = (read_bed(p) for p in paths)
+    bed, final = (saved_bed(run_dir, n, "(run the scene through with_die_saves)")
+                  for n in ("bed", FINAL_NAME))
     return die_fill_metrics(scene, bed.x, bed.radius, final.x, final.radius, cells)
 
 

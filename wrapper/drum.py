@@ -127,17 +127,14 @@ class DrumAngle:
 
 def run_angle(scene: Scene, run_dir: Path) -> DrumAngle:
     """The dynamic angle of repose of a finished run directory (its flowing states)."""
-    from .bed import read_bed
+    from .bed import saved_bed
 
     names = flow_saves(scene)
     if not names:
         raise LghError(f"{scene.name}: no save stage right after a rotate stage (the flowing bed)")
     angles = []
     for n in names:
-        path = Path(run_dir) / f"{n}.dump"
-        if not path.is_file():
-            raise LghError(f"{run_dir}: no {path.name}")
-        bed = read_bed(path)
+        bed = saved_bed(run_dir, n)
         angles.append(surface(scene, bed.x, bed.radius).angle_deg)
     arr = np.array(angles)
     return DrumAngle(float(arr.mean()), float(arr.std(ddof=1)) if len(arr) > 1 else 0.0,

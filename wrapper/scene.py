@@ -515,8 +515,8 @@ class WiggleStage(Strict):
     ``unfix``; the reference solver moves the same triangles the same way.  The
     wall moves at ``A omega cos(omega t)`` (``omega = 2 pi / period``, ``t`` from the
     stage's start: it starts at full speed from where it is, and swings about
-    ``A sin(omega t)``); that velocity enters its contacts.  A whole number of
-    periods brings it back to its start (to first order in ``omega dt``).
+    ``A sin(omega t)``, within a step's displacement: both engines move it step by
+    step); that velocity enters its contacts.
     """
 
     kind: Literal["wiggle"]
