@@ -155,10 +155,9 @@ def run_compaction(scene: Scene, run_dir: Path) -> Compaction:
 def compaction_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
     """Solid fraction against height in the cup, poured and shaken, for each run, with
     the bulk packing and the bed height."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plots import _save
 
     fig, axes = plt.subplots(1, len(runs), figsize=(4.6 * len(runs), 4.8), squeeze=False, sharey=True)
     for ax, (engine, run_dir) in zip(axes[0], runs.items()):
@@ -176,10 +175,7 @@ def compaction_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
     axes[0][0].set_ylabel("height over the cup's floor (mm)")
     fig.suptitle(f"{scene.name}: vibrated compaction (dotted: bed heights, the surface's half-solid point)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 #: relative tolerances of the engines' figures in `lgh compare`, one insertion seed each.

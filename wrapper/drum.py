@@ -144,10 +144,9 @@ def run_angle(scene: Scene, run_dir: Path) -> DrumAngle:
 def drum_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
     """Cross-section of each run's last flowing state: the beads away from the caps,
     the bins' surface heights and the fitted line, with the angle."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .plots import _save
 
     from .bed import read_bed
 
@@ -177,10 +176,7 @@ def drum_plot(scene: Scene, runs: dict[str, Path], path: Path) -> Path:
         ax.legend(loc="upper left", fontsize=8)
     fig.suptitle(f"{scene.name}: dynamic angle of repose")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
 
 
 #: relative tolerance of the engines' angles in `lgh compare`, one insertion seed each.

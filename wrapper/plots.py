@@ -269,10 +269,11 @@ def comparison_plot(table, path: Path, title: str) -> Path | None:
     return _save(fig, path)
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, dpi=None) -> Path:
+    """Write ``fig`` to ``path`` (its folder made; ``dpi`` None: the figure's own) and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, **({"dpi": dpi} if dpi else {}))
     plt.close(fig)
     return path
 
