@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers import CASES, TEST_CASES, assert_refused_in_one_line, case_dict, mutate, write_case
-from wrapper.compaction import bed_states, measure_bed, run_compaction, solid_profile
+from wrapper.compaction import bed_states, cup_wall, measure_bed, run_compaction, solid_profile
 from wrapper.compare import compare_scene
 from wrapper.deck import render_deck
 from wrapper.errors import LghError
@@ -166,6 +166,12 @@ def test_measurement_needs_a_cup_and_a_bed():
     with pytest.raises(LghError, match="too shallow"):
         measure_bed(scene, poured, *poisson_bed(1000, 0.006))
     assert bed_states(load_scene(CASES / "drum.toml")) is None
+    # a cup that is also swung is no compaction scene: its footprint would not be where
+    # its translations put it
+    data = case_dict("tiny_cup")
+    data["stages"].insert(4, {"kind": "riggle", "wall": "cup", "period": 0.05, "duration": 0.05,
+                              "amplitude_deg": 2.0, "origin": [0.0, 0.0, 0.0], "axis": [0.0, 1.0, 0.0]})
+    assert cup_wall(scene_from_dict(data)) is None and cup_wall(load_scene(TEST_CASES / "tiny_cup.toml"))
 
 
 # ------------------------------------------------------------------ both engines

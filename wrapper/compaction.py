@@ -1,7 +1,7 @@
 """Vibrated compaction: a bed's bulk packing before and after shaking (the Hausner ratio).
 
 A compaction scene has one ``die_table`` wall (the cup: its die) shaken by ``wiggle``
-stages, and no feed shoe.  The beds are measured on the particle files the runs
+stages (and moved by ``move`` stages, if at all: never turned), and no feed shoe.  The beds are measured on the particle files the runs
 write (``save`` stages, the same in both engines): the last ``save`` before the
 cup's first wiggle holds the poured bed, the last one after its last wiggle the
 shaken bed.
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import LghError
-from .scene import DieTableWall, SaveStage, Scene, ShoeWall, WiggleStage
+from .scene import DieTableWall, RiggleStage, RotateStage, SaveStage, Scene, ShoeWall, WiggleStage
 
 #: slabs of the solid-fraction profile, in largest diameters
 SLAB_DIAMETERS = 0.25
@@ -42,10 +42,13 @@ SLAB_DIAMETERS = 0.25
 
 def cup_wall(scene: Scene) -> DieTableWall | None:
     """The cup of a compaction scene (one die_table wall shaken by a wiggle stage, no
-    shoe), else None."""
+    shoe, never turned: its footprint is where its translations put it), else None."""
     tables = [w for w in scene.walls if isinstance(w, DieTableWall)]
-    if (len(tables) != 1 or any(isinstance(w, ShoeWall) for w in scene.walls)
-            or not any(isinstance(s, WiggleStage) and s.wall == tables[0].name for s in scene.stages)):
+    if len(tables) != 1 or any(isinstance(w, ShoeWall) for w in scene.walls):
+        return None
+    on_cup = [s for s in scene.stages if getattr(s, "wall", None) == tables[0].name]
+    if not any(isinstance(s, WiggleStage) for s in on_cup) or any(
+            isinstance(s, (RotateStage, RiggleStage)) for s in on_cup):
         return None
     return tables[0]
 
