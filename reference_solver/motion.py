@@ -29,8 +29,8 @@ from Python for single steps and from the compiled step loops (``stepper.py``) f
 the rest, so that both give the same bits.  The meshes' motions are packed into
 arrays (:func:`pack`): ``kind`` (LINEAR, WIGGLE, ROTATE or RIGGLE), ``par`` (the
 velocity or the amplitude vector; or the origin, unit axis, and the amplitude in
-rad; and omega), ``t`` (time since the setup), and each mesh's first triangle and
-triangle count.
+rad; and omega), ``t`` (as above), and each mesh's first triangle and triangle
+count.
 
 Units: m, s, rad/s.
 """

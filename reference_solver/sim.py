@@ -485,9 +485,9 @@ class Simulation:
         """Translate mesh wall ``wid`` at ``velocity`` (3,) m/s, or stop it (``None``).
 
         The same motion as ``fix move/mesh mesh M linear vx vy vz`` (``None``:
-        its ``unfix``): from the setup of the next :meth:`run`, the nodes sit at
-        ``X0 + v t`` with ``X0`` their position at that setup and ``t`` the time
-        since it (summed step by step, as LIGGGHTS does); the node velocity
+        its ``unfix``): from the first step of the next :meth:`run` the nodes move
+        by ``v dt`` each step (``X += v dt``, as the Debian binary moves them; the
+        manual's ``X0 + v t`` differs by the rounding of the sums); the node velocity
         enters every contact with the mesh (``v_i - v_wall``) from the first
         step on (the setup evaluation still sees the velocity of before: zero
         for a fresh motion, as LIGGGHTS' mesh property ``v``).  Stopping sets
@@ -508,10 +508,11 @@ class Simulation:
         s, or stop it (``period`` None).
 
         ``fix move/mesh mesh M wiggle amplitude Ax Ay Az period T`` and its
-        ``unfix``, timed as :meth:`set_mesh_velocity`: from the setup of the next
-        run the nodes sit at ``X0 + A sin(omega t)``, ``omega = 2 pi / T``, and all
-        move at ``A omega cos(omega t)``.  Stopping leaves the mesh where it got to
-        (``A sin(omega t)`` off its start unless the run lasted whole periods).
+        ``unfix``: from the first step of the next run all nodes move at ``v = A
+        omega cos(omega t)``, ``omega = 2 pi / T``, ``t`` the time since this call
+        (summed step by step; it goes on through later runs' setups), and by ``v dt``
+        each step, as the binary does: about ``X0 + A sin(omega t)``, within ``A
+        omega dt``.  Stopping leaves the mesh where it got to.
         """
         motion = None
         if period is not None:
@@ -530,11 +531,12 @@ class Simulation:
         either way, one cycle in ``period`` s (``riggle``).
 
         ``fix move/mesh mesh M rotate origin .. axis .. period T`` (or ``riggle
-        origin .. axis .. period T amplitude A``) and its ``unfix``, timed as
-        :meth:`set_mesh_velocity`: from the setup of the next run the nodes sit at
-        ``p + R(phi) (X0 - p)``, ``phi = omega t`` (riggle: ``alpha sin(omega t)``,
-        ``alpha = A pi / 180``), ``omega = 2 pi / T``, and move at ``omega a x (X -
-        p)`` (riggle: ``alpha cos(omega t) omega a x (X - p)``); the wall velocity at
+        origin .. axis .. period T amplitude A``) and its ``unfix``: from the setup
+        of the next run the nodes sit at ``p + R(omega t) (X0 - p)``, ``omega = 2 pi
+        / T``, ``X0`` their positions at that setup, and move at ``omega a x (X -
+        p)``; a riggle turns them each step by ``w dt`` from where they are, ``w =
+        omega alpha cos(omega t)``, ``alpha = A pi / 180``, ``t`` as a wiggle's, and
+        they move at ``w a x (X - p)`` (as the binary does); the wall velocity at
         a contact mixes the three node velocities with the contact point's
         barycentric coordinates (``FixWallGran::post_force_mesh``).  The triangles'
         normals and edge vectors follow the nodes every step (LIGGGHTS rotates them

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import math
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from helpers import CASES, TEST_CASES, assert_refused_in_one_line, case_dict, mutate, write_case
 from wrapper.compaction import bed_states, cup_wall, measure_bed, run_compaction, solid_profile
-from wrapper.compare import compare_scene
+from wrapper.compare import _of_run, _seed_metric, compare_scene
 from wrapper.deck import render_deck
 from wrapper.errors import LghError
 from wrapper.runs import run_scene
@@ -197,6 +198,13 @@ def test_tiny_cup_on_both_engines(tmp_path):
     assert rows.loc["hausner_ratio", "passed"] and rows.loc["shaken_packing", "passed"]
     assert (tmp_path / "compaction.png").stat().st_size > 5000
     assert "Vibrated compaction" in report.read_text()
+    # what --seeds averages for a cup: its Hausner ratio, None for a failed run or one
+    # without the saved beds
+    metric, caption, measure = _seed_metric(scene)
+    assert metric == "hausner_ratio_seed_mean" and "Hausner" in caption
+    assert measure(runs["reference"]) == pytest.approx(rows.loc["hausner_ratio", "value_b"], rel=1e-12)
+    assert _of_run(measure, SimpleNamespace(ok=False, meta={})) is None
+    assert _of_run(measure, SimpleNamespace(ok=True, meta={"run_dir": str(tmp_path)})) is None
     # lgh scaling times a cup shaking: from the poured bed, its wiggle stage
     timed = timed_scene(scene, runs["liggghts"] / "poured.dump", 400)
     assert [s.kind for s in timed.stages] == ["load", "wiggle"]

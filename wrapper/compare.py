@@ -70,7 +70,7 @@ def compare_scene(scene: Scene, out: Path, *, np: int = 1, threads: int = 1, str
         own = _seed_metric(scene)
         if own:
             metric, caption, value = own
-            seed_values = {e: [value(scene, res[e]) for res in per_seed] for e in ("liggghts", "reference")}
+            seed_values = {e: [_of_run(value, res[e]) for res in per_seed] for e in ("liggghts", "reference")}
             seed_values.update(seeds=list(seeds), metric=metric, caption=caption)
     # Two compares into one folder (say, of different seeds) run side by side, each run
     # directory claimed by its writer (runs.run_scene); their reports are written one
@@ -191,36 +191,25 @@ def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
 
 
 def _seed_metric(scene):
-    """(metric, caption, value of a run or None) of the scene's own figure that ``--seeds``
-    averages: a drum's angle of repose, a shaken cup's Hausner ratio; None for others."""
-    from .compaction import cup_wall
-    from .drum import drum_wall
+    """(metric, caption, measure of a run directory) of the scene's own figure that
+    ``--seeds`` averages: a drum's angle of repose, a shaken cup's Hausner ratio; None
+    for others."""
+    from .compaction import cup_wall, run_compaction
+    from .drum import drum_wall, run_angle
 
     if drum_wall(scene):
         return ("repose_angle_seed_mean_deg", "Dynamic angle of repose per insertion seed (degrees)",
-                _angle_or_none)
+                lambda run_dir: run_angle(scene, run_dir).angle_deg)
     if cup_wall(scene):
         return ("hausner_ratio_seed_mean", "Hausner ratio (shaken over poured packing) per insertion seed",
-                _hausner_or_none)
+                lambda run_dir: run_compaction(scene, run_dir).hausner)
     return None
 
 
-def _angle_or_none(scene, r):
-    """A drum run's dynamic angle of repose (degrees), None where it has none."""
-    from .drum import run_angle
-
+def _of_run(measure, r):
+    """``measure`` of run ``r``'s directory, None where the run failed or has no such figure."""
     try:
-        return run_angle(scene, Path(r.meta["run_dir"])).angle_deg if r.ok else None
-    except LghError:
-        return None
-
-
-def _hausner_or_none(scene, r):
-    """A compaction run's Hausner ratio, None where it has none."""
-    from .compaction import run_compaction
-
-    try:
-        return run_compaction(scene, Path(r.meta["run_dir"])).hausner if r.ok else None
+        return measure(Path(r.meta["run_dir"])) if r.ok else None
     except LghError:
         return None
 

@@ -890,7 +890,7 @@ class Scene(Strict):
                 rates = motions.setdefault((s.wall, s.kind), [])
                 if rate and rate not in rates:
                     rates.append(rate)
-        order = [k.model_fields["kind"].annotation.__args__[0] for k in MOTION_STAGES]
+        order = ["move", "wiggle", "rotate", "riggle"]
         on = [f"{w} (fix move/mesh {'linear' if k == 'move' else k}{': ' + ', '.join(r) if r else ''})"
               for (w, k), r in sorted(motions.items(), key=lambda e: (order.index(e[0][1]), e[0][0]))]
         f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move, wiggle, rotate or riggle stage"
@@ -1120,14 +1120,14 @@ class Scene(Strict):
     def wall_offset(self, name: str, upto: int | None = None) -> Vec3:
         """Displacement (m) of wall ``name`` by the move and wiggle stages before stage
         ``upto`` (all stages when None): velocity x the stage's whole steps x time step;
-        a wiggle's ``A sin(omega t)`` at its end (to first order in ``omega dt``)."""
+        a wiggle's ``A sin(omega t)`` at its end (within ``A omega dt``)."""
         d = [0.0, 0.0, 0.0]
         for s in self.stages[:upto]:
             if isinstance(s, (MoveStage, WiggleStage)) and s.wall == name:
                 t = self.steps(s.duration) * self.timestep
-                step = (s.velocity if isinstance(s, MoveStage)
-                        else [a * math.sin(s.omega * t) / t for a in s.amplitude])
-                d = [a + v * t for a, v in zip(d, step)]
+                move = ([v * t for v in s.velocity] if isinstance(s, MoveStage)
+                        else [a * math.sin(s.omega * t) for a in s.amplitude])
+                d = [a + m for a, m in zip(d, move)]
         return tuple(d)
 
     def _moved_wall(self, i: int, s, verb: str):
