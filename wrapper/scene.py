@@ -23,6 +23,7 @@ from typing import Annotated, Literal, Union
 import numpy as np
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -47,6 +48,16 @@ NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_]{0,31}$"
 
 Name = Annotated[str, Field(pattern=NAME_PATTERN)]
 Vec3 = tuple[float, float, float]
+
+
+def _nonzero_vec(v):
+    if not any(v):
+        raise ValueError("must not be zero (use a run stage to wait)")
+    return v
+
+
+#: a vector that moves something (a move's velocity, a wiggle's amplitude): not all zero
+MotionVec3 = Annotated[Vec3, AfterValidator(_nonzero_vec)]
 Vec2 = tuple[float, float]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -497,15 +508,8 @@ class MoveStage(Strict):
 
     kind: Literal["move"]
     wall: Name
-    velocity: Vec3  # m/s
+    velocity: MotionVec3  # m/s
     duration: PositiveFloat  # s
-
-    @field_validator("velocity")
-    @classmethod
-    def _nonzero(cls, v):
-        if not any(v):
-            raise ValueError("must not be zero (use a run stage to wait)")
-        return v
 
 
 class WiggleStage(Strict):
@@ -521,16 +525,9 @@ class WiggleStage(Strict):
 
     kind: Literal["wiggle"]
     wall: Name
-    amplitude: Vec3  # m
+    amplitude: MotionVec3  # m
     period: PositiveFloat  # s per cycle
     duration: PositiveFloat  # s
-
-    @field_validator("amplitude")
-    @classmethod
-    def _nonzero(cls, v):
-        if not any(v):
-            raise ValueError("must not be zero (use a run stage to wait)")
-        return v
 
     @property
     def omega(self) -> float:
