@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 LGH := $(VENV)/bin/lgh
 OUT ?= runs
 
-.PHONY: test test-all demo bench engine test-tools venv clean golden
+.PHONY: test test-all demo bench engine test-tools venv clean golden warm-kernels kernel-variants
 
 venv: $(VENV)/.installed
 
@@ -55,13 +55,26 @@ test-tools:
 	  echo "engine: chromium is missing and this is not root: the report screenshot test will be skipped ('sudo apt-get install -y chromium' to run it)" >&2; \
 	fi
 
-# Unit tests plus small real-engine tests (serial, mpirun -np 2, a one-node Slurm).
-test: venv engine test-tools
+# Unit tests plus small real-engine tests (serial, mpirun -np 2, a one-node Slurm),
+# after compiling the reference solver's kernels they need in two processes at once.
+test: venv engine test-tools warm-kernels
 	$(PY) -m pytest -q
 
 # Everything, including the slow validation tier.
-test-all: venv engine test-tools
+test-all: venv engine test-tools warm-kernels
 	$(PY) -m pytest -q -m ""
+
+# The test suite's kernel variants (tests/kernel_variants.json) into numba's cache,
+# one process a core (at most two); a fresh clone otherwise compiles them one by one.
+warm-kernels: venv
+	$(PY) tests/warm_kernels.py
+
+# List the suite's kernel variants anew (after a change to the tests or the solver's
+# features): the whole suite, each warm-up recording its feature set.
+kernel-variants: venv engine test-tools
+	rm -f $(abspath $(OUT))/kernel-variants.log && mkdir -p $(OUT)
+	REFERENCE_SOLVER_VARIANT_LOG=$(abspath $(OUT))/kernel-variants.log $(PY) -m pytest -q
+	$(PY) tests/warm_kernels.py --record $(OUT)/kernel-variants.log
 
 # The main job: a small hopper discharge on both engines, with its report.
 demo: venv engine

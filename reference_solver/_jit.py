@@ -196,6 +196,46 @@ def drop_stale_cache(package: Path) -> bool:
 
 drop_stale_cache(Path(__file__).resolve().parent)
 
+
+def lock_cache_writes() -> bool:
+    """Make numba's cache writes one process at a time (an ``flock`` on a file in the
+    cache folder), so that processes compiling at once cannot mix their entries.
+
+    numba saves a compiled kernel by reading the kernel's index, taking the first free
+    data-file number, writing the index and then the data file, with no lock: two
+    processes saving two signatures of one kernel at the same moment (a sweep's points
+    or a batch array started together, ``tests/warm_kernels.py``'s workers) can both
+    take number n, and the index of one then names the other's machine code, which the
+    next run loads for the wrong argument types.  Each write itself is atomic (a
+    temporary file renamed), so reads need no lock.  False where numba's cache
+    internals are not as expected (the writes then stay as numba does them)."""
+    import fcntl
+
+    from numba.core import caching
+
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    save = getattr(cls, "save", None)
+    if save is None or not hasattr(cls, "_load_index"):
+        return False
+    if hasattr(save, "numba_save"):  # installed already
+        return True
+
+    def locked_save(self, key, data):
+        try:
+            fh = open(os.path.join(self._cache_path, "reference-solver-save.lock"), "a")
+        except OSError:  # a read-only folder: numba cannot save there either
+            return save(self, key, data)
+        with fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)  # released when fh closes
+            return save(self, key, data)
+
+    locked_save.numba_save = save
+    cls.save = locked_save
+    return True
+
+
+lock_cache_writes()
+
 FASTMATH = {"nsz"}
 
 JIT = dict(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")

@@ -51,6 +51,7 @@ from .motion import ROTATE, MeshMotion, move_meshes, moved_far, pack
 from .neighbor import (balanced_bounds, build_neighbor_list, cell_grid, count_touching,
                        learn_rates, rated_bounds, slab_rows, sort_by_cell,
                        transfer_pair_history, transfer_wall_history)
+from .variants import KernelFeatures, compile_kernels, record as record_variant
 from .pair import (boundary_particles, boundary_work, make_scratch, mono_values,
                    pair_forces_half, pair_forces_owner, per_chunk_zeros, reverse_list)
 from .walls import (CYLINDER, PLANE, bin_triangles, coplanar_neighbors,
@@ -1342,15 +1343,16 @@ class Simulation:
 
     # ------------------------------------------------------------------ compilation
     def _features(self):
-        """What decides which kernels a run compiles: their argument types (rolling
-        friction, cohesion, friction, strategy, one particle type, one size: the pair
-        kernels' ``pc`` and ``mono``) and which kernels it calls (walls, meshes, an outlet, the region mode:
-        a run in two regions a step compiles the two-region kernels in its warm-up)."""
-        return (self.ntypes, self._roll is not None, self._coh is not None, self.strategy, bool(self._pkind.size),
-                bool(self._tri.shape[0]), self._outlet[0] >= 0,
-                self._one_type_constants() is not None,
-                mono_values(self._radius, self._mass) is not None, self.step_regions == 1,
-                self._fric is not None)
+        """This run's kernel variant (:class:`variants.KernelFeatures`): the argument types
+        of its kernels (rolling friction, cohesion, friction, strategy, one particle type,
+        one size: the pair kernels' ``pc`` and ``mono``) and which kernels it calls (walls,
+        meshes, an outlet, the region mode: a run in two regions a step compiles the
+        two-region kernels in its warm-up)."""
+        return KernelFeatures(self.ntypes, self._roll is not None, self._coh is not None,
+                              self.strategy, bool(self._pkind.size), bool(self._tri.shape[0]),
+                              bool(self._outlet[0] >= 0), self._one_type_constants() is not None,
+                              mono_values(self._radius, self._mass) is not None,
+                              self.step_regions == 1, self._fric is not None)
 
     def _mixed_types(self):
         """Whether the particles have more than one type (the pair kernels then read
@@ -1359,44 +1361,12 @@ class Simulation:
 
     def _warmup(self):
         """Compile (or load from numba's cache) every kernel this scene needs, on a tiny
-        copy of it, so that compile time is reported apart (``compile_seconds``).
-        Done again whenever the scene gains a feature (e.g. a first mesh)."""
+        copy of it (:func:`variants.compile_kernels`), so that compile time is reported
+        apart (``compile_seconds``).  Done again whenever the scene gains a feature (e.g.
+        a first mesh)."""
         key = self._features()
         t0 = _time.perf_counter()
-        y, nu, e, mu, rmu, coh = self._material_args
-        c = 0.5 * (self.domain_lo + self.domain_hi)
-        s = 0.01 * float(np.min(self.domain_hi - self.domain_lo))
-        # A motionless tiny copy: no gravity, nothing touching, but a skin so large
-        # that every pair and wall element is a list candidate, so that every
-        # kernel of this feature set is called (compiled) without any physics.
-        w = Simulation(self.dt, np.zeros(3), self.domain_lo, self.domain_hi, 4.0 * s,
-                       y, nu, e, mu, rmu, threads=self.threads, strategy=self.strategy, cohesion=coh,
-                       overlap_fraction=1e9, one_region=self.step_regions == 1)
-        w._warm = True
-        w._pkind = self._pkind.copy()
-        w._paxis = self._paxis.copy()
-        w._pwtype = self._pwtype.copy()
-        w._pactive = np.ones_like(self._pactive)
-        w._pparam = self._pparam.copy()
-        for k in range(w._pkind.size):
-            a = int(w._paxis[k])
-            if w._pkind[k] == PLANE:
-                w._pparam[k] = [c[a] - 0.6 * s, 0.0, 0.0]
-            else:
-                w._pparam[k] = [0.65 * s, c[(a + 1) % 3] + 0.1 * s, c[(a + 2) % 3]]
-        if self._tri.shape[0]:
-            h = -0.6 * s
-            w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
-        if self._outlet[0] >= 0:
-            w._outlet = np.array([2.0, self.domain_lo[2], -1.0])
-        one_type, one_size = key[7], key[8]  # as the scene's, so the same kernel variant
-        w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),
-                        [0.5 * s, 0.5 * s if one_size else 0.4 * s], [1000.0, 1000.0],
-                        [0, 0] if one_type else [0, 1])
-        try:
-            w.run(2)
-            w.kinetic_energy()
-        finally:
-            numba.set_num_threads(self.threads)
+        compile_kernels(key, self.threads)
+        record_variant(key)
         _WARM_FEATURES.add(key)
         self.compile_seconds += _time.perf_counter() - t0
