@@ -56,7 +56,7 @@ test-tools:
 	fi
 
 # Unit tests plus small real-engine tests (serial, mpirun -np 2, a one-node Slurm),
-# after compiling the reference solver's kernels they need in two processes at once.
+# after compiling the reference solver's kernels they need, one process a core at once.
 test: venv engine test-tools warm-kernels
 	$(PY) -m pytest -q
 
@@ -65,7 +65,7 @@ test-all: venv engine test-tools warm-kernels
 	$(PY) -m pytest -q -m ""
 
 # The test suite's kernel variants (tests/kernel_variants.json) into numba's cache,
-# one process a core (at most two); a fresh clone otherwise compiles them one by one.
+# one process a core (at most 8); a fresh clone otherwise compiles them one by one.
 warm-kernels: venv
 	$(PY) tests/warm_kernels.py
 

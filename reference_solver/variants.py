@@ -73,7 +73,10 @@ def compile_kernels(features: KernelFeatures, threads: int = 1) -> None:
         w.add_cylinder("z", [0.0, 0.0], 3.0 * s, 0)
     if f.meshes:
         h = -0.6 * s
-        w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
+        mesh = w.add_mesh(np.array([[c + [-s, -s, h], c + [2 * s, -s, h], c + [-s, 2 * s, h]]]), 0)
+        # a motion too (a nanometre a second), or a moving scene would first call the
+        # mesh motion's kernels in its loop (a static one calls the same step kernels)
+        w.set_mesh_velocity(mesh, [1e-9, 0.0, 0.0])
     if f.outlet:
         w.set_outlet(lo[2], -1)
     w.add_particles([c, c + [1.1 * s, 0, 0]], np.zeros((2, 3)), np.zeros((2, 3)),

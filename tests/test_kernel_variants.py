@@ -53,8 +53,9 @@ def test_processes_saving_at_once_keep_every_kernel_their_own(tmp_path, locked, 
         assert jit.lock_cache_writes()  # installed once: installing again changes nothing
         assert caching.IndexDataCacheFile.save is locked_save
     else:
-        # 2 x 150 saves at once lost or mixed entries in every trial run (tens of them);
-        # if this ever sees none, the race is gone from numba and the lock not needed
+        # 2 x 150 saves at once, five trials (session 37): 16-33 entries lost and 5-15
+        # naming the other process's data, every time; if this ever sees none, the race
+        # is gone from numba (or too rare to show here) and the lock may be dropped
         assert wrong
 
 
@@ -86,3 +87,49 @@ def test_a_warm_up_records_its_feature_set(tmp_path):
     variants.record(f, environ={})  # not asked for: nothing written
     rows = [KernelFeatures(**json.loads(line)) for line in log.read_text().splitlines()]
     assert rows == [f, f._replace(strategy="owner")]
+
+
+_LOOP_LOADS_NOTHING = r"""
+import sys
+sys.path.insert(0, {tests!r})
+import importlib
+from numba.core.registry import CPUDispatcher
+import test_reference_core as t
+
+MODULES = [importlib.import_module("reference_solver." + m) for m in (
+    "contact", "finish", "integrate", "motion", "neighbor", "pair", "stepper", "sync", "walls")]
+
+def loaded():
+    return {{(m.__name__, n): len(d.overloads) for m in MODULES
+             for n, d in vars(m).items() if isinstance(d, CPUDispatcher)}}
+
+if {scene!r} == "polydisperse bed":
+    sim = t.load_bed(strategy="owner")
+elif {scene!r} == "turning drum":
+    sim, drum, _ = t.turning_drum("pair")
+    sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.2)
+else:
+    sim = t.two_body(mu=0.0, strategy="pair")
+sim.run(0)  # the warm-up (and the setup)
+before = loaded()
+sim.run(400)
+grown = sorted(f"{{m}}.{{n}}" for (m, n), k in loaded().items() if k > before.get((m, n), 0))
+print("compile_seconds", sim.compile_seconds, "loaded in the loop:", grown)
+assert not grown, grown
+"""
+
+
+@pytest.mark.parametrize("scene", ["polydisperse bed", "turning drum", "frictionless pair"])
+def test_a_run_s_loop_loads_no_kernel_its_warm_up_did_not(scene, tmp_path):
+    # compile time is reported apart (compile_seconds), from the warm-up's tiny copy of the
+    # scene (variants.compile_kernels): in a fresh process, a kernel first called (compiled,
+    # or loaded from numba's cache) in the run itself would put that time in the loop
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = _LOOP_LOADS_NOTHING.format(tests=str(Path(__file__).parent), scene=scene)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=600, env={**__import__("os").environ, "NUMBA_NUM_THREADS": "1"})
+    print(proc.stdout, proc.stderr[-3000:])
+    assert proc.returncode == 0, proc.stderr[-3000:]

@@ -1,14 +1,17 @@
 """Compile the test suite's kernel variants ahead, in several processes (``make test``).
 
 A fresh clone has no numba cache, and the suite's reference-solver tests then spent
-about 11 of their 18-20 minutes compiling (session 37, the project's 2-vCPU VM: 74
-kernel compiles, 24 variants of the step kernel at 12-50 s each), one compile at a
-time, on one core.  The variants a run compiles are named by its feature set
-(``reference_solver.variants.KernelFeatures``); the suite's are listed in
-``tests/kernel_variants.json``.  This script compiles them in ``--jobs`` processes
-at once (default: one a core, at most two), each its share, into numba's cache,
-where the tests then find them.  A variant missing from the list only costs its
-compile inside the suite again, as before; the list is written anew by::
+about 10 of their 17-19 minutes compiling, one compile at a time, on one core
+(session 37, the project's 2-vCPU VM: 74 kernel compiles in 664 s, 24 variants of
+the step kernel at 12-65 s each).  The variants a run compiles are named by its
+feature set (``reference_solver.variants.KernelFeatures``); the suite's are listed
+in ``tests/kernel_variants.json``.  This script compiles them in ``--jobs``
+processes at once (default: one a core the process may use, at most 8), each its
+share, into numba's cache, where the tests then find them: on that VM 655 s of
+compiling took 338 s in two processes (1.94x; about 30 s of it is each process
+compiling the helpers every variant shares), 3 s with the cache warm.  A variant
+missing from the list only costs its compile inside the suite again, as before;
+the list is written anew by::
 
     make kernel-variants   # runs the suite with REFERENCE_SOLVER_VARIANT_LOG set, then --record
 
@@ -110,7 +113,7 @@ def record(log):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--jobs", type=int, default=min(8, len(os.sched_getaffinity(0))))
     ap.add_argument("--record", metavar="LOG")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
