@@ -189,10 +189,6 @@ class Simulation:
         if not self.overlap_fraction > 0.0:
             raise ValueError("overlap_fraction: must be > 0")
 
-        self._material_args = (np.array(youngs, dtype=float), np.array(poisson, dtype=float),
-                               np.array(restitution, dtype=float), np.array(friction, dtype=float),
-                               None if rolling_friction is None else np.array(rolling_friction, dtype=float),
-                               None if cohesion is None else np.array(cohesion, dtype=float))
         self.table = pair_table(youngs, poisson, restitution, friction, rolling_friction, cohesion)
         self.ntypes = self.table.shape[0]
         self._roll = None if rolling_friction is None else np.ascontiguousarray(

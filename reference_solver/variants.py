@@ -4,11 +4,11 @@ numba compiles a kernel once for every tuple of argument *types*, and the solver
 passes ``None`` for what a scene lacks (rolling friction, cohesion, friction, a
 moving mesh; one particle type or several, one size or several) so that a kernel
 holds no code path the scene does not need.  Each such tuple is a variant of its
-own: the step kernel (``stepper.one_region``) took 12-50 s to compile cold on the
+own: the step kernel (``stepper.one_region``) took 12-65 s to compile cold on the
 project's 2-vCPU VM, a variant, with its callees.  :class:`KernelFeatures` names
 the features that pick a run's variants (``Simulation._features``), and
 :func:`compile_kernels` compiles (or loads from numba's cache) a feature set's
-kernels on a tiny motionless scene of its own, which is also what a run's warm-up
+kernels on a tiny scene of its own at rest, which is also what a run's warm-up
 does (``Simulation._warmup``), so that compile time is reported apart.
 
 Where ``REFERENCE_SOLVER_VARIANT_LOG`` names a file, every warm-up appends its
@@ -48,9 +48,10 @@ class KernelFeatures(NamedTuple):
 def compile_kernels(features: KernelFeatures, threads: int = 1) -> None:
     """Compile, or load from numba's cache, every kernel of ``features``' variant.
 
-    Runs two steps of a tiny motionless copy: no gravity, nothing touching, but a
-    skin so large that every pair and wall element is a list candidate, so that
-    every kernel of the feature set is called (compiled) without any physics.
+    Runs two steps of a tiny scene at rest (its mesh, if any, creeping at a nanometre a
+    second): no gravity, nothing touching, but a skin so large that every pair and wall
+    element is a list candidate, so that every kernel of the feature set is called
+    (compiled) without any physics.
     Threads do not change a variant (they are run-time data); ``threads`` is the
     number numba is left set to."""
     from .sim import Simulation

@@ -10,6 +10,23 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ROOT / "cases"
 TEST_CASES = ROOT / "tests" / "cases"
+#: the reference solver's modules that hold numba kernels
+KERNEL_MODULES = ("contact", "finish", "integrate", "motion", "neighbor", "pair", "stepper", "sync",
+                  "walls")
+
+
+def kernel_dispatchers():
+    """``(module name, function name, dispatcher)`` of every numba kernel the reference
+    solver defines (each once: under the module that defines it, not those importing it)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    for name in KERNEL_MODULES:
+        module = importlib.import_module("reference_solver." + name)
+        for fn_name, fn in vars(module).items():
+            if isinstance(fn, CPUDispatcher) and fn.__module__ == module.__name__:
+                yield name, fn_name, fn
 
 
 def lgh_command() -> list[str]:

@@ -3,6 +3,10 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -92,16 +96,11 @@ def test_a_warm_up_records_its_feature_set(tmp_path):
 _LOOP_LOADS_NOTHING = r"""
 import sys
 sys.path.insert(0, {tests!r})
-import importlib
-from numba.core.registry import CPUDispatcher
 import test_reference_core as t
-
-MODULES = [importlib.import_module("reference_solver." + m) for m in (
-    "contact", "finish", "integrate", "motion", "neighbor", "pair", "stepper", "sync", "walls")]
+from helpers import kernel_dispatchers
 
 def loaded():
-    return {{(m.__name__, n): len(d.overloads) for m in MODULES
-             for n, d in vars(m).items() if isinstance(d, CPUDispatcher)}}
+    return {{(m, n): len(d.overloads) for m, n, d in kernel_dispatchers()}}
 
 if {scene!r} == "polydisperse bed":
     sim = t.load_bed(strategy="owner")
@@ -120,16 +119,12 @@ assert not grown, grown
 
 
 @pytest.mark.parametrize("scene", ["polydisperse bed", "turning drum", "frictionless pair"])
-def test_a_run_s_loop_loads_no_kernel_its_warm_up_did_not(scene, tmp_path):
+def test_a_run_s_loop_loads_no_kernel_its_warm_up_did_not(scene):
     # compile time is reported apart (compile_seconds), from the warm-up's tiny copy of the
     # scene (variants.compile_kernels): in a fresh process, a kernel first called (compiled,
     # or loaded from numba's cache) in the run itself would put that time in the loop
-    import subprocess
-    import sys
-    from pathlib import Path
-
     script = _LOOP_LOADS_NOTHING.format(tests=str(Path(__file__).parent), scene=scene)
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=600, env={**__import__("os").environ, "NUMBA_NUM_THREADS": "1"})
+                          timeout=600, env={**os.environ, "NUMBA_NUM_THREADS": "1"})
     print(proc.stdout, proc.stderr[-3000:])
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -1349,10 +1349,9 @@ def test_each_kernel_compiles_once_a_signature():
     # most kernels two to six times over, for nothing (reference_solver/_jit.py).  This
     # fails if any such twin comes back (two signatures of one kernel that differ only
     # by literals or the index's sign), on both strategies' one- and two-region paths.
-    import importlib
-
     from numba.core import types
-    from numba.core.registry import CPUDispatcher
+
+    from helpers import kernel_dispatchers
 
     for strategy in ("owner", "pair"):
         for chunks in ((1, 8) if TWO_THREADS else (1,)):
@@ -1363,19 +1362,14 @@ def test_each_kernel_compiles_once_a_signature():
         sim.set_mesh_rotation(drum, [0, 0, 0], [0, 1, 0], 0.2)
         sim.run(400)
     twins = []
-    for name in ("contact", "finish", "integrate", "motion", "neighbor", "pair", "stepper", "sync",
-                 "walls"):
-        module = importlib.import_module("reference_solver." + name)
-        for fn_name, fn in vars(module).items():
-            if not isinstance(fn, CPUDispatcher) or fn.__module__ != module.__name__:
-                continue
-            seen = {}
-            for sig in fn.signatures:
-                plain = tuple(types.int64 if t == types.uint64 else types.unliteral(t)
-                              for t in sig)
-                if plain in seen:
-                    twins.append(f"{name}.{fn_name}: {seen[plain]} and {sig}")
-                seen[plain] = sig
+    for name, fn_name, fn in kernel_dispatchers():
+        seen = {}
+        for sig in fn.signatures:
+            plain = tuple(types.int64 if t == types.uint64 else types.unliteral(t)
+                          for t in sig)
+            if plain in seen:
+                twins.append(f"{name}.{fn_name}: {seen[plain]} and {sig}")
+            seen[plain] = sig
     assert not twins, twins
 
 
