@@ -50,8 +50,8 @@ def test_processes_saving_at_once_keep_every_kernel_their_own(tmp_path, locked, 
         p.join(60)
         assert p.exitcode == 0
     files = caching.IndexDataCacheFile(str(tmp_path), "kernel", "stamp")
-    wrong = [(k, files.load(k)) for who in "ab" for i in range(count)
-             for k in [f"{who}-{i}"] if files.load(k) != (who, i)]
+    loads = {(who, i): files.load(f"{who}-{i}") for who in "ab" for i in range(count)}
+    wrong = [(key, got) for key, got in loads.items() if got != key]
     if locked:
         assert not wrong, wrong[:5]
         assert jit.lock_cache_writes()  # installed once: installing again changes nothing
