@@ -1,8 +1,8 @@
 """A run directory has one writer: a second run of the same scene into the same folder,
 started while the first still runs, is refused and names the first; it wipes nothing.
 And it says how its run ended: an interrupted run is recorded as failed, on either
-engine and under ``lgh compare --jobs`` too; one whose process was killed outright is
-shown as interrupted by ``lgh status``."""
+engine and under ``lgh compare --jobs`` too, where lgh records a run whose own process
+was killed; one whose process was killed outright is shown as interrupted by ``lgh status``."""
 from __future__ import annotations
 
 import json
@@ -140,8 +140,53 @@ def test_an_interrupted_run_is_recorded_as_failed(jobs, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "lgh: interrupted; the run is recorded as failed", err
-    metas = [json.loads((d / "run.json").read_text()) for d in sorted(out.iterdir()) if d.is_dir()]
+    metas = {d.name: json.loads((d / "run.json").read_text()) for d in sorted(out.iterdir()) if d.is_dir()}
     assert len(metas) == want  # nothing started after the interrupt
-    for meta in metas:
-        assert meta["status"] == "failed", (meta["status"], meta.get("error"), err[-4000:])
-        assert meta["error"].startswith("interrupted by the user"), meta["error"]
+    for name, meta in metas.items():
+        assert meta["status"] == "failed", (name, meta["status"], meta.get("error"), err[-4000:])
+        assert meta["error"].startswith("interrupted by the user"), (name, meta["error"])
+
+
+@pytest.mark.liggghts
+def test_a_run_whose_process_is_killed_under_compare_jobs_is_recorded_as_failed(tmp_path):
+    # a run's own process killed outright (the kernel's out-of-memory killer, a kill -9)
+    # records nothing: lgh compare --jobs records it as failed, with how its process ended,
+    # says so at once, starts no further run; an interrupt then ends the run under way
+    case = tmp_path / "endless.toml"
+    data = endless_hopper()
+    data["measure"]["dump_interval"] = 0.005  # s: a dump every ~430 steps
+    case.write_text(to_toml(data))
+    out = tmp_path / "out"
+    proc = subprocess.Popen(lgh_command() + ["compare", str(case), "--seeds", "1,2", "--jobs", "2",
+                                             "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+    def dirs():
+        found = sorted(d for d in (out / "runs").glob("*") if d.is_dir()) if (out / "runs").is_dir() else []
+        return found if len(found) == 2 else []
+
+    try:
+        _wait_stepping(dirs, proc)
+        ref = next(d for d in dirs() if "-reference-" in d.name)
+        pid = int(lock_path(ref).read_text().split()[1])  # the claim names the run's process
+        assert pid != proc.pid
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 60  # lgh hears of it within its next wait (< 1 s here)
+        while json.loads((ref / "run.json").read_text())["status"] == "running":
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        said, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    lost = "its process ended (killed by SIGKILL) before it recorded the run"
+    meta = json.loads((ref / "run.json").read_text())
+    assert (meta["status"], meta["error"]) == ("failed", lost), meta
+    assert f"seed 1 reference: {lost}" in said.splitlines(), said
+    assert proc.returncode == 130, err
+    assert len(dirs()) == 2  # no seed-2 run started
+    other = json.loads(next(d for d in dirs() if d != ref).joinpath("run.json").read_text())
+    assert other["status"] == "failed" and other["error"].startswith("interrupted by the user"), other

@@ -50,7 +50,8 @@ import pandas as pd
 from .errors import LghError, SceneError
 from .result import Result, write_csv_atomic
 from .scene import Scene, load_scene, scene_from_dict
-from .sweep import Point, Sweep, liggghts_settings, reference_settings, run_local, with_seed
+from .runs import liggghts_settings, reference_settings
+from .sweep import Point, Sweep, run_local, with_seed
 
 ENGINES = ("liggghts", "reference")
 DEFAULT_KNOBS = {

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -19,10 +21,10 @@ import pandas as pd
 from .analysis import open_time, steady_rate
 from .errors import LghError
 from .htmlpage import markdown_to_html, page
-from .locks import claimed
+from .locks import claimed, holder
 from .plots import comparison_plot, discharge_plot, thermo_plot, timings_plot
 from .result import Result, write_csv_atomic
-from .runs import reused_line, run_scene
+from .runs import engine_settings, mark_failed, reused_line, run_dir_for, run_scene
 from .scene import Scene
 
 
@@ -115,7 +117,9 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
     Ctrl-C or SIGTERM reaches every run under way (each is recorded as failed, as a run
     one at a time is) and nothing more starts.  A run that cannot start (its run
     directory held by another process, say) stops the study once the runs under way
-    have ended; finished runs are kept, and a rerun skips them."""
+    have ended; finished runs are kept, and a rerun skips them.  A run whose process
+    ended without recording it (killed, out of memory, or not ended a minute after an
+    interrupt) is recorded as failed here, with what became of its process."""
     import multiprocessing
     from multiprocessing.connection import wait
 
@@ -125,41 +129,76 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
         while live or (todo and stop is None):
             while todo and stop is None and len(live) < jobs:
                 i, engine, sc = todo.pop(0)
+                settings = engine_settings(engine, **{k: v for k, v in kw[engine].items()
+                                                      if k in ("np", "threads", "strategy")})
                 recv, send = ctx.Pipe(duplex=False)
                 proc = ctx.Process(target=_one_run, args=(send, sc, engine, out, kw[engine], jobs))
                 proc.start()
                 send.close()
-                live[recv] = (proc, i, engine, sc)
+                live[recv] = (proc, i, engine, sc, run_dir_for(sc, settings, out)[0])
             for conn in wait(list(live)):
-                proc, i, engine, sc = live.pop(conn)
-                try:
-                    run_dir, skipped, error = conn.recv()
-                except EOFError:  # it died before it could say
-                    run_dir, skipped, error = None, False, f"its process ended ({proc.exitcode})"
-                proc.join()
-                if error:
-                    stop = stop or LghError(f"seed {sc.numerics.seed} {engine}: {error}")
+                proc, i, engine, sc, run_dir = live.pop(conn)
+                name = f"seed {sc.numerics.seed} {engine}"
+                run_dir_said, skipped, error = _hear(conn, proc, run_dir)
+                if error:  # said now: the study ends only when the runs under way have
+                    print(f"{name}: {error}", flush=True)
+                    stop = stop or LghError(f"{name}: {error}")
                     continue
-                res = Result.read(run_dir)
+                res = Result.read(run_dir_said)
                 res.meta["skipped"] = skipped
                 rate = _rate_or_none(res)
                 what = (f"{rate * 1e3:.2f} g/s" if rate is not None
                         else res.meta["status"] if not res.ok
                         else "no steady rate" if sc.measure.outlet is not None else "ok")
                 when = "kept from before" if skipped else f"{res.meta.get('wall_s') or 0:.1f} s"
-                print(f"seed {sc.numerics.seed} {engine}: {what} ({when})", flush=True)
+                print(f"{name}: {what} ({when})", flush=True)
                 yield i, engine, res
     except BaseException:
         for proc, *_ in live.values():  # each records its run as failed, then ends
             if proc.is_alive():
                 os.kill(proc.pid, signal.SIGINT)
-        for proc, *_ in live.values():
-            proc.join(60)
-            if proc.is_alive():
+        deadline = time.monotonic() + _GRACE_S
+        for conn, (proc, _, engine, sc, run_dir) in live.items():
+            proc.join(max(0.0, deadline - time.monotonic()))
+            hung = proc.is_alive()
+            if hung:
                 proc.kill()
+            _, _, error = _hear(conn, proc, run_dir, "interrupted by the user", hung=hung)
+            if error != _INTERRUPTED:  # not the run's own word that it recorded its end
+                print(f"lgh: seed {sc.numerics.seed} {engine}: {error}", file=sys.stderr, flush=True)
         raise
     if stop is not None:
         raise stop
+
+
+#: what a run of lgh compare --jobs says when an interrupt ended it and it recorded that
+_INTERRUPTED = "interrupted; the run is recorded as failed"
+#: seconds the runs under way have, after an interrupt, to record their end
+_GRACE_S = 60.0
+
+
+def _hear(conn, proc, run_dir: Path, why: str | None = None, *, hung: bool = False) -> tuple:
+    """(run_dir, skipped, error) that the run's process said, once it has ended; where it
+    said nothing (it was killed: ``hung``, by lgh after an interrupt) or its run is still
+    "running" in run.json and no process holds it, the run is recorded as failed, the
+    error saying how its process ended (after ``why``, an interrupt)."""
+    try:
+        said = conn.recv() if conn.poll() else None
+    except (EOFError, OSError):  # it died before it could say
+        said = None
+    proc.join()
+    if said is None:
+        code = proc.exitcode
+        how = (f"had not ended {_GRACE_S:.0f} s later and was killed" if hung
+               else f"ended (killed by {signal.Signals(-code).name})" if code is not None and code < 0
+               else f"ended (exit code {code})")
+        said = (None, False, (f"{why}; " if why else "") + f"its process {how} before it recorded the run")
+    if said[2] and holder(run_dir) is None:  # a claim refused leaves another's run alone
+        lost = ("interrupted by the user; its process ended without recording it"
+                if said[2] == _INTERRUPTED else said[2])
+        if mark_failed(run_dir, lost):
+            said = (*said[:2], lost)
+    return said
 
 
 def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
@@ -181,7 +220,7 @@ def _one_run(send, scene, engine: str, out: Path, kw: dict, jobs: int) -> None:
         res = run_scene(scene, engine, out=out, progress=False, side_by_side=jobs, **kw)
         said = (res.meta["run_dir"], bool(res.meta.get("skipped")), None)
     except KeyboardInterrupt:
-        said = (None, False, "interrupted; the run is recorded as failed")
+        said = (None, False, _INTERRUPTED)
     except Exception as err:  # noqa: BLE001 -- whatever it was, the study must hear of it
         said = (None, False, str(err) if isinstance(err, LghError) else f"{type(err).__name__}: {err}")
     try:

@@ -247,7 +247,8 @@ def critical_speed(speeds, fill_ratios, threshold: float = DEFAULT_THRESHOLD) ->
 # ------------------------------------------------------------------ the study
 def sweep_points(scene: Scene, speeds, engines, threads: int = 1):
     """Sweep points (wrapper.sweep.Point) for every speed x engine, the die saves added."""
-    from .sweep import Point, liggghts_settings
+    from .runs import liggghts_settings
+    from .sweep import Point
 
     base = with_die_saves(scene)
     points = []

@@ -39,6 +39,26 @@ DECK_WARNINGS = {
 }
 
 
+def liggghts_settings(np: int) -> dict:
+    """Engine settings of a LIGGGHTS run on ``np`` ranks (part of the run's hash)."""
+    return {"engine": "liggghts", "np": int(np)}
+
+
+def reference_settings(threads: int = 1, strategy: str = "owner") -> dict:
+    """Engine settings of a reference-solver run (part of the run's hash)."""
+    return {"engine": "reference", "threads": int(threads), "strategy": strategy}
+
+
+def engine_settings(engine: str, *, np: int = 1, threads: int = 1, strategy: str = "owner") -> dict:
+    """The settings of a run of ``engine`` that :func:`run_scene` hashes (np for LIGGGHTS,
+    threads and strategy for the reference solver)."""
+    if engine == "liggghts":
+        return liggghts_settings(np)
+    if engine == "reference":
+        return reference_settings(threads, strategy)
+    raise LghError(f"unknown engine '{engine}': use liggghts or reference")
+
+
 def run_dir_for(scene: Scene, engine_settings: dict, out: Path) -> tuple[Path, str]:
     h = scene.case_hash(engine_settings)
     return Path(out) / f"{scene.name}-{engine_settings['engine']}-{h}", h
@@ -109,12 +129,7 @@ def run_scene(scene: Scene, engine: str = "liggghts", *, out: Path = Path("runs"
     ``side_by_side`` > 1 records in run.json that the run shared the machine with
     that many runs in all (``lgh compare --jobs``): its speed is no measurement.
     """
-    if engine == "liggghts":
-        settings = {"engine": "liggghts", "np": int(np)}
-    elif engine == "reference":
-        settings = {"engine": "reference", "threads": int(threads), "strategy": strategy}
-    else:
-        raise LghError(f"unknown engine '{engine}': use liggghts or reference")
+    settings = engine_settings(engine, np=np, threads=threads, strategy=strategy)
     run_dir, case_hash = run_dir_for(scene, settings, out)
     with claimed(run_dir, what="this run"):  # no second process wipes it while it runs
         if not force:
@@ -151,23 +166,32 @@ def _run_scene_here(scene: Scene, engine: str, settings: dict, out: Path, *, np:
                                    progress=progress, expect_done=True,
                                    expect_discharge=scene.measure.outlet is not None,
                                    mpi_args=mpi_args)
+        # inside the try: an interrupt while the finished run's tables are written (run.json
+        # last) left it "running" for good
+        result.write(run_dir)
     except KeyboardInterrupt:
-        _record_interrupt(run_dir, meta)
+        # one that came before the engine's own handling of it (writing the deck, the
+        # solver's set-up) or after it (writing the tables): as the engines' handlers do
+        mark_failed(run_dir, "interrupted by the user", meta=dict(meta, exit_code=1))
         raise
-    result.write(run_dir)
     return result
 
 
-def _record_interrupt(run_dir: Path, meta: dict) -> None:
-    """An interrupt that came before the engine's own handling of it (writing the deck, the
-    solver's set-up): run.json, still "running", says failed, as the engines' handlers do."""
+def mark_failed(run_dir: Path, error: str, *, meta: dict | None = None) -> bool:
+    """Record as failed, with ``error``, a run whose run.json still says "running" when
+    whatever ran it has ended without recording it (interrupted before or after its engine,
+    or its process killed); ``meta`` adds to what run.json holds.  True when it wrote;
+    a run that recorded its own end is left as it is."""
+    path = Path(run_dir) / "run.json"
     try:
-        now = json.loads((run_dir / "run.json").read_text())
+        now = json.loads(path.read_text())
     except (OSError, ValueError):
-        now = {}
-    if now.get("status", "running") == "running":
-        write_json_atomic(dict(meta, status="failed", error="interrupted by the user",
-                               exit_code=1, finished=now_iso()), run_dir / "run.json")
+        return False
+    if now.get("status") != "running":
+        return False
+    write_json_atomic({**now, **(meta or {}), "status": "failed", "error": error,
+                       "finished": now_iso()}, path)
+    return True
 
 
 def run_deck(deck_path: Path, *, out: Path = Path("runs"), np: int = 1, force: bool = False,
@@ -209,10 +233,14 @@ def _run_deck_here(deck_path: Path, run_dir: Path, case_hash: str, name: str, *,
             "deck": str(deck_path), "status": "running", "started": now_iso(), "timestep": dt,
             "settings": {"engine": "liggghts", "np": np}}
     write_json_atomic(meta, run_dir / "run.json")
-    result = _run_liggghts(run_dir, deck_path.name, np=np, timeout=timeout, meta=meta, dt=dt,
-                           planned_steps=_deck_planned_steps(text), progress=progress,
-                           expect_done=False, expect_discharge=False)
-    result.write(run_dir)
+    try:
+        result = _run_liggghts(run_dir, deck_path.name, np=np, timeout=timeout, meta=meta, dt=dt,
+                               planned_steps=_deck_planned_steps(text), progress=progress,
+                               expect_done=False, expect_discharge=False)
+        result.write(run_dir)
+    except KeyboardInterrupt:  # as _run_scene_here
+        mark_failed(run_dir, "interrupted by the user", meta=dict(meta, exit_code=1))
+        raise
     return result
 
 

@@ -28,7 +28,8 @@ import pandas as pd
 from .errors import LghError, SceneError
 from .result import Result, write_csv_atomic
 from .scene import Scene, load_scene
-from .sweep import Point, Sweep, liggghts_settings, reference_settings, run_local
+from .runs import liggghts_settings, reference_settings
+from .sweep import Point, Sweep, run_local
 
 ENGINES = ("liggghts", "reference")
 CSV_COLUMNS = ["case", "engine", "expected", "outcome", "passed", "checked", "figures", "message",

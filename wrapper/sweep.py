@@ -29,7 +29,7 @@ import pandas as pd
 from .errors import Interrupted, LghError
 from .launch import now_iso
 from .result import write_csv_atomic, write_json_atomic
-from .runs import finished_ok, run_dir_for, run_scene
+from .runs import finished_ok, liggghts_settings, mark_failed, run_dir_for, run_scene
 from .scene import FillStage, Scene, scene_from_dict
 
 SUMMARY_NAME = "sweep.csv"
@@ -56,16 +56,6 @@ class Point:
     def locate(self, out: Path) -> tuple[Path, str]:
         """(run directory, case hash) under ``out``: the same as run_scene's."""
         return run_dir_for(self.scene, self.settings, out)
-
-
-def liggghts_settings(np: int) -> dict:
-    """Engine settings of a LIGGGHTS run on ``np`` ranks (what run_scene hashes)."""
-    return {"engine": "liggghts", "np": int(np)}
-
-
-def reference_settings(threads: int = 1, strategy: str = "owner") -> dict:
-    """Engine settings of a reference-solver run (what run_scene hashes)."""
-    return {"engine": "reference", "threads": int(threads), "strategy": strategy}
 
 
 def with_seed(scene: Scene, seed: int) -> Scene:
@@ -185,18 +175,6 @@ def refresh_summary(sweep_dir: Path) -> tuple[Path, list[Outcome]]:
     return write_summary(outcomes, sweep_dir), outcomes
 
 
-def _mark_failed(run_dir: Path, error: str) -> None:
-    """A point that failed before its engine could record anything: say so in run.json."""
-    path = Path(run_dir) / "run.json"
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return
-    if meta.get("status") == "running":
-        meta.update(status="failed", error=error, finished=now_iso())
-        write_json_atomic(meta, path)
-
-
 def run_local(sweep: Sweep, *, mpi_args: tuple[str, ...] = (), timeout: float | None = None,
               force: bool = False, progress: bool | None = None,
               on_point: Callable[[int, Outcome], None] | None = None) -> list[Outcome]:
@@ -253,9 +231,9 @@ def _run_point(sweep: Sweep, i: int, outcome: Outcome, *, mpi_args: tuple[str, .
             outcome.job_id = None
         except KeyboardInterrupt:
             outcome.status, outcome.error = "failed", "interrupted by the user (killed)"
-            _mark_failed(run_dir, outcome.error)
+            mark_failed(run_dir, outcome.error)
             raise Interrupted("the run is recorded as failed") from None
         except Exception as err:  # noqa: BLE001 - any cause is recorded; the sweep goes on
             outcome.status = "failed"
             outcome.error = str(err) if isinstance(err, LghError) else f"{type(err).__name__}: {err}"
-            _mark_failed(run_dir, outcome.error)
+            mark_failed(run_dir, outcome.error)
