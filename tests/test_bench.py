@@ -196,3 +196,17 @@ def test_a_bench_killed_alone_leaves_no_point_running():
     finally:
         if parent.poll() is None:
             os.killpg(parent.pid, signal.SIGKILL)
+
+
+def test_a_point_killed_outright_says_how_it_ended():
+    # the out-of-memory killer's SIGKILL leaves no error line of the run's own and an empty
+    # stderr: bench.csv said status failed with a blank error; now it names the signal
+    import sys
+
+    from wrapper.bench import measured, point_error
+
+    proc = measured([sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"])
+    assert "LGH_EXIT -9" in proc.stdout.splitlines(), proc.stdout
+    assert point_error(proc) == "lgh run killed by SIGKILL (as the kernel's out-of-memory killer kills)"
+    proc = measured([sys.executable, "-c", "import sys; sys.exit('lgh: no such case')"])
+    assert point_error(proc) == "lgh run exit code 1: lgh: no such case"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -49,12 +50,14 @@ MEM_WRAPPER = ("import ctypes, resource, subprocess, sys\n"
                "        pass\n"
                "p = subprocess.run(sys.argv[1:], preexec_fn=die_with_parent)\n"
                "print('LGH_MAXRSS_KB', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+               "print('LGH_EXIT', p.returncode)\n"
                "sys.exit(p.returncode)")
 
 
 def measured(cmd: list[str]) -> subprocess.CompletedProcess:
-    """Run ``cmd`` in a point's process (MEM_WRAPPER): its output, exit code and a line
-    ``LGH_MAXRSS_KB n`` with its peak memory."""
+    """Run ``cmd`` in a point's process (MEM_WRAPPER): its output, exit code, a line
+    ``LGH_MAXRSS_KB n`` with its peak memory and a line ``LGH_EXIT n`` with its exit
+    status (negative: the signal that killed it)."""
     return subprocess.run([sys.executable, "-c", MEM_WRAPPER, *cmd], capture_output=True,
                           text=True, preexec_fn=die_with_parent)
 
@@ -142,9 +145,7 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
     run_dirs = [Path(line) for line in proc.stdout.splitlines() if line.startswith(str(out))]
     meta = json.loads((run_dirs[-1] / "run.json").read_text()) if run_dirs else {}
     status = meta.get("status", "failed")
-    # the engine's stderr stands in for a missing error line only where the run failed:
-    # a finished run's stderr holds its warnings (printed by lgh run), no error
-    error = meta.get("error") or ("" if status == "ok" else proc.stderr.strip()[-300:])
+    error = meta.get("error") or ("" if status == "ok" else point_error(proc))
     return {"status": status, "error": error,
             "loop_s": meta.get("loop_s"), "wall_s": meta.get("wall_s"), "compile_s": meta.get("compile_s", 0.0),
             "steps": meta.get("steps"), "steal_pct": stolen,
@@ -152,6 +153,19 @@ def run_point(case: Path, engine: str, workers: int, strategy: str, out: Path) -
             "boundary_share": (meta.get("parallel") or {}).get("boundary_share"),
             "peak_rss_mb": rss / 1024 if rss else None,
             "run_dir": str(run_dirs[-1]) if run_dirs else None, "warnings": run_warnings(meta)}
+
+
+def point_error(proc: subprocess.CompletedProcess) -> str:
+    """Why a point whose run recorded no error failed: how its ``lgh run`` ended (a signal:
+    the out-of-memory killer's is SIGKILL, and leaves no line of its own), then the end of
+    its stderr.  Only where the run failed: a finished run's stderr holds its warnings."""
+    code = next((int(line.split()[1]) for line in proc.stdout.splitlines()
+                 if line.startswith("LGH_EXIT ")), proc.returncode)
+    how = (f"lgh run killed by {signal.Signals(-code).name}"
+           + (" (as the kernel's out-of-memory killer kills)" if code == -signal.SIGKILL else "")
+           if code < 0 else f"lgh run exit code {code}")
+    tail = proc.stderr.strip()[-300:]
+    return f"{how}: {tail}" if tail else how
 
 
 #: what a bench writes into its folder besides its beds and runs (lgh bench writes the last
