@@ -87,11 +87,16 @@ def build_simulation(scene: Scene, threads: int = 1, strategy: str = "owner", ch
             point[k] = w.position
             normal = np.zeros(3)
             normal[k] = 1.0
-            walls[w.name] = sim.add_plane(point, normal, t)
+            velocity = np.zeros(3)
+            if w.shear is not None:
+                velocity[AXES[w.shear.axis]] = w.shear.speed
+            walls[w.name] = sim.add_plane(point, normal, t, velocity=velocity)
         elif isinstance(w, CylinderWall):
             # the two centre coordinates in LIGGGHTS' argument order, exactly as the deck
             # passes them (x: (y, z), y: (z, x), z: (x, y))
-            walls[w.name] = sim.add_cylinder(w.axis, tuple(w.center), w.radius, t)
+            walls[w.name] = sim.add_cylinder(w.axis, tuple(w.center), w.radius, t,
+                                             slide=w.shear.speed if w.shear is not None else 0.0,
+                                             spin=w.spin or 0.0)
         else:
             walls[w.name] = sim.add_mesh(geometry.wall_triangles(scene, w), t)
     if scene.measure.outlet is not None:

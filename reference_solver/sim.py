@@ -233,7 +233,7 @@ class Simulation:
         self._next_wid = 0
         self._pkind = np.zeros(0, np.int64)
         self._paxis = np.zeros(0, np.int64)
-        self._pparam = np.zeros((0, 3))
+        self._pparam = np.zeros((0, 7))  # geometry (3), slide velocity (3), spin (rad/s)
         self._pwtype = np.zeros(0, np.int64)
         self._pactive = np.zeros(0, np.uint8)
         self._tri = np.zeros((0, 3, 3))
@@ -391,12 +391,14 @@ class Simulation:
         self._pactive = np.append(self._pactive, np.uint8(1))
         return idx
 
-    def add_plane(self, point, normal, wtype):
+    def add_plane(self, point, normal, wtype, velocity=None):
         """Add a LIGGGHTS primitive ``xplane``/``yplane``/``zplane`` wall; returns its wall id.
 
         ``normal`` must be along a coordinate axis (its sign does not matter:
         LIGGGHTS primitive planes are two-sided); the plane passes through
         ``point`` (m).  ``wtype`` is the wall's 0-based material type.
+        ``velocity`` (m/s, in the plane): its surface sliding along itself for the whole
+        run, the plane staying put (``fix wall/gran ... shear <dim> <v>``).
         """
         point = _vec3("point", point)
         normal = _vec3("normal", normal)
@@ -404,8 +406,12 @@ class Simulation:
         if nz.size != 1:
             raise ValueError(f"normal: LIGGGHTS primitive planes are axis-aligned, got {normal}")
         axis = int(nz[0])
+        vel = np.zeros(3) if velocity is None else _vec3("velocity", velocity)
+        if vel[axis] != 0.0:
+            raise ValueError(f"velocity: a plane slides along itself only, got {vel} on a plane "
+                             f"normal to axis {axis}")
         wtype = self._check_type(wtype)
-        idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0], wtype)
+        idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0, *vel, 0.0], wtype)
         return self._new_wall({"kind": "plane", "index": idx, "active": True})
 
     def add_box_sides(self, lo, hi, wtype):
@@ -421,14 +427,18 @@ class Simulation:
                 ids.append(self.add_plane(pos, normal, wtype))
         return ids
 
-    def add_cylinder(self, axis, center, radius, wtype):
+    def add_cylinder(self, axis, center, radius, wtype, slide=0.0, spin=0.0):
         """Add a LIGGGHTS primitive ``xcylinder``/``ycylinder``/``zcylinder``; returns its wall id.
 
         ``axis`` in {"x","y","z"} (or 0,1,2); ``center``: a 3-d point on the
         axis, or the two coordinates in LIGGGHTS' argument order (the axes
         ``(axis+1)%3`` and ``(axis+2)%3``, i.e. (y,z) for x, (z,x) for y,
         (x,y) for z); ``radius`` (m).  Two-sided like LIGGGHTS (particles are
-        normally inside).
+        normally inside).  Its surface may move for the whole run, the cylinder
+        staying put (``fix wall/gran ... shear``): ``slide`` (m/s) along its axis, or
+        ``spin`` (rad/s, right-handed about its axis; the wall velocity at a particle is
+        ``spin e_axis x`` the centre's offset from the axis, as LIGGGHTS has it).  Not
+        on a y cylinder, which LIGGGHTS 3.8 spins wrongly (wrapper.scene says how).
         """
         if axis not in _AXES:
             raise ValueError(f"axis: must be 'x', 'y' or 'z', got {axis!r}")
@@ -443,8 +453,17 @@ class Simulation:
         radius = float(radius)
         if not radius > 0.0:
             raise ValueError("radius: must be positive (m)")
+        slide, spin = float(slide), float(spin)
+        if not (math.isfinite(slide) and math.isfinite(spin)):
+            raise ValueError("slide, spin: must be finite")
+        if slide and spin:
+            raise ValueError("slide, spin: a cylinder either slides or spins (LIGGGHTS: one shear)")
+        if spin and a == 1:
+            raise ValueError("spin: LIGGGHTS 3.8 spins a y cylinder wrongly; use x or z")
+        vel = np.zeros(3)
+        vel[a] = slide
         wtype = self._check_type(wtype)
-        idx = self._add_primitive(CYLINDER, a, [radius, float(c1), float(c2)], wtype)
+        idx = self._add_primitive(CYLINDER, a, [radius, float(c1), float(c2), *vel, spin], wtype)
         return self._new_wall({"kind": "cylinder", "index": idx, "active": True})
 
     def add_mesh(self, triangles, wtype):

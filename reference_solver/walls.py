@@ -12,7 +12,9 @@ Primitive walls follow ``primitive_wall_definitions.h`` of LIGGGHTS-PUBLIC
   distance ``R - d`` and ``delta_w = (dy, dz) (R - d)/d``; outside distance
   ``d - R`` and ``delta_w = -(dy, dz)(d - R)/d``.
 
-A contact exists when ``distance - R_i <= 0``.  Primitive walls are static (velocity 0).
+A contact exists when ``distance - R_i <= 0``.  A primitive wall stays where it is; its
+surface may move (``fix wall/gran ... shear``, :func:`primitive_velocity`): a plane or a
+cylinder sliding along itself, or a cylinder spinning about its axis.
 
 Triangle meshes: the closest point on each candidate triangle (face, edge or
 vertex region, Ericson's method; the face foot point by normal projection
@@ -129,6 +131,30 @@ def primitive_distance(kind, axis, p0, p1, p2, px, py, pz):
 
 
 @njit_always_inline
+def primitive_velocity(axis, param, w, px, py, pz):
+    """Velocity (m/s) of primitive wall ``w``'s surface at a particle centred at
+    (px,py,pz): ``param[w, 3:6]``, a slide (LIGGGHTS ``shear``), plus for a spinning
+    cylinder ``spin e_axis x r``, ``r`` the centre's offset from the axis (``FixWallGran::
+    post_force_primitive``: the centre's offset, not the contact point's); zero at rest."""
+    vx = param[w, 3]
+    vy = param[w, 4]
+    vz = param[w, 5]
+    spin = param[w, 6]
+    if spin != 0.0:
+        # offsets along (axis+1, axis+2): v along them = (-spin r_c, spin r_b)
+        if axis == 0:
+            vy = -(spin * (pz - param[w, 2]))
+            vz = spin * (py - param[w, 1])
+        elif axis == 1:
+            vz = -(spin * (px - param[w, 2]))
+            vx = spin * (pz - param[w, 1])
+        else:
+            vx = -(spin * (py - param[w, 2]))
+            vy = spin * (px - param[w, 1])
+    return vx, vy, vz
+
+
+@njit_always_inline
 def primitive_side(kind, axis, p0, p1, p2, px, py, pz):
     """Signed side of a point w.r.t. a primitive wall surface (m): sign changes = crossing."""
     if axis == 0:
@@ -238,10 +264,11 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
                     hist[k, 1] = 0.0
                     hist[k, 2] = 0.0
                     touch[k] = 1
-                # primitive walls do not move: the particle's own velocity
+                # relative to the wall's surface (a primitive at rest: v - 0, the same bits)
+                vwx, vwy, vwz = primitive_velocity(axis[w], param, w, x[i, 0], x[i, 1], x[i, 2])
                 nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
-                                          v[i, 0], v[i, 1], v[i, 2], omega, table, ti,
-                                          wtype[w], roll, coh, lean, hist)
+                                          v[i, 0] - vwx, v[i, 1] - vwy, v[i, 2] - vwz, omega,
+                                          table, ti, wtype[w], roll, coh, lean, hist)
                 if nb == WBATCH:
                     _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                                       overlap_fraction, err)

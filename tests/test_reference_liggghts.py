@@ -231,6 +231,25 @@ def scene_rolling(strategy="owner", threads=1):
     return sim
 
 
+def scene_sheared_walls(strategy="owner", threads=1):
+    # in.sheared_walls: primitive walls whose surfaces move (fix wall/gran ... shear), one
+    # sphere on each: a plane sliding along y, z and x cylinders spinning (a shear dim other
+    # than the axis: rad/s), a y cylinder sliding along its axis
+    sim = Simulation(1e-6, [0, 0, -9.81], [-0.1, -0.1, -0.01], [0.1, 0.1, 0.1], 0.001,
+                     [5e7, 1e9], [0.3, 0.25], [[0.6, 0.5], [0.5, 0.6]], [[0.5, 0.4], [0.4, 0.5]],
+                     strategy=strategy, threads=threads)
+    sim.add_particles([[0.0, 0.0, 0.00499], [0.0751, 0.06, 0.05], [0.0, -0.06, 0.0349],
+                       [-0.06, 0.03, 0.0349]],
+                      [[0.1, 0, 0], [0, 0, 0], [-0.2, 0, 0], [0, 0, 0]],
+                      [[0, 0, 0], [0, 0, 5.0], [0, 0, 0], [0, 0, 0]],
+                      [0.005] * 4, [2500] * 4, [0] * 4)
+    sim.add_plane([0, 0, 0.0], [0, 0, 1], 1, velocity=[0.0, 0.2, 0.0])
+    sim.add_cylinder("z", [0.06, 0.06], 0.02, 1, spin=15.0)
+    sim.add_cylinder("x", [-0.06, 0.05], 0.02, 1, spin=-10.0)
+    sim.add_cylinder("y", [0.05, -0.06], 0.02, 1, slide=0.3)
+    return sim
+
+
 #: in.cohesion's cohesionEnergyDensity (J/m^3), types 1-2 particles, 3 walls
 COHESION = [[5e4, 8e4, 1.5e5], [8e4, 6e4, 1.2e5], [1.5e5, 1.2e5, 1.5e5]]
 
@@ -289,6 +308,7 @@ CASES = {
     "mesh_edge": ("in.mesh_edge", scene_mesh_edge, 2000,
                   (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),)),
     "rolling": ("in.rolling", scene_rolling, 3000, ()),
+    "sheared_walls": ("in.sheared_walls", scene_sheared_walls, 3000, ()),
     "cohesion": ("in.cohesion", scene_cohesion, 6000,
                  (("mesh.stl", write_ascii_stl(MESH_TRIANGLES)),)),
 }

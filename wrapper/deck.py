@@ -150,9 +150,9 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
             meshes[rel] = geometry.wall_triangles(scene, w)
             entry["file"] = rel
         elif isinstance(w, PlaneWall):
-            entry["primitive"] = f"{w.axis}plane {fmt(w.position)}"
+            entry["primitive"] = f"{w.axis}plane {fmt(w.position)}" + _shear_words(w)
         elif isinstance(w, CylinderWall):
-            entry["primitive"] = f"{w.axis}cylinder {fmt(w.radius)} {fmt_vec(w.center)}"
+            entry["primitive"] = f"{w.axis}cylinder {fmt(w.radius)} {fmt_vec(w.center)}" + _shear_words(w)
         walls.append(entry)
     by_name = {w["name"]: w for w in walls}
     # LIGGGHTS 3.8 refuses a second fix wall/gran on meshes ("More than one wall of type
@@ -284,6 +284,20 @@ def deck_context(scene: Scene, case_hash: str) -> tuple[dict, dict[str, np.ndarr
         "stages": stages,
     }
     return ctx, meshes
+
+
+def _shear_words(w) -> str:
+    """The ``shear`` keyword of a moving primitive wall's ``fix wall/gran`` ('' for one at
+    rest).  LIGGGHTS reads ``shear <dim> <v>`` on a plane as its surface moving at v m/s
+    along dim; on a cylinder with dim its axis as the same slide, with another dim as a
+    spin at v rad/s about its axis (FixWallGran: v_wall = v e_axis x the particle centre's
+    offset from the axis), written here with the next axis."""
+    if getattr(w, "spin", None) is not None:
+        other = "xyz"[("xyz".index(w.axis) + 1) % 3]
+        return f" shear {other} {fmt(w.spin)}"
+    if w.shear is not None:
+        return f" shear {w.shear.axis} {fmt(w.shear.speed)}"
+    return ""
 
 
 def render_deck(scene: Scene, case_hash: str | None = None) -> Deck:

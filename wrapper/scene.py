@@ -221,12 +221,37 @@ class Particles(Strict):
 
 
 # ---------------------------------------------------------------- geometry
+def _nonzero(v: float) -> float:
+    if v == 0:
+        raise ValueError("must not be zero (leave it out for a wall at rest)")
+    return v
+
+
+NonZeroFloat = Annotated[float, Field(allow_inf_nan=False), AfterValidator(_nonzero)]
+
+
+class Shear(Strict):
+    """A primitive wall that slides along itself at ``speed`` (m/s) in the direction of
+    ``axis``, for the whole run (LIGGGHTS ``fix wall/gran ... shear <axis> <speed>``): it
+    stays where it is, its surface moves, as a conveyor belt's or a shear cell's does."""
+    axis: Literal["x", "y", "z"]
+    speed: NonZeroFloat  # m/s
+
+
 class PlaneWall(Strict):
     kind: Literal["plane"]
     name: Name
     material: Name
     axis: Literal["x", "y", "z"]
     position: float  # m
+    shear: Shear | None = None  # the plane sliding along itself (axis in the plane)
+
+    @model_validator(mode="after")
+    def _shear_in_plane(self):
+        if self.shear is not None and self.shear.axis == self.axis:
+            raise ValueError(f"shear.axis: '{self.axis}' is the normal of this {self.axis}-plane; "
+                             "a plane can only slide along itself (one of the other two axes)")
+        return self
 
 
 class CylinderWall(Strict):
@@ -236,6 +261,24 @@ class CylinderWall(Strict):
     axis: Literal["x", "y", "z"]
     radius: PositiveFloat  # m
     center: Vec2  # m, the two coordinates other than the axis
+    shear: Shear | None = None  # the cylinder sliding along its axis (shear.axis = axis)
+    spin: NonZeroFloat | None = None  # rad/s about its axis, right-handed (x and z cylinders)
+
+    @model_validator(mode="after")
+    def _one_motion(self):
+        if self.shear is not None and self.shear.axis != self.axis:
+            raise ValueError(f"shear.axis: a {self.axis}-cylinder slides along its own axis only "
+                             f"(shear.axis = '{self.axis}'); to turn it use spin (rad/s)")
+        if self.shear is not None and self.spin is not None:
+            raise ValueError("spin: a primitive cylinder either slides (shear) or spins, not both "
+                             "(LIGGGHTS' fix wall/gran takes one shear keyword)")
+        if self.spin is not None and self.axis == "y":
+            # primitive_wall_definitions.h hands a ycylinder's radial offset over as (z, x)
+            # for (x, z): checked, the wall velocity LIGGGHTS applies points along the radius
+            raise ValueError("spin: LIGGGHTS 3.8 spins a y-cylinder wrongly (its radial offset's "
+                             "x and z are swapped: the wall velocity it applies points along the "
+                             "radius, not round it); use an x or z cylinder, or a turning mesh")
+        return self
 
 
 class HopperWall(Strict):
@@ -891,7 +934,10 @@ class Scene(Strict):
         on = [f"{w} (fix move/mesh {'linear' if k == 'move' else k}{': ' + ', '.join(r) if r else ''})"
               for (w, k), r in sorted(motions.items(), key=lambda e: (order.index(e[0][1]), e[0][0]))]
         f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move, wiggle, rotate or riggle stage"
-        prims = [w.name for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
+        prims = [w.name + (f" (spinning at {w.spin:g} rad/s)" if getattr(w, "spin", None) is not None
+                           else f" (sliding at {w.shear.speed:g} m/s along {w.shear.axis})"
+                           if w.shear is not None else "")
+                 for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
         f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
         f["gravity"] = f"{g:g} m/s^2" if g else "off: domain.gravity is zero"
