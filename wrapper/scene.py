@@ -869,6 +869,11 @@ class Scene(Strict):
         for c in d["contacts"]:
             if c["cohesion_energy_density"] is None:
                 del c["cohesion_energy_density"]
+        # so did the walls' motions (shear, spin): a wall at rest hashes as before
+        for w in d["walls"]:
+            for key in ("shear", "spin"):
+                if key in w and w[key] is None:
+                    del w[key]
         radii, fractions, basis = self.particles.classes()
         d["resolved"] = {
             "timestep": self.timestep,
