@@ -233,7 +233,7 @@ class Simulation:
         self._next_wid = 0
         self._pkind = np.zeros(0, np.int64)
         self._paxis = np.zeros(0, np.int64)
-        self._pparam = np.zeros((0, 7))  # geometry (3), slide velocity (3), spin (rad/s)
+        self._pparam = np.zeros((0, 8))  # geometry (3), moving (0/1), slide velocity (3), spin (rad/s)
         self._pwtype = np.zeros(0, np.int64)
         self._pactive = np.zeros(0, np.uint8)
         self._tri = np.zeros((0, 3, 3))
@@ -411,7 +411,8 @@ class Simulation:
             raise ValueError(f"velocity: a plane slides along itself only, got {vel} on a plane "
                              f"normal to axis {axis}")
         wtype = self._check_type(wtype)
-        idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0, *vel, 0.0], wtype)
+        idx = self._add_primitive(PLANE, axis, [point[axis], 0.0, 0.0, float(vel.any()), *vel, 0.0],
+                                  wtype)
         return self._new_wall({"kind": "plane", "index": idx, "active": True})
 
     def add_box_sides(self, lo, hi, wtype):
@@ -463,7 +464,8 @@ class Simulation:
         vel = np.zeros(3)
         vel[a] = slide
         wtype = self._check_type(wtype)
-        idx = self._add_primitive(CYLINDER, a, [radius, float(c1), float(c2), *vel, spin], wtype)
+        idx = self._add_primitive(CYLINDER, a, [radius, float(c1), float(c2), float(bool(slide or spin)),
+                                                *vel, spin], wtype)
         return self._new_wall({"kind": "cylinder", "index": idx, "active": True})
 
     def add_mesh(self, triangles, wtype):

@@ -132,14 +132,15 @@ def primitive_distance(kind, axis, p0, p1, p2, px, py, pz):
 
 @njit_always_inline
 def primitive_velocity(axis, param, w, px, py, pz):
-    """Velocity (m/s) of primitive wall ``w``'s surface at a particle centred at
-    (px,py,pz): ``param[w, 3:6]``, a slide (LIGGGHTS ``shear``), plus for a spinning
-    cylinder ``spin e_axis x r``, ``r`` the centre's offset from the axis (``FixWallGran::
-    post_force_primitive``: the centre's offset, not the contact point's); zero at rest."""
-    vx = param[w, 3]
-    vy = param[w, 4]
-    vz = param[w, 5]
-    spin = param[w, 6]
+    """Velocity (m/s) of a moving primitive wall ``w``'s surface (``param[w, 3]`` = 1) at
+    a particle centred at (px,py,pz): ``param[w, 4:7]``, a slide (LIGGGHTS ``shear``), or
+    for a spinning cylinder ``param[w, 7] e_axis x r``, ``r`` the centre's offset from the
+    axis (``FixWallGran::post_force_primitive``: the centre's offset, not the contact
+    point's)."""
+    vx = param[w, 4]
+    vy = param[w, 5]
+    vz = param[w, 6]
+    spin = param[w, 7]
     if spin != 0.0:
         # offsets along (axis+1, axis+2): v along them = (-spin r_c, spin r_b)
         if axis == 0:
@@ -264,11 +265,18 @@ def primitive_wall_range(c, i0, i1, x, x_old, v, omega, radius, mass, ptype, sta
                     hist[k, 1] = 0.0
                     hist[k, 2] = 0.0
                     touch[k] = 1
-                # relative to the wall's surface (a primitive at rest: v - 0, the same bits)
-                vwx, vwy, vwz = primitive_velocity(axis[w], param, w, x[i, 0], x[i, 1], x[i, 2])
+                # relative to the wall's surface; most walls are at rest (param[w, 3] = 0):
+                # their contacts load no wall velocity (3 % of this kernel on the 10k bed)
+                vx = v[i, 0]
+                vy = v[i, 1]
+                vz = v[i, 2]
+                if param[w, 3] != 0.0:
+                    vwx, vwy, vwz = primitive_velocity(axis[w], param, w, x[i, 0], x[i, 1], x[i, 2])
+                    vx -= vwx
+                    vy -= vwy
+                    vz -= vwz
                 nb = _append_wall_contact(WS, WI, nb, i, k, dist, wdx, wdy, wdz, ri, mass[i],
-                                          v[i, 0] - vwx, v[i, 1] - vwy, v[i, 2] - vwz, omega,
-                                          table, ti, wtype[w], roll, coh, lean, hist)
+                                          vx, vy, vz, omega, table, ti, wtype[w], roll, coh, lean, hist)
                 if nb == WBATCH:
                     _flush_wall_batch(nb, c, WS, WI, dt, update, roll, coh, lean, f, torque, hist,
                                       overlap_fraction, err)
