@@ -85,3 +85,35 @@ def test_both_engines_move_the_walls_alike(tmp_path):
     # the spinning cylinder (12 rad/s, anticlockwise seen from +z) drags the bead thrown
     # at it in +y at the contact on its +x side
     assert v.loc[3, "vy"] > 0.005
+
+
+@pytest.mark.liggghts
+def test_liggghts_spins_a_y_cylinder_along_its_radius(tmp_path):
+    # why a y-cylinder's spin is refused: in.sheared_walls with its y cylinder spun (shear x
+    # 10) instead of slid, against the same deck with that cylinder at rest.  Bead 4 sits at
+    # the cylinder's bottom, where a wall turning about y moves along x (-spin d = -0.15 m/s):
+    # LIGGGHTS' swapped offset makes it move along z, into the bead, instead: the bead gets
+    # no x velocity at all, and a normal push the wall at rest does not give.  Should a later
+    # LIGGGHTS drag it round, this fails, and the refusal (wrapper.scene) can go.
+    import subprocess
+
+    import test_reference_liggghts as ref
+
+    deck = (ref.DATA / "in.sheared_walls").read_text()
+    bead4 = {}
+    for name, words in (("spun", "shear x 10.0"), ("still", "")):
+        text = deck.replace("ycylinder 0.02 0.05 -0.06 shear y 0.3", f"ycylinder 0.02 0.05 -0.06 {words}")
+        assert text != deck
+        run = tmp_path / name
+        run.mkdir()
+        (run / "in.deck").write_text(text)
+        proc = subprocess.run([ref.LIGGGHTS, "-in", "in.deck", "-log", "log.liggghts", "-echo", "none"],
+                              cwd=run, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stdout[-2000:]
+        frames = ref.read_dump(run / "traj.dump")
+        bead4[name] = np.array([frames[s][3] for s in sorted(frames)])  # rows sorted by id
+    assert np.all(bead4["spun"][:, 4] == 0.0)  # vx: never dragged round
+    # vz at the end (m/s): both are thrown up by the deck's initial overlap; the spun wall
+    # pushes harder (measured 0.408 against 0.342 m/s; equal to rounding were the spin ignored)
+    print("vz at the end, spun and still:", bead4["spun"][-1, 6], bead4["still"][-1, 6])
+    assert bead4["spun"][-1, 6] > 1.1 * bead4["still"][-1, 6], (bead4["spun"][-1, 6], bead4["still"][-1, 6])
