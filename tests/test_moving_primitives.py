@@ -117,3 +117,19 @@ def test_liggghts_spins_a_y_cylinder_along_its_radius(tmp_path):
     # pushes harder (measured 0.408 against 0.342 m/s; equal to rounding were the spin ignored)
     print("vz at the end, spun and still:", bead4["spun"][-1, 6], bead4["still"][-1, 6])
     assert bead4["spun"][-1, 6] > 1.1 * bead4["still"][-1, 6], (bead4["spun"][-1, 6], bead4["still"][-1, 6])
+
+
+def test_the_solver_api_refuses_what_the_scene_refuses():
+    # reference_solver used directly (the Python API) refuses the same motions, by argument
+    from reference_solver import Simulation
+
+    sim = Simulation(1e-6, [0, 0, 0], [-0.1] * 3, [0.1] * 3, 0.001, [5e7], [0.3], [[0.5]], [[0.5]])
+    with pytest.raises(ValueError, match="velocity: a plane slides along itself only"):
+        sim.add_plane([0, 0, 0], [0, 0, 1], 0, velocity=[0.0, 0.1, 0.2])
+    with pytest.raises(ValueError, match="either slides or spins"):
+        sim.add_cylinder("z", [0, 0], 0.05, 0, slide=0.1, spin=2.0)
+    with pytest.raises(ValueError, match="spins a y cylinder wrongly"):
+        sim.add_cylinder("y", [0, 0], 0.05, 0, spin=2.0)
+    with pytest.raises(ValueError, match="must be finite"):
+        sim.add_cylinder("x", [0, 0], 0.05, 0, spin=float("inf"))
+    sim.add_cylinder("y", [0, 0], 0.05, 0, slide=0.1)  # a y cylinder may slide

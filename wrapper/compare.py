@@ -135,10 +135,10 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
                 proc = ctx.Process(target=_one_run, args=(send, sc, engine, out, kw[engine], jobs))
                 proc.start()
                 send.close()
-                live[recv] = (proc, i, engine, sc, run_dir_for(sc, settings, out)[0])
+                live[recv] = (proc, i, engine, sc, f"seed {sc.numerics.seed} {engine}",
+                              run_dir_for(sc, settings, out)[0])
             for conn in wait(list(live)):
-                proc, i, engine, sc, run_dir = live.pop(conn)
-                name = f"seed {sc.numerics.seed} {engine}"
+                proc, i, engine, sc, name, run_dir = live.pop(conn)
                 run_dir_said, skipped, error = _hear(conn, proc, run_dir)
                 if error:  # said now: the study ends only when the runs under way have
                     print(f"{name}: {error}", flush=True)
@@ -158,14 +158,14 @@ def _side_by_side(tasks, out: Path, kw: dict, jobs: int):
             if proc.is_alive():
                 os.kill(proc.pid, signal.SIGINT)
         deadline = time.monotonic() + _GRACE_S
-        for conn, (proc, _, engine, sc, run_dir) in live.items():
+        for conn, (proc, *_, name, run_dir) in live.items():
             proc.join(max(0.0, deadline - time.monotonic()))
             hung = proc.is_alive()
             if hung:
                 proc.kill()
             _, _, error = _hear(conn, proc, run_dir, "interrupted by the user", hung=hung)
             if error != _INTERRUPTED:  # not the run's own word that it recorded its end
-                print(f"lgh: seed {sc.numerics.seed} {engine}: {error}", file=sys.stderr, flush=True)
+                print(f"lgh: {name}: {error}", file=sys.stderr, flush=True)
         raise
     if stop is not None:
         raise stop
