@@ -133,3 +133,12 @@ def test_the_solver_api_refuses_what_the_scene_refuses():
     with pytest.raises(ValueError, match="must be finite"):
         sim.add_cylinder("x", [0, 0], 0.05, 0, spin=float("inf"))
     sim.add_cylinder("y", [0, 0], 0.05, 0, slide=0.1)  # a y cylinder may slide
+
+
+def test_lgh_check_names_each_moving_primitive():
+    feats = load_scene(CASE).features()
+    assert feats["moving walls"] == (
+        "on: belt (fix wall/gran shear: sliding at 0.15 m/s along x), "
+        "spinner (fix wall/gran shear: spinning at 12 rad/s), "
+        "slider (fix wall/gran shear: sliding at -0.2 m/s along x)")
+    assert feats["primitive walls"] == "on: belt, spinner, slider"

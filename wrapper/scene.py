@@ -938,12 +938,15 @@ class Scene(Strict):
         order = ["move", "wiggle", "rotate", "riggle"]
         on = [f"{w} (fix move/mesh {'linear' if k == 'move' else k}{': ' + ', '.join(r) if r else ''})"
               for (w, k), r in sorted(motions.items(), key=lambda e: (order.index(e[0][1]), e[0][0]))]
-        f["moving walls"] = ("on: " + ", ".join(on)) if on else "off: no move, wiggle, rotate or riggle stage"
-        prims = [w.name + (f" (spinning at {w.spin:g} rad/s)" if getattr(w, "spin", None) is not None
-                           else f" (sliding at {w.shear.speed:g} m/s along {w.shear.axis})"
-                           if w.shear is not None else "")
-                 for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
-        f["primitive walls"] = ("on: " + ", ".join(prims)) if prims else "off: no plane or cylinder wall"
+        prims = [w for w in self.walls if isinstance(w, (PlaneWall, CylinderWall))]
+        for w in prims:
+            if getattr(w, "spin", None) is not None:
+                on.append(f"{w.name} (fix wall/gran shear: spinning at {w.spin:g} rad/s)")
+            elif w.shear is not None:
+                on.append(f"{w.name} (fix wall/gran shear: sliding at {w.shear.speed:g} m/s along {w.shear.axis})")
+        f["moving walls"] = ("on: " + ", ".join(on)) if on else ("off: no move, wiggle, rotate or riggle stage, "
+                                                                 "no primitive wall's shear or spin")
+        f["primitive walls"] = ("on: " + ", ".join(w.name for w in prims)) if prims else "off: no plane or cylinder wall"
         g = math.sqrt(sum(x * x for x in self.domain.gravity))
         f["gravity"] = f"{g:g} m/s^2" if g else "off: domain.gravity is zero"
         if self.cohesion:
