@@ -105,34 +105,44 @@ def _wait_stepping(run_dirs, proc, deadline_s=300):
         time.sleep(0.1)
 
 
+def _start_endless_lgh(tmp_path, command, *options):
+    """``lgh <command> CASE <options> --out OUT`` on the endless hopper (a dump every ~430
+    steps), SIGINT as a terminal's lgh has it; returns (the process, OUT).  A test run in
+    the background (`make test &`, CI) inherits SIGINT ignored, and Python then never turns
+    it into KeyboardInterrupt."""
+    case = tmp_path / "endless.toml"
+    data = endless_hopper()
+    data["measure"]["dump_interval"] = 0.005  # s: a dump every ~430 steps
+    case.write_text(to_toml(data))
+    out = tmp_path / "out"
+    proc = subprocess.Popen(lgh_command() + [command, str(case), *options, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    return proc, out
+
+
+def _run_dirs(folder, want):
+    """The run directories in ``folder`` once there are ``want`` of them, else []."""
+    found = sorted(d for d in folder.glob("*") if d.is_dir()) if folder.is_dir() else []
+    return found if len(found) == want else []
+
+
 @pytest.mark.liggghts
 @pytest.mark.parametrize("jobs", [None, 2])
 def test_an_interrupted_run_is_recorded_as_failed(jobs, tmp_path):
     # None: lgh run on the reference solver (which left run.json "running" before);
     # 2: lgh compare --jobs 2, whose runs go in processes of their own: lgh hands the
     # interrupt on to both, and the second seed's runs never start
-    case = tmp_path / "endless.toml"
-    data = endless_hopper()
-    data["measure"]["dump_interval"] = 0.005  # s: a dump every ~430 steps
-    case.write_text(to_toml(data))
-    out = tmp_path / "out"
     if jobs is None:
-        cmd = ["run", str(case), "--engine", "reference", "--threads", "1", "--out", str(out)]
+        proc, out = _start_endless_lgh(tmp_path, "run", "--engine", "reference", "--threads", "1")
         want = 1
     else:
-        cmd = ["compare", str(case), "--seeds", "1,2", "--jobs", "2", "--out", str(out)]
+        proc, out = _start_endless_lgh(tmp_path, "compare", "--seeds", "1,2", "--jobs", "2")
         want = 2
         out = out / "runs"
-    # SIGINT as a terminal's lgh has it: a test run in the background (`make test &`, CI)
-    # inherits it ignored, and Python then never turns it into KeyboardInterrupt
-    proc = subprocess.Popen(lgh_command() + cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        def dirs():
-            found = sorted(d for d in out.glob("*") if d.is_dir()) if out.is_dir() else []
-            return found if len(found) == want else []
-        _wait_stepping(dirs, proc)
+        _wait_stepping(lambda: _run_dirs(out, want), proc)
         proc.send_signal(signal.SIGINT)  # to lgh alone, as `kill -INT` does
         _, err = proc.communicate(timeout=90)
     finally:
@@ -152,24 +162,11 @@ def test_a_run_whose_process_is_killed_under_compare_jobs_is_recorded_as_failed(
     # a run's own process killed outright (the kernel's out-of-memory killer, a kill -9)
     # records nothing: lgh compare --jobs records it as failed, with how its process ended,
     # says so at once, starts no further run; an interrupt then ends the run under way
-    case = tmp_path / "endless.toml"
-    data = endless_hopper()
-    data["measure"]["dump_interval"] = 0.005  # s: a dump every ~430 steps
-    case.write_text(to_toml(data))
-    out = tmp_path / "out"
-    proc = subprocess.Popen(lgh_command() + ["compare", str(case), "--seeds", "1,2", "--jobs", "2",
-                                             "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-    def dirs():
-        found = sorted(d for d in (out / "runs").glob("*") if d.is_dir()) if (out / "runs").is_dir() else []
-        return found if len(found) == 2 else []
-
+    proc, out = _start_endless_lgh(tmp_path, "compare", "--seeds", "1,2", "--jobs", "2")
+    runs = out / "runs"
     try:
-        _wait_stepping(dirs, proc)
-        ref = next(d for d in dirs() if "-reference-" in d.name)
+        _wait_stepping(lambda: _run_dirs(runs, 2), proc)
+        ref = next(d for d in _run_dirs(runs, 2) if "-reference-" in d.name)
         pid = int(lock_path(ref).read_text().split()[1])  # the claim names the run's process
         assert pid != proc.pid
         os.kill(pid, signal.SIGKILL)
@@ -187,6 +184,7 @@ def test_a_run_whose_process_is_killed_under_compare_jobs_is_recorded_as_failed(
     assert (meta["status"], meta["error"]) == ("failed", lost), meta
     assert f"seed 1 reference: {lost}" in said.splitlines(), said
     assert proc.returncode == 130, err
-    assert len(dirs()) == 2  # no seed-2 run started
-    other = json.loads(next(d for d in dirs() if d != ref).joinpath("run.json").read_text())
+    dirs = _run_dirs(runs, 2)
+    assert dirs  # no seed-2 run started
+    other = json.loads(next(d for d in dirs if d != ref).joinpath("run.json").read_text())
     assert other["status"] == "failed" and other["error"].startswith("interrupted by the user"), other

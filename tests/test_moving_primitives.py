@@ -95,8 +95,6 @@ def test_liggghts_spins_a_y_cylinder_along_its_radius(tmp_path):
     # LIGGGHTS' swapped offset makes it move along z, into the bead, instead: the bead gets
     # no x velocity at all, and a normal push the wall at rest does not give.  Should a later
     # LIGGGHTS drag it round, this fails, and the refusal (wrapper.scene) can go.
-    import subprocess
-
     import test_reference_liggghts as ref
 
     deck = (ref.DATA / "in.sheared_walls").read_text()
@@ -106,11 +104,8 @@ def test_liggghts_spins_a_y_cylinder_along_its_radius(tmp_path):
         assert text != deck
         run = tmp_path / name
         run.mkdir()
-        (run / "in.deck").write_text(text)
-        proc = subprocess.run([ref.LIGGGHTS, "-in", "in.deck", "-log", "log.liggghts", "-echo", "none"],
-                              cwd=run, capture_output=True, text=True, timeout=120)
-        assert proc.returncode == 0, proc.stdout[-2000:]
-        frames = ref.read_dump(run / "traj.dump")
+        # the deck's own runner, its text replaced by this variant
+        frames = ref.run_liggghts("in.sheared_walls", run, (("in.sheared_walls", text),))
         bead4[name] = np.array([frames[s][3] for s in sorted(frames)])  # rows sorted by id
     assert np.all(bead4["spun"][:, 4] == 0.0)  # vx: never dragged round
     # vz at the end (m/s): both are thrown up by the deck's initial overlap; the spun wall
